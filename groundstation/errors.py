@@ -33,3 +33,7 @@ class LogError(GroundstationError, ValueError):
 
 class UsageError(GroundstationError, ValueError):
     """A command-line request that cannot be honoured (unknown controller, bad option value)."""
+
+
+class BenchError(GroundstationError, RuntimeError):
+    """A benchmark flight could not be flown or measured (names the flight and why)."""

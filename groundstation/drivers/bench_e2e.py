@@ -48,7 +48,7 @@ from groundstation.drivers.calibration_dir import load_calibration
 from groundstation.drivers.mock import MockConfig, MockHooks, MockVehicleService
 from groundstation.edges.mavlink.px4_vehicle_side import AttitudeTargetIn, VehicleLinkConfig
 from groundstation.edges.mcap_log import read_log
-from groundstation.errors import UsageError
+from groundstation.errors import BenchError, UsageError
 
 Progress = Callable[[str], None]
 
@@ -164,6 +164,9 @@ class RunSpec:
     """"mocap" or "clock"."""
     ticks: int
     """Trial ticks to fly (the trial lasts ticks / rate_hz + 1 s)."""
+    dashboard: str = "off"
+    """"off" (``fly --no-dashboard``), "idle" (dashboard served, no client) or "browser" (a
+    headless Chromium holds the dashboard open during the trial)."""
 
 
 async def _fly_once(
@@ -177,7 +180,7 @@ async def _fly_once(
 ) -> dict[str, Any]:
     gs_port = free_port()
     duration = spec.ticks / spec.rate_hz + 1.0
-    name = f"bench_{int(spec.rate_hz)}hz_{spec.tick_source}"
+    name = f"bench_{int(spec.rate_hz)}hz_{spec.tick_source}_{spec.dashboard}"
     mission = work / f"{name}.toml"
     mission.write_text(hover_mission_text(name, spec.rate_hz, duration))
     log_path = work / f"{name}.mcap"
@@ -205,7 +208,6 @@ async def _fly_once(
         str(mission),
         "--controller",
         controller,
-        "--no-dashboard",
         "--calibration",
         str(cal_dir),
         "--vehicle",
@@ -217,6 +219,11 @@ async def _fly_once(
         "--tick-source",
         spec.tick_source,
     ]
+    dashboard_port = free_port(socket.SOCK_STREAM)
+    if spec.dashboard == "off":
+        cmd.append("--no-dashboard")
+    else:
+        cmd += ["--dashboard-port", str(dashboard_port)]
     if realtime:
         cmd.append("--realtime")
     proc = await asyncio.create_subprocess_exec(
@@ -226,15 +233,28 @@ async def _fly_once(
         # Not the bench's SCHED_FIFO: fly raises itself (--realtime) after its set-up.
         preexec_fn=_to_normal_priority if realtime else None,
     )
+    browser: asyncio.subprocess.Process | None = None
+    browser_connected_t: float | None = None
     try:
+        if spec.dashboard == "browser":
+            browser, browser_connected_t = await _open_browser(
+                f"http://127.0.0.1:{dashboard_port}", proc, name
+            )
         out, err = await asyncio.wait_for(proc.communicate(), timeout_s)
     except TimeoutError:
         proc.kill()
-        await proc.wait()
-        raise RuntimeError(
-            f"bench flight {name}: fly did not finish in {timeout_s:.0f} s"
+        _, err = await proc.communicate()
+        tail = err.decode(errors="replace").strip().splitlines()[-3:]
+        raise BenchError(
+            f"bench flight {name}: fly did not finish in {timeout_s:.0f} s; its last lines: "
+            + " | ".join(tail)
         ) from None
     finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        if browser is not None:
+            await _close_browser(browser)
         mocap_timing = mock.status()["mocap_timing"]
         await mock.stop()
         if realtime:
@@ -243,11 +263,15 @@ async def _fly_once(
     if proc.returncode not in (0, 2) or "{" not in text:
         # 2 = the flight ended early (a failsafe): its figures are still figures.
         tail = err.decode(errors="replace").strip().splitlines()[-15:]
-        raise RuntimeError(
-            f"bench flight {name}: fly exited {proc.returncode}:\n" + "\n".join(tail)
-        )
+        raise BenchError(f"bench flight {name}: fly exited {proc.returncode}:\n" + "\n".join(tail))
     summary = json.loads(text[text.index("{") :])
-    result = _analyze(spec, log_path, rec, summary)
+    result = _analyze(spec, log_path, rec, summary, t_from=browser_connected_t)
+    result["dashboard"] = spec.dashboard
+    if spec.dashboard == "browser" and result["trial_ticks"] < spec.ticks // 2:
+        raise BenchError(
+            f"bench flight {name}: the browser connected too late: {result['trial_ticks']} of "
+            f"{spec.ticks} trial ticks with it"
+        )
     result["exit_code"] = proc.returncode
     result["failsafe_events"] = [
         e["message"]
@@ -260,14 +284,20 @@ async def _fly_once(
 
 
 def _analyze(
-    spec: RunSpec, log_path: Path, rec: _Recorder, summary: dict[str, Any]
+    spec: RunSpec,
+    log_path: Path,
+    rec: _Recorder,
+    summary: dict[str, Any],
+    *,
+    t_from: float | None = None,
 ) -> dict[str, Any]:
+    """Figures over the trial window (from ``t_from`` if later: a browser's connection)."""
     log = read_log(log_path)
     events = log.topic("/events")
     starts = [e["t_s"] for e in events if e["kind"] == "trial_start"]
     if not starts:
-        raise RuntimeError(f"{log_path}: the bench flight never started its trial")
-    t_start = starts[0]
+        raise BenchError(f"{log_path}: the bench flight never started its trial")
+    t_start = starts[0] if t_from is None else max(starts[0], t_from)
     ends = [e["t_s"] for e in events if e["kind"] == "trial_end"]
     t_end = ends[0] if ends else float(log.end_t_s or t_start)
     lat = [
@@ -306,6 +336,9 @@ def _analyze(
     return {
         "rate_hz": spec.rate_hz,
         "tick_source": spec.tick_source,
+        "trial_start_t_s": starts[0],
+        "window_start_t_s": t_start,
+        "browser_connected_t_s": t_from,
         "trial_ticks": len(diags),
         "paired_setpoints": len(lat),
         "latency_p50_ms": _ms(_pct(lat, 50)),
@@ -323,6 +356,65 @@ def _analyze(
     }
 
 
+async def _wait_for_tcp(port: int, proc: asyncio.subprocess.Process, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.returncode is not None:
+            raise BenchError(f"fly exited {proc.returncode} before its dashboard came up")
+        try:
+            _, writer = await asyncio.open_connection("127.0.0.1", port)
+        except OSError:
+            await asyncio.sleep(0.2)
+            continue
+        writer.close()
+        with contextlib.suppress(OSError):
+            await writer.wait_closed()
+        return
+    raise BenchError(f"the dashboard on port {port} did not come up in {timeout_s:.0f} s")
+
+
+async def _open_browser(
+    url: str, fly: asyncio.subprocess.Process, name: str
+) -> tuple[asyncio.subprocess.Process, float]:
+    """Start the headless browser on ``url`` (normal priority); returns it and the monotonic
+    time its viser client was connected."""
+    await _wait_for_tcp(int(url.rsplit(":", 1)[1]), fly, 60.0)
+    browser = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "groundstation.drivers.headless_browser",
+        url,
+        stdin=asyncio.subprocess.PIPE,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+        preexec_fn=_to_normal_priority,
+    )
+    assert browser.stdout is not None
+    try:
+        line = await asyncio.wait_for(browser.stdout.readline(), 120.0)
+    except TimeoutError:
+        line = b""
+    text = line.decode().strip()
+    if not text.startswith("connected "):
+        await _close_browser(browser)
+        err = b"" if browser.stderr is None else await browser.stderr.read()
+        raise BenchError(
+            f"bench flight {name}: the headless browser did not connect to {url}: "
+            + (err.decode(errors="replace").strip().splitlines() or ["no output"])[-1]
+        )
+    return browser, float(text.split()[1])
+
+
+async def _close_browser(browser: asyncio.subprocess.Process) -> None:
+    if browser.returncode is None and browser.stdin is not None:
+        browser.stdin.close()
+    try:
+        await asyncio.wait_for(browser.wait(), 20.0)
+    except TimeoutError:
+        browser.kill()
+        await browser.wait()
+
+
 async def _bench(
     specs: Sequence[RunSpec],
     cal_dir: Path,
@@ -330,22 +422,36 @@ async def _bench(
     controller: str,
     realtime: bool,
     progress: Progress | None,
+    *,
+    keep_going: bool = False,
 ) -> list[dict[str, Any]]:
-    runs = []
+    """Fly ``specs`` in order; with ``keep_going`` a failed flight is recorded (``error``) and the
+    next one flown, else the failure propagates."""
+    runs: list[dict[str, Any]] = []
     for spec in specs:
         if progress is not None:
-            progress(f"bench: {spec.ticks} ticks at {spec.rate_hz:g} Hz on the {spec.tick_source}")
-        timeout = spec.ticks / spec.rate_hz + 90.0
-        runs.append(
-            await _fly_once(
-                spec,
-                cal_dir=cal_dir,
-                work=work,
-                controller=controller,
-                realtime=realtime,
-                timeout_s=timeout,
+            dash = "" if spec.dashboard == "off" else f", dashboard {spec.dashboard}"
+            progress(
+                f"bench: {spec.ticks} ticks at {spec.rate_hz:g} Hz on the {spec.tick_source}{dash}"
             )
-        )
+        timeout = spec.ticks / spec.rate_hz + 90.0
+        try:
+            runs.append(
+                await _fly_once(
+                    spec,
+                    cal_dir=cal_dir,
+                    work=work,
+                    controller=controller,
+                    realtime=realtime,
+                    timeout_s=timeout,
+                )
+            )
+        except BenchError as exc:
+            if not keep_going:
+                raise
+            if progress is not None:
+                progress(f"bench: flight failed, going on: {exc}")
+            runs.append({"dashboard": spec.dashboard, "error": str(exc)})
     return runs
 
 
@@ -399,6 +505,122 @@ def bench_end_to_end(
         "rates_without_missed_ticks_hz": sorted(sustained),
         "runs": runs,
     }
+
+
+def bench_dashboard_cost(
+    *,
+    calibration: str | Path | None = None,
+    pairs: int = 3,
+    ticks: int = 900,
+    rate_hz: float = 30.0,
+    controller: str = "tube-mpc",
+    realtime: bool | None = None,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """What a connected browser costs the control loop: flights with the dashboard served and
+    no client ("idle") alternate with flights where a headless Chromium holds it open
+    ("browser"), ``pairs`` of each, so that drifts in the machine's load hit both conditions.
+
+    Figures per condition: the median over its flights of the tick-period jitter p99 and of
+    the latency p50/p99; and the median of the paired differences (browser - idle).
+    """
+    from groundstation.drivers.headless_browser import CHROMIUM, MISSING_BROWSER
+
+    if pairs < 1 or ticks < 100:
+        raise UsageError(f"pairs = {pairs}, ticks = {ticks}: need pairs >= 1 and ticks >= 100")
+    if not CHROMIUM.exists():
+        raise UsageError(f"bench --only dashboard: {MISSING_BROWSER}")
+    use_rt = realtime_permitted() if realtime is None else realtime
+    src = Path(calibration) if calibration is not None else Path("calibration")
+    specs = [
+        RunSpec(rate_hz, "mocap", ticks, dashboard)
+        for _ in range(pairs)
+        for dashboard in ("idle", "browser")
+    ]
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="gs-bench-dash-") as tmp:
+        work = Path(tmp)
+        cal_dir = make_calibration_dir(
+            work / "calibration", zenoh_port=free_port(socket.SOCK_STREAM), source=src
+        )
+        runs = asyncio.run(
+            _bench(specs, cal_dir, work, controller, use_rt, progress, keep_going=True)
+        )
+    flown = [r for r in runs if "error" not in r]
+    for cond in ("idle", "browser"):
+        if not any(r["dashboard"] == cond for r in flown):
+            errors = [r["error"] for r in runs if r["dashboard"] == cond]
+            raise BenchError(f"bench dashboard: no {cond} flight succeeded; first: {errors[0]}")
+
+    def med(cond: str, key: str) -> float | None:
+        xs = [r[key] for r in flown if r["dashboard"] == cond and r[key] is not None]
+        return float(np.median(xs)) if xs else None
+
+    # Pairs in flight order (idle, browser), both flown.
+    diffs = [
+        b["period_jitter_p99_ms"] - i["period_jitter_p99_ms"]
+        for i, b in zip(runs[0::2], runs[1::2], strict=True)
+        if "error" not in i
+        and "error" not in b
+        and b["period_jitter_p99_ms"] is not None
+        and i["period_jitter_p99_ms"] is not None
+    ]
+    conditions = {
+        cond: {
+            "flights": sum(r["dashboard"] == cond for r in flown),
+            "failed_flights": sum(r["dashboard"] == cond and "error" in r for r in runs),
+            "period_jitter_p99_ms_median": med(cond, "period_jitter_p99_ms"),
+            "period_jitter_p50_ms_median": med(cond, "period_jitter_p50_ms"),
+            "latency_p50_ms_median": med(cond, "latency_p50_ms"),
+            "latency_p99_ms_median": med(cond, "latency_p99_ms"),
+            "missed_ticks_total": sum(
+                r["missed_ticks_in_trial"] for r in flown if r["dashboard"] == cond
+            ),
+        }
+        for cond in ("idle", "browser")
+    }
+    return {
+        "controller": controller,
+        "rate_hz": rate_hz,
+        "ticks_per_flight": ticks,
+        "realtime": use_rt,
+        "load_average": list(os.getloadavg()),
+        "cpu_count": os.cpu_count(),
+        "wall_time_s": time.monotonic() - t0,
+        "conditions": conditions,
+        "jitter_p99_browser_minus_idle_ms_median": float(np.median(diffs)) if diffs else None,
+        "jitter_p99_browser_minus_idle_ms_pairs": diffs,
+        "runs": runs,
+    }
+
+
+def format_dashboard_cost(result: dict[str, Any]) -> str:
+    """A few human-readable lines of :func:`bench_dashboard_cost`'s result."""
+
+    def f(x: float | None) -> str:
+        return "n/a" if x is None else f"{x:.2f}"
+
+    la = result["load_average"]
+    lines = [
+        f"dashboard cost, {result['controller']} at {result['rate_hz']:g} Hz, "
+        f"{result['ticks_per_flight']} ticks a flight, "
+        f"{'SCHED_FIFO' if result['realtime'] else 'normal priority'}, load {la[0]:.1f} on "
+        f"{result['cpu_count']} CPUs:"
+    ]
+    for cond, c in result["conditions"].items():
+        label = "no browser" if cond == "idle" else "browser connected"
+        lines.append(
+            f"  {label:<18}: period jitter p99 {f(c['period_jitter_p99_ms_median'])} ms, "
+            f"latency p50/p99 {f(c['latency_p50_ms_median'])}/{f(c['latency_p99_ms_median'])} "
+            f"ms (medians over {c['flights']} flights), missed ticks {c['missed_ticks_total']}"
+            + (f", {c['failed_flights']} flights failed" if c["failed_flights"] else "")
+        )
+    pairs = ", ".join(f"{d:+.2f}" for d in result["jitter_p99_browser_minus_idle_ms_pairs"])
+    lines.append(
+        f"  jitter p99, browser - no browser: "
+        f"{f(result['jitter_p99_browser_minus_idle_ms_median'])} ms median (pairs: {pairs})"
+    )
+    return "\n".join(lines)
 
 
 def format_end_to_end(result: dict[str, Any]) -> str:

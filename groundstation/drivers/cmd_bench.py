@@ -4,7 +4,9 @@ Sections (``--only``): ``sim`` (fast-sim real-time factor on a 60 s circle with 
 (step latency estimate -> setpoint per controller over >= 2000 steps, QP iterations), ``tube``
 (offline tube computation time), ``campaign`` (4 controllers x 4 trials x 3 seeds wall time),
 ``e2e`` (mocap sample -> SET_ATTITUDE_TARGET through the full stack against the mock; jitter;
-highest sustained rate). The machine is shared: figures are medians over repeats.
+highest sustained rate), ``dashboard`` (control-tick jitter and latency with a headless browser
+on the dashboard vs none, alternating flights). The machine is shared: figures are medians over
+repeats.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import argparse
 import dataclasses
 import json
 import statistics
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -23,7 +26,7 @@ from groundstation.drivers.calibration_dir import load_calibration
 from groundstation.drivers.sim import SimSetup, run_sim
 from groundstation.errors import UsageError
 
-SECTIONS = ("sim", "controllers", "tube", "campaign", "e2e")
+SECTIONS = ("sim", "controllers", "tube", "campaign", "e2e", "dashboard")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -36,11 +39,24 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--only",
         default="sim,controllers,tube,campaign",
-        help=f"comma list of sections: {', '.join(SECTIONS)} (default: all but e2e)",
+        help=f"comma list of sections: {', '.join(SECTIONS)} (default: all but e2e and dashboard, "
+        "which fly real-time flights against the mock: minutes each)",
     )
     p.add_argument("--repeats", type=int, default=5, help="runs per fast-sim figure (default 5)")
     p.add_argument(
         "--steps", type=int, default=2000, help="controller steps per controller (default 2000)"
+    )
+    p.add_argument(
+        "--pairs",
+        type=int,
+        default=3,
+        help="dashboard: flights without and with a browser, each (default 3)",
+    )
+    p.add_argument(
+        "--ticks",
+        type=int,
+        default=900,
+        help="e2e and dashboard: trial ticks a flight (default 900)",
     )
     p.add_argument("--calibration", default=None, help="calibration directory")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -128,7 +144,15 @@ def run(args: argparse.Namespace) -> int:
     if "e2e" in sections:
         from groundstation.drivers.bench_e2e import bench_end_to_end
 
-        figures["e2e"] = bench_end_to_end()
+        figures["e2e"] = bench_end_to_end(
+            calibration=args.calibration, ticks=args.ticks, progress=_progress
+        )
+    if "dashboard" in sections:
+        from groundstation.drivers.bench_e2e import bench_dashboard_cost
+
+        figures["dashboard"] = bench_dashboard_cost(
+            calibration=args.calibration, pairs=args.pairs, ticks=args.ticks, progress=_progress
+        )
     if args.json:
         print(json.dumps(figures, indent=2))
         return 0
@@ -168,4 +192,14 @@ def _print(f: dict[str, Any]) -> None:
         c = f["campaign"]
         print(f"campaign {c['runs']} runs on {c['jobs']} workers: {c['wall_time_s']:.1f} s wall")
     if "e2e" in f:
-        print("end to end:", json.dumps(f["e2e"], indent=2))
+        from groundstation.drivers.bench_e2e import format_end_to_end
+
+        print(format_end_to_end(f["e2e"]))
+    if "dashboard" in f:
+        from groundstation.drivers.bench_e2e import format_dashboard_cost
+
+        print(format_dashboard_cost(f["dashboard"]))
+
+
+def _progress(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)

@@ -4,9 +4,8 @@ The browser is the system's /usr/bin/chromium (installed by tests/browser/setup.
 `playwright install`). Without it the tests fail, with the command that fixes it: a skipped
 browser test would let a broken dashboard pass CI.
 
-WebGL: headless Chromium here renders through ANGLE on SwiftShader (software Vulkan) with or
-without flags; ``--enable-unsafe-swiftshader`` keeps that fallback allowed in Chromium versions
-that stop enabling it by default.
+The browser and its flags are the ones ``bench --only dashboard`` uses
+(groundstation/drivers/headless_browser.py).
 """
 
 from __future__ import annotations
@@ -20,22 +19,11 @@ import pytest
 from playwright.sync_api import Browser, sync_playwright
 
 from groundstation.drivers.dashboard_preview import LogTrack, PreviewRig
+from groundstation.drivers.headless_browser import CHROMIUM, LAUNCH_ARGS
 from groundstation.edges.dashboard import DashboardConfig
 from groundstation.edges.mcap_log import read_log
 
 REPO = Path(__file__).resolve().parents[2]
-CHROMIUM = Path("/usr/bin/chromium")
-LAUNCH_ARGS = [
-    "--headless=new",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-quic",
-    "--no-first-run",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--enable-unsafe-swiftshader",
-]
 MISSIONS = ["missions/circle.toml", "missions/fan.toml"]
 """Missions offered by the test dashboards' selector."""
 CONTROLLERS = ["lqr", "pid"]
@@ -65,7 +53,7 @@ def chromium_path() -> Path:
 def browser(chromium_path: Path) -> Iterator[Browser]:
     """One headless Chromium for the session (each test opens its own contexts)."""
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=str(chromium_path), args=LAUNCH_ARGS)
+        b = p.chromium.launch(executable_path=str(chromium_path), args=list(LAUNCH_ARGS))
         try:
             yield b
         finally:

@@ -153,6 +153,27 @@ class FsmState:
 
 AIRBORNE = ("takeoff", "trial", "landing")
 
+GROUND_STATES = ("idle", "landed")
+"""States on the ground with nothing in progress: no preflight, no trial, no hand-over."""
+
+
+def reconfigure_refusal(state: str, px4_armed: bool) -> str:
+    """Why the mission or the controller may not be changed now ('' if it may).
+
+    Only on the ground and disarmed (``GROUND_STATES`` and PX4 not armed): there the state
+    machine streams nothing (``Action.stream == "none"``), so swapping the reference and the
+    controller cannot starve PX4 or change a flight under way.
+    """
+    if state == "trial":
+        return "trial running: change it on the ground, disarmed"
+    if state in (*AIRBORNE, "hold", "px4_land", "abort"):
+        return f"flying ({state}): change it on the ground, disarmed"
+    if state not in GROUND_STATES:
+        return f"flight state {state}: change it on the ground, disarmed (idle or landed)"
+    if px4_armed:
+        return "PX4 reports armed: disarm first"
+    return ""
+
 
 class FlightStateMachine:
     """Holds an :class:`FsmState`; :meth:`update` is the pure transition function's wrapper."""

@@ -5,11 +5,19 @@ replay); views send :class:`OperatorCommand` back through a thread-safe ``submit
 the service provides (it posts into the service's asyncio loop; a view never calls the
 controller). The flight state machine answers each command by accepting it or refusing it with a
 reason, shown in the next snapshots (``last_command_result``).
+
+Selecting a mission or a controller is a command too (``select_mission`` with a mission file's
+path, ``select_controller`` with a controller name): the service honours it only on the ground,
+disarmed, and shows the selection it actually has in ``mission_source``/``controller``.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.core.missions import Mission, Reference
 
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
@@ -23,6 +31,9 @@ COMMAND_KINDS = (
     "select_mission",
     "select_controller",
 )
+
+SELECT_KINDS = ("select_mission", "select_controller")
+"""Commands that change what is flown (mission, controller) rather than how it flies."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +64,34 @@ class MissionView:
     """Fan centre (fan trials), m."""
     fan_direction_world: Vec3 | None
     """Fan blowing direction (unit)."""
+
+
+def _vec3(v: object) -> Vec3:
+    a = np.asarray(v, dtype=np.float64)
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def mission_view(mission: Mission, samples: int = 400) -> MissionView:
+    """The static part of a trial: its reference path (the start point, then ``samples``
+    positions evenly spaced over the trial), geofence and fan."""
+    ref = Reference(mission)
+    duration_s = max(mission.duration_s, 1e-3)
+    path = tuple(
+        _vec3(ref.sample(float(t)).p_world_m) for t in np.linspace(0.0, duration_s, samples)
+    )
+    start = _vec3(ref.start_position())
+    if path and start != path[0]:
+        # A take-off trial starts on the floor, below its first reference point.
+        path = (start, *path)
+    fan = mission.disturbance.fan
+    return MissionView(
+        name=mission.name,
+        reference_path_world_m=path,
+        geofence_min_m=mission.geofence.min_m,
+        geofence_max_m=mission.geofence.max_m,
+        fan_position_world_m=None if fan is None else fan.position_world_m,
+        fan_direction_world=None if fan is None else fan.direction_world,
+    )
 
 
 @dataclass(frozen=True)
@@ -104,4 +143,8 @@ class LiveSnapshot:
     operator_client_id: int
     """View client holding control (-1 if nobody)."""
     last_command_result: str
-    """"<kind>: accepted" or "<kind>: refused: <reason>" (empty before the first command)."""
+    """"<kind>: accepted" or "<kind>: refused: <reason>" (empty before the first command); a
+    selection shows "<kind>: building ..." until it is accepted or refused."""
+    mission_source: str = ""
+    """Path of the selected mission's file, as given to the service ('' if unknown): the
+    mission selector's option, where the name alone may be ambiguous."""

@@ -3,7 +3,9 @@
 Starts ``groundstation mock`` (a PX4 look-alike on MAVLink UDP with a simulated quadrotor and a
 mock mocap on zenoh) as a child process, then the live service in operator mode with the viser
 dashboard on http://127.0.0.1:8080. One click on "Start trial" arms, takes off, flies the circle
-trial with Tube-MPC and lands. Ctrl-C lands (if flying), stops the mock and closes the log.
+trial with Tube-MPC and lands. On the ground the Mission and Controller selectors change what
+the next click flies (the missions next to --mission; the service refuses a change in flight).
+Ctrl-C lands (if flying), stops the mock and closes the log.
 ``--fast-sim`` instead flies the circle in the fast simulator and prints its metrics.
 """
 
@@ -21,11 +23,10 @@ from pathlib import Path
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.core.controllers.registry import CONTROLLERS
-from groundstation.core.live_view import LiveSnapshot, OperatorCommand
+from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand
 from groundstation.drivers import cmd_sim
 from groundstation.drivers.calibration_dir import load_calibration, resolve_calibration_dir
-from groundstation.drivers.dashboard_preview import mission_view
-from groundstation.drivers.live_service import LiveService, LiveSettings
+from groundstation.drivers.live_service import LIVE_CONTROLLERS, LiveService, LiveSettings
 from groundstation.edges.dashboard.server import Dashboard, DashboardConfig
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.errors import CalibrationError, UsageError
@@ -162,19 +163,26 @@ def run(args: argparse.Namespace) -> int:
         str(cal_dir),
     ]
     missions = sorted(str(p) for p in Path(args.mission).parent.glob("*.toml")) or [args.mission]
+    # The service is built before the dashboard, which its views feed: late binding.
     views: list[Callable[[LiveSnapshot], None]] = []
+    scenes: list[Callable[[MissionView], None]] = []
 
     def fan_out(snap: LiveSnapshot) -> None:
         for view in views:
             view(snap)
 
-    service = LiveService(settings, views=[fan_out], mission_view=None)
+    def show_mission(view: MissionView) -> None:
+        for scene in scenes:
+            scene(view)
+
+    service = LiveService(settings, views=[fan_out], mission_view=show_mission)
     one_click = OneClickStart(service.submit)
     dashboard = Dashboard(
-        DashboardConfig(port=args.port), one_click.submit, missions, list(CONTROLLERS)
+        DashboardConfig(port=args.port), one_click.submit, missions, list(LIVE_CONTROLLERS)
     )
     dashboard.start()
-    dashboard.show_mission(mission_view(mission))
+    # The service shows its mission when it starts and again after every accepted selection.
+    scenes.append(dashboard.show_mission)
     views.extend([one_click.update, dashboard.update])
     mock = subprocess.Popen(mock_cmd)
     print(

@@ -172,11 +172,16 @@ def run(args: argparse.Namespace) -> int:
 
         # The service is built after the dashboard, whose clicks must reach it: late binding.
         holder: list[LiveService] = []
+        # The selectors offer the missions next to the given one and every live controller;
+        # the service accepts a change only on the ground, disarmed.
+        missions = sorted(str(m) for m in Path(args.mission).parent.glob("*.toml"))
+        if str(args.mission) not in missions:
+            missions.insert(0, str(args.mission))
         dashboard = Dashboard(
             DashboardConfig(port=args.dashboard_port),
             lambda cmd: holder[0].submit(cmd) if holder else None,
-            [str(args.mission)],
-            [settings.controller],
+            missions,
+            list(LIVE_CONTROLLERS),
         )
         dashboard.start()
         views.append(dashboard.update)

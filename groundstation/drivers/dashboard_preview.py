@@ -33,9 +33,9 @@ from groundstation.config.mission_loader import parse_mission
 from groundstation.core.live_view import (
     COMMAND_KINDS,
     LiveSnapshot,
-    MissionView,
     OperatorCommand,
     Vec3,
+    mission_view,
 )
 from groundstation.core.missions import Mission, Reference
 from groundstation.edges.dashboard import Dashboard, DashboardConfig
@@ -54,26 +54,6 @@ SYNTH_HORIZON = 20
 
 def _vec(v: Sequence[float] | FloatArray) -> Vec3:
     return (float(v[0]), float(v[1]), float(v[2]))
-
-
-def mission_view(mission: Mission, samples: int = 400) -> MissionView:
-    """The static part of a trial: its reference path (sampled over the trial), geofence, fan."""
-    ref = Reference(mission)
-    duration_s = max(mission.duration_s, 1e-3)
-    t = np.linspace(0.0, duration_s, samples)
-    path = tuple(_vec(ref.sample(float(ti)).p_world_m) for ti in t)
-    start = _vec(ref.start_position())
-    if path and start != path[0]:
-        path = (start, *path)
-    fan = mission.disturbance.fan
-    return MissionView(
-        name=mission.name,
-        reference_path_world_m=path,
-        geofence_min_m=mission.geofence.min_m,
-        geofence_max_m=mission.geofence.max_m,
-        fan_position_world_m=None if fan is None else fan.position_world_m,
-        fan_direction_world=None if fan is None else fan.direction_world,
-    )
 
 
 def _pose_topic(log: LogData) -> str:
@@ -238,6 +218,8 @@ class FlightStatus:
     """Selected mission."""
     controller: str
     """Selected controller."""
+    mission_source: str
+    """Selected mission's file ('' if not known)."""
     last_result: str
     """"<kind>: accepted" / "<kind>: refused: <reason>" ('' before the first command)."""
     hover_ready: bool
@@ -260,6 +242,7 @@ class FakeFlight:
         takeoff_s: float = 2.0,
         landing_s: float = 2.5,
         clock: Callable[[], float] = time.monotonic,
+        mission_source: str = "",
     ) -> None:
         self._missions = list(missions)
         self._controllers = list(controllers)
@@ -272,6 +255,7 @@ class FakeFlight:
         self._since = clock()
         self._armed = False
         self._mission = mission_name
+        self._mission_source = mission_source
         self._controller = controller
         self._last = ""
         self._trial_duration_s = math.inf
@@ -307,6 +291,7 @@ class FakeFlight:
                 armed=self._armed,
                 mission_name=self._mission,
                 controller=self._controller,
+                mission_source=self._mission_source,
                 last_result=self._last,
                 hover_ready=self._state == "takeoff"
                 and self._clock() - self._since >= self.takeoff_s,
@@ -368,6 +353,7 @@ class FakeFlight:
             if cmd.arg not in self._missions:
                 return f"unknown mission {cmd.arg!r}"
             self._mission = Path(cmd.arg).stem
+            self._mission_source = cmd.arg
         elif cmd.kind == "select_controller":
             if not on_ground:
                 return f"cannot change the controller while {s}"
@@ -511,6 +497,7 @@ class PreviewFeeder:
             battery_pct=max(0.0, 95.0 - 0.05 * (now - self._t0)),
             operator_client_id=self._operator(),
             last_command_result=st.last_result,
+            mission_source=st.mission_source,
         )
 
     def _count_violations(self, st: FlightStatus, violation: bool) -> int:

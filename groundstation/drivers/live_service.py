@@ -10,6 +10,15 @@ One asyncio loop (one ``asyncio.run``). Work:
 - supervisor: global origin, PX4 parameter read-back, link and mocap counters to the log;
 - views (dashboard): a snapshot at ``view_hz``; their commands come back through :meth:`submit`.
 
+Selections (``select_mission`` with a mission file, ``select_controller`` with a name of
+LIVE_CONTROLLERS) are honoured only on the ground and disarmed (``reconfigure_refusal``: the
+state machine streams nothing there), else refused with the reason, like any other command.
+An accepted one is built off the loop, on the service's build thread (a Tube-MPC designs its
+tube: 0.1-0.3 s of CPU, during which poses, external vision and ticks go on), then swapped in
+on the loop between two ticks in one step (:class:`ControlSetup`: settings, reference,
+controller, pipeline, control period, mocap window), logged as a ``selection`` event (mission
+name and text, controller and its config) and pushed to the views. Arming waits for it.
+
 Tick timing (``LiveSettings.tick_source``):
 - ``"mocap"`` (default): the tick for deadline D runs on the arrival of the first pose in
   [D - w, D + w] (w = half a mocap period), so the setpoint leaves a few hundred microseconds
@@ -40,25 +49,43 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
+import os
 import signal
 import statistics
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import MocapConfig
 from groundstation.core.controllers.base import PositionController
 from groundstation.core.controllers.registry import make_controller
 from groundstation.core.estimator import PoseEstimator
-from groundstation.core.flight_fsm import AIRBORNE, Action, FlightStateMachine, FsmConfig, FsmInputs
-from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand
+from groundstation.core.flight_fsm import (
+    AIRBORNE,
+    Action,
+    FlightStateMachine,
+    FsmConfig,
+    FsmInputs,
+    reconfigure_refusal,
+)
+from groundstation.core.live_view import (
+    COMMAND_KINDS,
+    SELECT_KINDS,
+    LiveSnapshot,
+    MissionView,
+    OperatorCommand,
+    mission_view,
+)
 from groundstation.core.maneuvers import LinearMove, ReferenceSource, landing_move, takeoff_move
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.mocap_gate import MocapSample
@@ -73,7 +100,7 @@ from groundstation.edges.mavlink.px4_link import Px4Link
 from groundstation.edges.mavlink.telemetry import GlobalOrigin
 from groundstation.edges.mcap_log import LogWriter, stamp
 from groundstation.edges.mocap_zenoh import MocapSubscriber, post_to_loop
-from groundstation.errors import UsageError
+from groundstation.errors import GroundstationError, UsageError
 
 _log = logging.getLogger(__name__)
 
@@ -206,6 +233,8 @@ class LiveStats:
     """Nominal control period, s."""
     tick_t_s: list[float] = field(default_factory=list)
     """Start of every control tick, service clock, s."""
+    tick_period_s: list[float] = field(default_factory=list)
+    """Nominal period of the grid each tick ran on, s (changes with a selected mission's rate)."""
     tick_lateness_s: list[float] = field(default_factory=list)
     """Tick start minus its deadline, s (mocap ticks: the triggering pose's offset)."""
     step_latency_s: list[float] = field(default_factory=list)
@@ -222,15 +251,120 @@ class LiveStats:
     """Ticks that raised (a hover setpoint was sent instead)."""
 
     def period_jitter_s(self) -> list[float]:
-        """|tick-to-tick period - nominal period| for every pair of consecutive ticks, s."""
+        """|tick-to-tick period - nominal period| for every pair of consecutive ticks on the
+        same grid, s (the pair across a change of rate measures the change, not jitter)."""
         if len(self.tick_t_s) < 2:
             return []
-        d = np.abs(np.diff(np.asarray(self.tick_t_s)) - self.period_s)
-        return [float(x) for x in d]
+        dt = np.diff(np.asarray(self.tick_t_s))
+        if len(self.tick_period_s) != len(self.tick_t_s):
+            return [float(x) for x in np.abs(dt - self.period_s)]
+        period = np.asarray(self.tick_period_s)
+        same = period[1:] == period[:-1]
+        return [float(x) for x in np.abs(dt - period[1:])[same]]
 
 
 def _pct(xs: list[float], q: float) -> float | None:
     return float(np.percentile(np.asarray(xs), q)) if xs else None
+
+
+@dataclass(frozen=True)
+class ControlSetup:
+    """What the control tick takes from the choice of mission and controller, built together so
+    that the service swaps it in one step."""
+
+    settings: LiveSettings
+    """The settings, with this mission and controller."""
+    reference: Reference
+    """The mission's reference."""
+    controller: PositionController | None
+    """The position controller, built for the mission's rate and geofence (None for ``px4``)."""
+    view: MissionView
+    """The mission's static scene, for views."""
+
+
+def build_setup(settings: LiveSettings) -> ControlSetup:
+    """Reference, controller and scene of ``settings`` (CPU work only: a Tube-MPC designs its
+    tube here, 0.1-0.3 s)."""
+    controller = (
+        None
+        if settings.controller == "px4"
+        else make_controller(
+            settings.controller,
+            settings.calibration.controllers,
+            settings.calibration.params,
+            settings.mission,
+        )
+    )
+    return ControlSetup(
+        settings=settings,
+        reference=Reference(settings.mission),
+        controller=controller,
+        view=mission_view(settings.mission),
+    )
+
+
+@dataclass(frozen=True)
+class Selection:
+    """A selected mission and controller, built and ready to swap in."""
+
+    setup: ControlSetup
+    """What the control tick will use."""
+    records: dict[str, dict[str, str]]
+    """Its ``mission`` and ``controller`` metadata records, as a log's metadata has them (the
+    controllers file's text, unchanged, left out)."""
+
+
+def build_selection(current: LiveSettings, mission_path: str | None, controller: str) -> Selection:
+    """Load ``mission_path`` (None: keep the current mission) and build ``controller`` for it.
+
+    Runs on the service's build thread. A bad file raises MissionError (one line: file, field,
+    value); a controller that cannot be built for the mission raises ConfigError/ValueError.
+    """
+    mission = current.mission if mission_path is None else load_mission(mission_path)
+    settings = replace(current, mission=mission, controller=controller)
+    setup = build_setup(settings)
+    md = build_metadata(
+        driver="live",
+        mission=mission,
+        params=settings.calibration.params,
+        controller=controller,
+        controller_config=_controller_config(settings),
+        controllers_text="",
+        seed=None,
+        attitude="px4",
+    )
+    ctrl = {k: v for k, v in md["controller"].items() if k != "file_text"}
+    return Selection(setup=setup, records={"mission": md["mission"], "controller": ctrl})
+
+
+def _controller_config(s: LiveSettings) -> Any:
+    return getattr(s.calibration.controllers, s.controller.replace("-", "_"), None)
+
+
+@dataclass(frozen=True)
+class _Building:
+    """A selection on the build thread."""
+
+    command: OperatorCommand
+    """What asked for it."""
+    what: str
+    """"<controller> for <mission>", for messages."""
+    future: asyncio.Future[Selection]
+    """Its result, resolved on the loop."""
+
+
+def _normal_priority() -> None:
+    """The build thread's initializer: normal scheduling even under ``fly --realtime``, so that a
+    tube design never competes at RT priority with the loop and the other RT processes (the
+    reason cmd_fly designs the first one before it raises the priority)."""
+    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text or type(exc).__name__
 
 
 class LiveService:
@@ -248,15 +382,17 @@ class LiveService:
         self._clock = clock
         self._views = views or []
         self._mission_view = mission_view
-        self._period_s = 1.0 / settings.mission.rate_hz
-        self.stats = LiveStats(period_s=self._period_s)
+        self.stats = LiveStats()
         self._sync_mocap = settings.tick_source == "mocap"
-        # Half a mocap period (a pose always falls in a window this wide), at most half a tick.
-        self._window_s = (
-            min(0.5 / settings.mocap.gate.expected_rate_hz, 0.5 * self._period_s)
-            if self._sync_mocap
-            else 0.0
-        )
+        # Set by _install (the mission's rate and the controller's choice decide them).
+        self._period_s: float
+        self._window_s: float
+        self._reference: Reference
+        self._controller: PositionController | None
+        self._pipeline: ControlPipeline | None
+        self._view: MissionView
+        self._building: _Building | None = None
+        self._build_pool: ThreadPoolExecutor | None = None
         self._deadline: float | None = None
         self._tick_trigger = ""
         self._tick_deadline = 0.0
@@ -301,22 +437,51 @@ class LiveService:
         self._trial_ran = False
         self._auto_t0: float | None = None
         self._waiting_for = ""
-        p = settings.calibration.params
-        self._reference = Reference(settings.mission)
-        self._controller: PositionController | None = None
-        if settings.controller != "px4":
-            self._controller = make_controller(
-                settings.controller, settings.calibration.controllers, p, settings.mission
-            )
         self._estimator = PoseEstimator(settings.calibration.controllers.estimator)
-        self._pipeline = (
-            ControlPipeline(self._reference, self._controller, self._estimator, p)
-            if self._controller is not None
-            else None
-        )
         self._log: LogWriter | None = None
         self._link: Px4Link | None = None
         self._mocap: MocapSubscriber | None = None
+        self._install(build_setup(settings))
+
+    def _install(self, setup: ControlSetup) -> None:
+        """Make ``setup`` the one flown: settings, reference, controller, pipeline, and what the
+        mission's rate decides (control period, the stats' period, the mocap tick window). In
+        the constructor, and for a selection on the loop between two ticks."""
+        s = setup.settings
+        self.s = s
+        self._reference = setup.reference
+        self._controller = setup.controller
+        self._view = setup.view
+        # The estimator is the vehicle's, tuned by calibration, not by the mission: it keeps its
+        # state, so the on-ground detector and the preflight checks stay fed across the swap.
+        self._pipeline = (
+            ControlPipeline(
+                self._reference, setup.controller, self._estimator, s.calibration.params
+            )
+            if setup.controller is not None
+            else None
+        )
+        self._period_s = 1.0 / s.mission.rate_hz
+        self.stats.period_s = self._period_s
+        # Half a mocap period (a pose always falls in a window this wide), at most half a tick.
+        self._window_s = (
+            min(0.5 / s.mocap.gate.expected_rate_hz, 0.5 * self._period_s)
+            if self._sync_mocap
+            else 0.0
+        )
+        # What the previous controller produced is not this one's: no stale nominal plan or tube
+        # (a switch away from Tube-MPC must not leave its tube on the dashboard).
+        self._last_tick = None
+        self._tube_violation = False
+        self._tube_violations = 0
+        self._fallbacks_in_row = 0
+        self._maneuver = None
+        self._phase = ""
+
+    @property
+    def pipeline(self) -> ControlPipeline | None:
+        """The control pipeline flown now (None for ``px4``); a selection replaces it."""
+        return self._pipeline
 
     # ---- views -------------------------------------------------------------------------------
 
@@ -341,9 +506,7 @@ class LiveService:
                 mission=s.mission,
                 params=s.calibration.params,
                 controller=s.controller,
-                controller_config=getattr(
-                    s.calibration.controllers, s.controller.replace("-", "_"), None
-                ),
+                controller_config=_controller_config(s),
                 controllers_text=s.calibration.controllers.text,
                 seed=None,
                 attitude="px4",
@@ -376,8 +539,7 @@ class LiveService:
                 f"live: {s.mission.name} with {s.controller} on {s.link.url}, "
                 f"{s.mission.rate_hz:g} Hz ticks on the {s.tick_source}",
             )
-            if self._mission_view is not None:
-                self._mission_view(self.mission_view())
+            self._show_mission()
             tasks = [
                 asyncio.create_task(self._control_loop(), name="control"),
                 asyncio.create_task(self._supervisor(), name="supervisor"),
@@ -390,6 +552,11 @@ class LiveService:
             for t in tasks:
                 with contextlib.suppress(asyncio.CancelledError, Exception):
                     await t
+            if self._building is not None:
+                self._building.future.cancel()
+                self._building = None
+            if self._build_pool is not None:
+                self._build_pool.shutdown(wait=False, cancel_futures=True)
             await self._final_handover()
             self._event("service_stop", f"stopped in state {self._fsm.state}")
             if self._mocap is not None:
@@ -626,6 +793,115 @@ class LiveService:
                 self._arm_result = f"rejected:{exc}"
             self._event("command_failed", f"{request}: {exc}", level=4)
 
+    # ---- commands and selections ------------------------------------------------------------------
+
+    def _next_command(self) -> str:
+        """The next operator command for this tick's state machine ('' if none).
+
+        Selections are started here (and built off the loop); an arm waits for a selection being
+        built; a kind the service does not know is refused. The rest goes to the state machine.
+        """
+        if not self._commands:
+            return ""
+        cmd = self._commands.popleft()
+        kind = cmd.kind
+        if kind != "stop":
+            self._last_result = ""
+        if kind in SELECT_KINDS:
+            self._start_selection(cmd)
+            return ""
+        if kind != "stop" and kind not in COMMAND_KINDS:
+            self._refuse(kind, f"unknown command (allowed: {', '.join(COMMAND_KINDS)})")
+            return ""
+        if kind == "arm" and self._building is not None:
+            self._refuse(
+                kind, f"{self._building.what} is being built: try again when it is accepted"
+            )
+            return ""
+        return kind
+
+    def _refuse(self, kind: str, reason: str) -> None:
+        self._last_result = f"{kind}: refused: {reason}"
+        self._event("refused", self._last_result, level=3)
+
+    def _selection_refusal(self) -> str:
+        """Why the mission or controller cannot change now ('' if it can)."""
+        if self._stop_requested:
+            return "the service is stopping"
+        reason = reconfigure_refusal(self._fsm.state, self._px4_state()[0])
+        if reason:
+            return reason
+        if self._trial_t0 is not None:
+            return "trial running: change it on the ground, disarmed"
+        return ""
+
+    def _start_selection(self, cmd: OperatorCommand) -> None:
+        kind, arg = cmd.kind, cmd.arg.strip()
+        reason = self._selection_refusal()
+        if not reason and self._building is not None:
+            reason = f"{self._building.what} is still being built: try again when it is done"
+        if not reason and kind == "select_controller" and arg not in LIVE_CONTROLLERS:
+            reason = f"unknown controller {arg!r} (allowed: {', '.join(LIVE_CONTROLLERS)})"
+        if not reason and kind == "select_mission" and not arg:
+            reason = "no mission file given"
+        loop = self._loop
+        if not reason and loop is None:
+            reason = "the service is not running"
+        if reason or loop is None:
+            self._refuse(kind, reason)
+            return
+        mission_path = arg if kind == "select_mission" else None
+        controller = arg if kind == "select_controller" else self.s.controller
+        what = f"{controller} for {mission_path or self.s.mission.name}"
+        if self._build_pool is None:
+            self._build_pool = ThreadPoolExecutor(
+                max_workers=1, thread_name_prefix="selection-build", initializer=_normal_priority
+            )
+        future = loop.run_in_executor(
+            self._build_pool, build_selection, self.s, mission_path, controller
+        )
+        self._building = _Building(cmd, what, future)
+        self._last_result = f"{kind}: building {what}"
+        self._event("selecting", f"{kind} {arg!r}: building {what}")
+        future.add_done_callback(self._on_selection_built)
+
+    def _on_selection_built(self, future: asyncio.Future[Selection]) -> None:
+        """On the loop, between ticks: swap the built selection in, or refuse it."""
+        building = self._building
+        if building is None or building.future is not future or future.cancelled():
+            return
+        self._building = None
+        kind = building.command.kind
+        exc = future.exception()
+        if isinstance(exc, GroundstationError | ValueError | ArithmeticError | OSError):
+            # A bad mission file, or a controller that cannot be built for it: nothing changes.
+            self._refuse(kind, _one_line(exc))
+            return
+        if exc is not None:
+            _log.error("building %s failed", building.what, exc_info=exc)
+            self._refuse(kind, f"building {building.what} failed: {_one_line(exc)}")
+            return
+        reason = self._selection_refusal()
+        if reason:
+            self._refuse(kind, f"{reason} (the state changed while it was built)")
+            return
+        self._apply_selection(kind, future.result())
+
+    def _apply_selection(self, kind: str, selection: Selection) -> None:
+        old_period_s = self._period_s
+        self._install(selection.setup)
+        if self._deadline is not None and self._period_s != old_period_s:
+            # The tick grid restarts at the new rate (the stats keep the two grids apart).
+            self._deadline = self._clock() + self._period_s
+        m = self.s.mission
+        summary = (
+            f"mission {m.name} ({m.source}, {m.kind}, {m.rate_hz:g} Hz, {m.duration_s:g} s) "
+            f"with {self.s.controller}"
+        )
+        self._last_result = f"{kind}: accepted: {summary}"
+        self._event("selection", summary + "\n" + json.dumps(selection.records, sort_keys=True))
+        self._show_mission()
+
     # ---- control -----------------------------------------------------------------------------------
 
     async def _sleep_until(self, t: float, *, spin: bool) -> None:
@@ -652,6 +928,7 @@ class LiveService:
         deadline = self._deadline if self._deadline is not None else now
         st = self.stats
         st.tick_t_s.append(now)
+        st.tick_period_s.append(self._period_s)
         st.tick_lateness_s.append(now - deadline)
         if trigger == "mocap":
             st.mocap_ticks += 1
@@ -705,7 +982,7 @@ class LiveService:
         est = self._estimator.estimate(self._clock())
         return est is not None and est.p_world_m[2] < 0.08 and abs(est.v_world_mps[2]) < 0.15
 
-    def _fsm_inputs(self, now: float) -> FsmInputs:
+    def _fsm_inputs(self, now: float, cmd: str) -> FsmInputs:
         s = self.s
         link_up = self._link is not None and self._link.link_up()
         fresh = (
@@ -732,9 +1009,6 @@ class LiveService:
             if self._fsm.state in ("idle", "landed", "preflight")
             else (True, "")
         )
-        cmd = self._commands.popleft().kind if self._commands else ""
-        if cmd and cmd not in ("stop",):
-            self._last_result = ""
         return FsmInputs(
             now_s=now,
             link_up=link_up,
@@ -793,7 +1067,13 @@ class LiveService:
 
     def _auto_command(self, now: float, state: str) -> None:
         """Auto mode plays the operator: arm, take off; gives up if preflight never passes."""
-        if not self.s.auto or self._commands or self._stop_requested or self._flew:
+        if (
+            not self.s.auto
+            or self._commands
+            or self._stop_requested
+            or self._flew
+            or self._building is not None
+        ):
             return
         if self._auto_t0 is None:
             self._auto_t0 = now
@@ -825,7 +1105,7 @@ class LiveService:
     def _tick(self, now: float) -> None:
         t0 = time.perf_counter()
         self._auto_command(now, self._fsm.state)
-        inputs = self._fsm_inputs(now)
+        inputs = self._fsm_inputs(now, self._next_command())
         prev_state = self._fsm.state
         action = self._fsm.update(inputs)
         state = self._fsm.state
@@ -1172,20 +1452,15 @@ class LiveService:
 
     def mission_view(self) -> MissionView:
         """The static scene of the mission (reference path, geofence, fan)."""
-        m = self.s.mission
-        ts = np.linspace(0.0, m.duration_s, 400)
-        path = tuple(
-            tuple(float(c) for c in self._reference.sample(float(t)).p_world_m) for t in ts
-        )
-        fan = m.disturbance.fan
-        return MissionView(
-            name=m.name,
-            reference_path_world_m=path,  # type: ignore[arg-type]
-            geofence_min_m=m.geofence.min_m,
-            geofence_max_m=m.geofence.max_m,
-            fan_position_world_m=fan.position_world_m if fan else None,
-            fan_direction_world=fan.direction_world if fan else None,
-        )
+        return self._view
+
+    def _show_mission(self) -> None:
+        if self._mission_view is None:
+            return
+        try:
+            self._mission_view(self._view)
+        except Exception:  # a view must never disturb the flight
+            _log.exception("mission view update failed")
 
     def snapshot(self, now: float) -> LiveSnapshot:
         """The live state for views."""
@@ -1234,6 +1509,7 @@ class LiveService:
             else None,
             operator_client_id=self._operator,
             last_command_result=self._last_result,
+            mission_source=self.s.mission.source,
         )
 
     async def _view_loop(self) -> None:

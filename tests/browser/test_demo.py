@@ -6,6 +6,7 @@ the viser dashboard, and Chromium clicking it. Ports are free ones, in a private
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
@@ -135,3 +136,135 @@ def test_one_click_in_demo_flies_the_circle_with_the_tube(
     assert len(log.topic("/control/tube")) > 30, "Tube-MPC published no tube"
     kinds = [e["kind"] for e in log.topic("/events")]
     assert "trial_start" in kinds
+
+
+def test_demo_flies_the_mission_and_controller_selected_in_the_panel(
+    demo: dict[str, object], browser: Browser
+) -> None:
+    ctx = browser.new_context(viewport={"width": 1500, "height": 1000})
+    page = ctx.new_page()
+    try:
+        page.goto(str(demo["url"]))
+        page.get_by_text("You are client").wait_for(timeout=60_000)
+        expect(page.get_by_text("Flight: idle")).to_be_visible(timeout=30_000)
+        page.get_by_role("button", name="Take control").click()
+        expect(page.get_by_text("Control: you")).to_be_visible(timeout=10_000)
+        mission, controller = (
+            page.get_by_role("combobox", name="Mission", exact=True),
+            page.get_by_role("combobox", name="Controller", exact=True),
+        )
+        expect(mission).to_have_value("missions/circle.toml")
+        expect(controller).to_have_value("tube-mpc")
+
+        # On the ground: the service rebuilds for the picks, and the status says so.
+        mission.click()  # a Mantine combobox, not a <select>
+        page.get_by_role("option", name="missions/takeoff.toml", exact=True).click()
+        expect(page.get_by_text("Mission: takeoff")).to_be_visible(timeout=15_000)
+        controller.click()
+        page.get_by_role("option", name="lqr", exact=True).click()
+        expect(page.get_by_text("controller: lqr")).to_be_visible(timeout=15_000)
+        expect(mission).to_have_value("missions/takeoff.toml")
+        expect(controller).to_have_value("lqr")
+
+        flying = re.compile(r"Flight: (preflight|armed|takeoff|trial)")
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            page.get_by_role("button", name="Start trial").click()
+            try:
+                expect(page.get_by_text(flying)).to_be_visible(timeout=4_000)
+                break
+            except AssertionError:
+                continue
+        expect(page.get_by_text("Flight: trial")).to_be_visible(timeout=60_000)
+
+        # In the air a pick is refused with the reason, and the selector goes back.
+        controller.click()
+        page.get_by_role("option", name="pid", exact=True).click()
+        expect(page.get_by_text("select_controller: refused: trial running")).to_be_visible(
+            timeout=10_000
+        )
+        expect(controller).to_have_value("lqr", timeout=10_000)
+        expect(page.get_by_text("Flight: landed")).to_be_visible(timeout=60_000)
+    finally:
+        ctx.close()
+    proc = demo["proc"]
+    assert isinstance(proc, subprocess.Popen)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=60)
+    log = read_log(Path(str(demo["log"])))
+    assert log.complete
+    events = [(e["kind"], e["message"]) for e in log.topic("/events")]
+    assert [m.split("\n", 1)[0] for k, m in events if k == "selection"] == [
+        "mission takeoff (missions/takeoff.toml, takeoff, 30 Hz, 12 s) with tube-mpc",
+        "mission takeoff (missions/takeoff.toml, takeoff, 30 Hz, 12 s) with lqr",
+    ]
+    assert ("trial_start", "trial takeoff starts") in events
+    assert ("trial_end", "trial takeoff ends (trial end)") in events
+    diagnostics = log.topic("/control/diagnostics")
+    assert diagnostics and {d["controller"] for d in diagnostics} == {"lqr"}
+    assert log.topic("/control/tube") == [], "LQR has no tube to publish"
+    z = np.array([m["pose"]["position"]["z"] for m in log.topic("/mocap/quad1/pose")])
+    assert z.max() > 0.8, "the vehicle never took off"
+
+
+def test_browsers_crowding_in_and_the_operator_leaving_mid_flight_change_nothing_for_it(
+    demo: dict[str, object], browser: Browser
+) -> None:
+    """The real demo flies the take-off trial while four browsers connect at once and the
+    operator's browser goes away: the flight carries on to its planned end and lands, with no
+    fault, and the setpoint stream to PX4 never stops long enough for its offboard-loss timer."""
+    ctx = browser.new_context(viewport={"width": 1200, "height": 800})
+    page = ctx.new_page()
+    crowd = []
+    try:
+        page.goto(str(demo["url"]))
+        page.get_by_text("You are client").wait_for(timeout=60_000)
+        expect(page.get_by_text("Flight: idle")).to_be_visible(timeout=30_000)
+        page.get_by_role("button", name="Take control").click()
+        expect(page.get_by_text("Control: you")).to_be_visible(timeout=10_000)
+        mission = page.get_by_role("combobox", name="Mission", exact=True)
+        mission.click()
+        page.get_by_role("option", name="missions/takeoff.toml", exact=True).click()
+        expect(page.get_by_text("Mission: takeoff")).to_be_visible(timeout=15_000)
+        flying = re.compile(r"Flight: (preflight|armed|takeoff|trial)")
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            page.get_by_role("button", name="Start trial").click()
+            try:
+                expect(page.get_by_text(flying)).to_be_visible(timeout=4_000)
+                break
+            except AssertionError:
+                continue
+        expect(page.get_by_text("Flight: trial")).to_be_visible(timeout=60_000)
+        # Mid-trial: four browsers at once (small windows: each renders in software on the same
+        # two cores), then the operator's browser closes.
+        for _ in range(4):
+            c = browser.new_context(viewport={"width": 480, "height": 360})
+            c.new_page().goto(str(demo["url"]), wait_until="commit")
+            crowd.append(c)
+        ctx.close()
+        watcher = crowd[-1].pages[0]
+        watcher.get_by_text("You are client").wait_for(timeout=60_000)
+        expect(watcher.get_by_text("Flight: landed")).to_be_visible(timeout=90_000)
+    finally:
+        for c in crowd:
+            c.close()
+        with contextlib.suppress(Exception):
+            ctx.close()
+    proc = demo["proc"]
+    assert isinstance(proc, subprocess.Popen)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=60)
+    log = read_log(Path(str(demo["log"])))
+    assert log.complete
+    events = [(e["kind"], e["message"]) for e in log.topic("/events")]
+    assert ("trial_end", "trial takeoff ends (trial end)") in events, events
+    faults = [m for k, m in events if k == "fsm" and m.startswith("fault")]
+    assert faults == [], faults
+    starts = [e["t_s"] for e in log.topic("/events") if e["kind"] == "trial_start"]
+    ends = [e["t_s"] for e in log.topic("/events") if e["kind"] == "trial_end"]
+    ticks = np.array(
+        [d["t_s"] for d in log.topic("/control/diagnostics") if starts[0] <= d["t_s"] <= ends[0]]
+    )
+    # PX4 (the mock, COM_OF_LOSS_T = 1 s) leaves offboard after 1 s without a setpoint.
+    assert ticks.size > 100 and float(np.max(np.diff(ticks))) < 0.5

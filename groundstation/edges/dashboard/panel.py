@@ -3,10 +3,17 @@
 Status and plots are server-wide (every browser sees the same, one message per change). The
 controls are per client (``client.gui``): only the operator's are enabled, so each browser gets
 its own buttons, disabled or not.
+
+The mission and controller selectors show the selection the service has. A pick is a request:
+the selector keeps it while the service answers (it builds the new controller first), takes the
+service's selection once it changes, and goes back to it when the service refuses the pick
+(the reason shows under Status) or does not answer within ``SELECTION_PENDING_S``.
 """
 
 from __future__ import annotations
 
+import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Literal
 
@@ -31,6 +38,8 @@ BUTTON_LABELS = {
 """Flight-command buttons, by OperatorCommand kind."""
 CONFIRMED_KINDS = ("arm", "abort")
 """Kinds that ask for a second, explicit confirmation before they are sent."""
+SELECTION_PENDING_S = 5.0
+"""How long a selector keeps the operator's pick without an answer from the service, s."""
 
 _BUTTON_COLOURS: dict[str, Literal["red", "orange"]] = {"abort": "red", "land": "orange"}
 _AXIS_COLOURS = {"x": "#d62728", "y": "#2ca02c", "z": "#1f77b4"}
@@ -129,7 +138,7 @@ class ClientControls:
         controllers: Sequence[str],
         on_take: Callable[[int], None],
         on_release: Callable[[int], None],
-        on_request: Callable[[int, str, str], object],
+        on_request: Callable[[int, str, str], bool],
         is_operator: Callable[[int], bool],
     ) -> None:
         self.client = client
@@ -152,6 +161,14 @@ class ClientControls:
             self._result = gui.add_markdown("Your last request: -")
         self._has_missions = bool(missions)
         self._has_controllers = bool(controllers)
+        self._dropdowns = {"select_mission": self._mission, "select_controller": self._controller}
+        self._select_lock = threading.Lock()
+        """Guards the three below (the pick's callback and the push thread's sync both use them)."""
+        self._pending: dict[str, tuple[str, float, str]] = {}
+        """Selector kind -> (the pick, when, the service's last result then)."""
+        self._service: dict[str, str | None] = dict.fromkeys(self._dropdowns)
+        """Selector kind -> the service's selection as last synced."""
+        self._result_seen = ""
 
         self._take.on_click(lambda ev: on_take(self._event_client(ev)))
         self._release.on_click(lambda ev: on_release(self._event_client(ev)))
@@ -181,7 +198,15 @@ class ClientControls:
         def selected(ev: viser.GuiEvent) -> None:
             if ev.client_id is None:
                 return  # our own sync_selection() write, not a request
-            self._on_request(ev.client_id, kind, dropdown.value)
+            value = dropdown.value
+            with self._select_lock:
+                self._pending[kind] = (value, time.monotonic(), self._result_seen)
+            if not self._on_request(ev.client_id, kind, value):
+                # Refused before it reached the service: back to the service's selection.
+                with self._select_lock:
+                    self._pending.pop(kind, None)
+                    service = self._service[kind]
+                self._show(dropdown, service)
 
         return selected
 
@@ -225,10 +250,40 @@ class ClientControls:
         """This client's last request and what became of it locally."""
         self._result.content = f"Your last request: {text}"
 
-    def sync_selection(self, mission: str | None, controller: str | None) -> None:
-        """Show the service's current selection (no request is sent for it)."""
-        # mypy reads viser's asymmetric `value` property as read-only; it is assignable.
-        if mission is not None and mission in self._mission.options:
-            self._mission.value = mission  # type: ignore[misc]
-        if controller is not None and controller in self._controller.options:
-            self._controller.value = controller  # type: ignore[misc]
+    def sync_selection(
+        self, mission: str | None, controller: str | None, last_result: str = ""
+    ) -> None:
+        """Show the service's current selection (no request is sent for it), except in a
+        selector whose pick the service has not answered yet (see the module docstring).
+
+        ``last_result`` is the service's ``last_command_result``: a new refusal of a pick's
+        kind answers it.
+        """
+        now = time.monotonic()
+        shown: list[tuple[viser.GuiDropdownHandle[str], str | None]] = []
+        with self._select_lock:
+            for kind, value in (("select_mission", mission), ("select_controller", controller)):
+                self._service[kind] = value
+                pending = self._pending.get(kind)
+                if pending is not None:
+                    pick, t0, result_then = pending
+                    refused = last_result != result_then and last_result.startswith(
+                        f"{kind}: refused"
+                    )
+                    if not (value == pick or refused or now - t0 > SELECTION_PENDING_S):
+                        if last_result != result_then:
+                            # Moved on since the pick ("" or "building"): any refusal from
+                            # now on answers it, even one worded as the one shown before.
+                            self._pending[kind] = (pick, t0, "")
+                        continue
+                    del self._pending[kind]
+                shown.append((self._dropdowns[kind], value))
+            self._result_seen = last_result
+        for dropdown, value in shown:
+            self._show(dropdown, value)
+
+    @staticmethod
+    def _show(dropdown: viser.GuiDropdownHandle[str], value: str | None) -> None:
+        if value is not None and value in dropdown.options and dropdown.value != value:
+            # mypy reads viser's asymmetric `value` property as read-only; it is assignable.
+            dropdown.value = value  # type: ignore[misc]

@@ -27,6 +27,7 @@ import errno
 import io
 import ipaddress
 import math
+import os
 import socket
 import sys
 import threading
@@ -38,7 +39,13 @@ from pathlib import Path
 import numpy as np
 import viser
 
-from groundstation.core.live_view import COMMAND_KINDS, LiveSnapshot, MissionView, OperatorCommand
+from groundstation.core.live_view import (
+    COMMAND_KINDS,
+    SELECT_KINDS,
+    LiveSnapshot,
+    MissionView,
+    OperatorCommand,
+)
 from groundstation.edges.dashboard.history import PlotHistory, Ring, Trail
 from groundstation.edges.dashboard.panel import ClientControls, StatusPanel
 from groundstation.edges.dashboard.scene import SceneView
@@ -333,7 +340,7 @@ class Dashboard:
         next_t = time.monotonic()
         pushed_snapshot: LiveSnapshot | None = None
         shown_mission: MissionView | None = None
-        shown_selection: tuple[str, str] | None = None
+        shown_selection: tuple[str, str, str, str] | None = None
         frame = 0
         while True:
             next_t += period_s
@@ -358,10 +365,15 @@ class Dashboard:
                     slow_frame = frame % plot_every == 0
                     self._push(snapshot, plot=slow_frame)
                     pushed_snapshot = snapshot
-                    selection = (snapshot.mission_name, snapshot.controller)
+                    selection = (
+                        snapshot.mission_source,
+                        snapshot.mission_name,
+                        snapshot.controller,
+                        snapshot.last_command_result,
+                    )
                     # Also at the slow rate: a refused selection goes back to the service's.
                     if selection != shown_selection or slow_frame:
-                        self._sync_selection(selection)
+                        self._sync_selection(snapshot)
                         shown_selection = selection
             except (RuntimeError, ValueError) as exc:
                 self._push_errors += 1
@@ -387,18 +399,25 @@ class Dashboard:
             self._status.set_plots(self._history)
         self._frames_pushed += 1
 
-    def _mission_option(self, name: str) -> str | None:
-        """The mission path whose file stem (or full text) is ``name``."""
+    def _mission_option(self, s: LiveSnapshot) -> str | None:
+        """The mission option (a path) of the service's mission: the same file if the snapshot
+        names it, else the option whose file stem is the mission's name."""
+        if s.mission_source:
+            source = os.path.abspath(s.mission_source)
+            for m in self._missions:
+                if os.path.abspath(m) == source:
+                    return m
+            return None
         for m in self._missions:
-            if m == name or Path(m).stem == name:
+            if m == s.mission_name or Path(m).stem == s.mission_name:
                 return m
         return None
 
-    def _sync_selection(self, selection: tuple[str, str]) -> None:
-        mission = self._mission_option(selection[0])
+    def _sync_selection(self, s: LiveSnapshot) -> None:
+        mission = self._mission_option(s)
         with self._refresh_lock:
             for c in self._controls_snapshot():
-                c.sync_selection(mission, selection[1])
+                c.sync_selection(mission, s.controller, s.last_command_result)
 
     # --- clients and control (viser's threads) -------------------------------------------
 
@@ -432,7 +451,9 @@ class Dashboard:
             controls.refresh(self._holder)
             s = self._latest
             if s is not None:
-                controls.sync_selection(self._mission_option(s.mission_name), s.controller)
+                controls.sync_selection(
+                    self._mission_option(s), s.controller, s.last_command_result
+                )
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -473,7 +494,8 @@ class Dashboard:
 
     def handle_request(self, client_id: int, kind: str, arg: str = "") -> bool:
         """Entry point of every button press and selection: submit it if ``client_id`` holds
-        control, else refuse it here. Returns True if it was submitted."""
+        control (and a selection names one of the options offered), else refuse it here.
+        Returns True if it was submitted."""
         with self._lock:
             holder = self._holder
             controls = self._controls.get(client_id)
@@ -484,17 +506,22 @@ class Dashboard:
             reason = "nobody holds control: press Take control first"
         elif holder != client_id:
             reason = f"client {holder} holds control"
+        elif kind == "select_mission" and arg not in self._missions:
+            # The selectors offer only these; anything else did not come from them.
+            reason = f"mission {arg!r} is not offered here"
+        elif kind == "select_controller" and arg not in self._controllers:
+            reason = f"controller {arg!r} is not offered here"
         if reason:
             with self._lock:
                 self._refusals += 1
             if controls is not None:
                 controls.show_result(f"{kind}: refused: {reason}")
-                if kind in ("select_mission", "select_controller"):
+                if kind in SELECT_KINDS:
                     s = self._latest
                     if s is not None:
                         with self._refresh_lock:
                             controls.sync_selection(
-                                self._mission_option(s.mission_name), s.controller
+                                self._mission_option(s), s.controller, s.last_command_result
                             )
             return False
         try:

@@ -16,7 +16,7 @@ against the mock vehicle, which runs in this process so that its hooks see both 
 
 With ``realtime`` (default: when the OS permits it) this process and ``fly`` run under
 SCHED_FIFO, as a lab would run the ground station; without it, figures on a loaded host
-measure the OS scheduler as much as the code (see ``cmd_fly.enable_realtime``).
+measure the OS scheduler as much as the code (see groundstation/drivers/realtime.py).
 
 Also here: :func:`make_calibration_dir` (a copy of a calibration directory with its own zenoh
 port, for benches and the end-to-end tests) and :func:`free_port`.
@@ -46,6 +46,11 @@ import numpy as np
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.drivers.calibration_dir import load_calibration
 from groundstation.drivers.mock import MockConfig, MockHooks, MockVehicleService
+from groundstation.drivers.realtime import (
+    realtime_permitted,
+    set_policy_all_threads,
+    to_normal_priority,
+)
 from groundstation.edges.mavlink.px4_vehicle_side import AttitudeTargetIn, VehicleLinkConfig
 from groundstation.edges.mcap_log import read_log
 from groundstation.errors import BenchError, UsageError
@@ -106,30 +111,6 @@ paper_sigma = false
 [fan]
 hover_m = [0.0, 0.0, 1.0]
 """
-
-
-def realtime_permitted() -> bool:
-    """Whether this process may use SCHED_FIFO (tried on itself, then put back)."""
-    if not hasattr(os, "SCHED_FIFO"):
-        return False
-    before = os.sched_getscheduler(0)
-    param = os.sched_getparam(0)
-    try:
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
-    except PermissionError:
-        return False
-    os.sched_setscheduler(0, before, param)
-    return True
-
-
-def _set_policy_all_threads(policy: int, priority: int) -> None:
-    for tid in os.listdir("/proc/self/task"):
-        with contextlib.suppress(ProcessLookupError):
-            os.sched_setscheduler(int(tid), policy, os.sched_param(priority))
-
-
-def _to_normal_priority() -> None:  # runs in the child between fork and exec
-    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _pct(xs: Sequence[float], q: float) -> float | None:
@@ -199,7 +180,7 @@ async def _fly_once(
     if realtime:
         # After the mock's set-up (numba may compile its physics on a fresh machine: seconds of
         # CPU that must not run at RT priority), like fly --realtime.
-        _set_policy_all_threads(os.SCHED_FIFO, 10)
+        set_policy_all_threads(os.SCHED_FIFO, 10)
     cmd = [
         sys.executable,
         "-m",
@@ -231,7 +212,7 @@ async def _fly_once(
         stdout=asyncio.subprocess.PIPE,
         stderr=asyncio.subprocess.PIPE,
         # Not the bench's SCHED_FIFO: fly raises itself (--realtime) after its set-up.
-        preexec_fn=_to_normal_priority if realtime else None,
+        preexec_fn=to_normal_priority if realtime else None,
     )
     browser: asyncio.subprocess.Process | None = None
     browser_connected_t: float | None = None
@@ -258,7 +239,7 @@ async def _fly_once(
         mocap_timing = mock.status()["mocap_timing"]
         await mock.stop()
         if realtime:
-            _set_policy_all_threads(os.SCHED_OTHER, 0)
+            set_policy_all_threads(os.SCHED_OTHER, 0)
     text = out.decode()
     if proc.returncode not in (0, 2) or "{" not in text:
         # 2 = the flight ended early (a failsafe): its figures are still figures.
@@ -387,7 +368,7 @@ async def _open_browser(
         stdin=asyncio.subprocess.PIPE,
         stdout=asyncio.subprocess.PIPE,
         stderr=asyncio.subprocess.PIPE,
-        preexec_fn=_to_normal_priority,
+        preexec_fn=to_normal_priority,
     )
     assert browser.stdout is not None
     try:

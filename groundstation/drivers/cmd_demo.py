@@ -27,6 +27,12 @@ from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorComm
 from groundstation.drivers import cmd_sim
 from groundstation.drivers.calibration_dir import load_calibration, resolve_calibration_dir
 from groundstation.drivers.live_service import LIVE_CONTROLLERS, LiveService, LiveSettings
+from groundstation.drivers.realtime import (
+    DEFAULT_PRIORITY,
+    enable_realtime,
+    realtime_permitted,
+    to_normal_priority,
+)
 from groundstation.edges.dashboard.server import Dashboard, DashboardConfig
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.errors import CalibrationError, UsageError
@@ -74,6 +80,21 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the mock's control channel port (default 14590)",
     )
     p.add_argument("--log", default=None, help="MCAP log (default logs/demo-<time>.mcap)")
+    rt = p.add_mutually_exclusive_group()
+    rt.add_argument(
+        "--realtime",
+        type=int,
+        default=None,
+        metavar="PRIO",
+        help="SCHED_FIFO priority of the service and the mock (default: "
+        f"{DEFAULT_PRIORITY} when the OS permits it, else normal scheduling): the browser on "
+        "this machine renders the scene in software and must not delay the flight",
+    )
+    rt.add_argument(
+        "--no-realtime",
+        action="store_true",
+        help="normal scheduling even where SCHED_FIFO is permitted",
+    )
     p.add_argument(
         "--fast-sim",
         action="store_true",
@@ -112,6 +133,25 @@ class OneClickStart:
             "arm: refused"
         ):
             self._pending_takeoff = None
+
+
+def _realtime_priority(args: argparse.Namespace) -> int | None:
+    """The SCHED_FIFO priority to fly at, or None for normal scheduling."""
+    if args.no_realtime:
+        return None
+    if args.realtime is not None:
+        # Checked before anything starts, so that a refusal leaves nothing running.
+        if not 1 <= args.realtime <= 99:
+            raise UsageError(
+                f"--realtime {args.realtime}: the SCHED_FIFO priority must be in 1..99"
+            )
+        if not realtime_permitted():
+            raise UsageError(
+                f"--realtime {args.realtime}: not permitted (SCHED_FIFO needs root, CAP_SYS_NICE "
+                "or an rtprio limit); --no-realtime flies at normal scheduling"
+            )
+        return int(args.realtime)
+    return DEFAULT_PRIORITY if realtime_permitted() else None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -175,6 +215,7 @@ def run(args: argparse.Namespace) -> int:
         for scene in scenes:
             scene(view)
 
+    priority = _realtime_priority(args)
     service = LiveService(settings, views=[fan_out], mission_view=show_mission)
     one_click = OneClickStart(service.submit)
     dashboard = Dashboard(
@@ -184,7 +225,23 @@ def run(args: argparse.Namespace) -> int:
     # The service shows its mission when it starts and again after every accepted selection.
     scenes.append(dashboard.show_mission)
     views.extend([one_click.update, dashboard.update])
-    mock = subprocess.Popen(mock_cmd)
+    if priority is not None:
+        mock_cmd += ["--realtime", str(priority)]
+    # The mock raises its own priority after its set-up (numba compiling its physics).
+    mock = subprocess.Popen(mock_cmd, preexec_fn=to_normal_priority)
+    if priority is not None:
+        # After the set-up (the tube design), before the loop and zenoh's threads; permitted
+        # (checked above).
+        enable_realtime(priority)
+    print(
+        "demo: "
+        + (
+            f"service and mock under SCHED_FIFO {priority}"
+            if priority is not None
+            else "normal scheduling (a busy machine can delay the flight: see --realtime)"
+        ),
+        flush=True,
+    )
     print(
         f"demo: dashboard at {dashboard.url} — press 'Take control', then 'Start trial'. Ctrl-C to stop.",
         flush=True,

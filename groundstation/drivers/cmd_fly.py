@@ -11,7 +11,6 @@ import argparse
 import asyncio
 import json
 import logging
-import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from groundstation.drivers.live_service import (
     LiveSettings,
     timing_summary,
 )
+from groundstation.drivers.realtime import enable_realtime
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.errors import CalibrationError, UsageError
 
@@ -132,33 +132,6 @@ def settings_from_args(args: argparse.Namespace) -> LiveSettings:
         tick_source=getattr(args, "tick_source", "mocap"),
         tag_setpoints=bool(getattr(args, "tag_setpoints", False)),
     )
-
-
-def enable_realtime(priority: int) -> int:
-    """Put every thread of this process under SCHED_FIFO at ``priority`` (threads started later
-    inherit it); returns how many threads were changed. Call it before the service starts.
-
-    Why: on a loaded host the CFS scheduler lets a runnable process wait tens to hundreds of
-    milliseconds (measured on a saturated 2-core machine: sleep overshoot max 136-216 ms at
-    normal priority, 32 ms at nice -15, 1.4 ms under SCHED_FIFO), and a pose that waits that
-    long is rejected as stale. The kernel's RT throttling (sched_rt_runtime_us) still leaves
-    other processes their share.
-    """
-    if not 1 <= priority <= 99:
-        raise UsageError(f"--realtime {priority}: the SCHED_FIFO priority must be in 1..99")
-    param = os.sched_param(priority)
-    tids = (
-        [int(t) for t in os.listdir("/proc/self/task")] if os.path.isdir("/proc/self/task") else [0]
-    )
-    try:
-        for tid in tids:
-            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
-    except PermissionError:
-        raise UsageError(
-            f"--realtime {priority}: not permitted (SCHED_FIFO needs root, CAP_SYS_NICE or an "
-            "rtprio limit in /etc/security/limits.conf)"
-        ) from None
-    return len(tids)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -35,6 +35,7 @@ from groundstation.drivers.mock import (
     parse_fault_spec,
 )
 from groundstation.drivers.mock_px4 import MockPx4Config
+from groundstation.drivers.realtime import DEFAULT_PRIORITY, enable_realtime
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
 from groundstation.errors import UsageError
 
@@ -115,6 +116,17 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         default=0.0,
         metavar="S",
         help="print a status line every S seconds (default: only at exit)",
+    )
+    p.add_argument(
+        "--realtime",
+        type=int,
+        nargs="?",
+        const=DEFAULT_PRIORITY,
+        default=None,
+        metavar="PRIO",
+        help=f"run under SCHED_FIFO at PRIO (default {DEFAULT_PRIORITY}; needs root or "
+        "CAP_SYS_NICE) once set up: the mock is the vehicle and the mocap, which a busy host "
+        "(a browser on the dashboard) must not delay",
     )
     p.add_argument("--json", action="store_true", help="print the final status as JSON")
     p.set_defaults(func=run)
@@ -219,6 +231,9 @@ async def _main(
             f"{config.control_port}: {exc.strerror or exc}"
         ) from None
     try:
+        if args.realtime is not None:
+            # After start(): numba compiling the physics must not run at RT priority.
+            enable_realtime(args.realtime)
         for changes, duration in timed:
             service.apply_faults(changes, duration)
         print(

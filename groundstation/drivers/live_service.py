@@ -52,7 +52,6 @@ import contextlib
 import json
 import logging
 import math
-import os
 import signal
 import statistics
 import time
@@ -93,6 +92,7 @@ from groundstation.core.params import GRAVITY_MPS2
 from groundstation.core.pipeline import ControlPipeline, TickResult
 from groundstation.core.rotations import euler_to_quat, yaw_of_quat
 from groundstation.drivers.calibration_dir import Calibration
+from groundstation.drivers.realtime import to_normal_priority
 from groundstation.drivers.run_metadata import build_metadata
 from groundstation.edges.mavlink.commands import MavResult
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
@@ -351,15 +351,6 @@ class _Building:
     """"<controller> for <mission>", for messages."""
     future: asyncio.Future[Selection]
     """Its result, resolved on the loop."""
-
-
-def _normal_priority() -> None:
-    """The build thread's initializer: normal scheduling even under ``fly --realtime``, so that a
-    tube design never competes at RT priority with the loop and the other RT processes (the
-    reason cmd_fly designs the first one before it raises the priority)."""
-    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
-        with contextlib.suppress(OSError):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
 
 
 def _one_line(exc: BaseException) -> str:
@@ -855,7 +846,7 @@ class LiveService:
         what = f"{controller} for {mission_path or self.s.mission.name}"
         if self._build_pool is None:
             self._build_pool = ThreadPoolExecutor(
-                max_workers=1, thread_name_prefix="selection-build", initializer=_normal_priority
+                max_workers=1, thread_name_prefix="selection-build", initializer=to_normal_priority
             )
         future = loop.run_in_executor(
             self._build_pool, build_selection, self.s, mission_path, controller

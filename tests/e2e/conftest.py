@@ -37,8 +37,9 @@ from typing import Any
 import pytest
 
 from groundstation.config.mission_loader import load_mission
-from groundstation.drivers.bench_e2e import free_port, make_calibration_dir, realtime_permitted
+from groundstation.drivers.bench_e2e import free_port, make_calibration_dir
 from groundstation.drivers.mock import control_request
+from groundstation.drivers.realtime import realtime_permitted, set_policy_all_threads
 from groundstation.edges.mcap_log import LogData, read_log
 
 REPO = Path(__file__).resolve().parents[2]
@@ -61,9 +62,7 @@ REALTIME = _realtime_wanted()
 def _to_fifo(pid: int) -> None:
     """Every thread of process ``pid`` to SCHED_FIFO (after its set-up: numba compiling the
     physics on a fresh machine is seconds of CPU that must not run at RT priority)."""
-    for tid in os.listdir(f"/proc/{pid}/task"):
-        with contextlib.suppress(ProcessLookupError):
-            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(RT_PRIORITY))
+    set_policy_all_threads(os.SCHED_FIFO, RT_PRIORITY, pid)
 
 
 # ------------------------------------------------------------------------------ missions

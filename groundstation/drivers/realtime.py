@@ -1,0 +1,73 @@
+"""SCHED_FIFO for the flight-critical processes: ``fly``, ``mock`` and ``demo``, and the benches.
+
+Why: on a loaded host the CFS scheduler lets a runnable process wait tens to hundreds of
+milliseconds (measured on a saturated 2-core machine: sleep overshoot max 136-216 ms at normal
+priority, 32 ms at nice -15, 1.4 ms under SCHED_FIFO), and a pose that waits that long is
+rejected as stale. A browser on the dashboard, on the same machine, is exactly such a load:
+software WebGL in headless Chromium takes more than a core. The kernel's RT throttling
+(sched_rt_runtime_us) still leaves other processes their share.
+
+Priorities are raised after a process's set-up (a tube design or numba compiling the physics is
+seconds of CPU that must not run at RT priority), for every thread at once; threads started
+later inherit the policy. Children that are not flight-critical (a browser, a build thread) are
+put back to normal scheduling with :func:`to_normal_priority`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+from groundstation.errors import UsageError
+
+DEFAULT_PRIORITY = 10
+"""SCHED_FIFO priority of our processes: above every normal process, below the kernel's own
+RT threads (50+ on PREEMPT_RT kernels)."""
+
+
+def realtime_permitted() -> bool:
+    """Whether this process may use SCHED_FIFO (tried on itself, then put back)."""
+    if not hasattr(os, "SCHED_FIFO"):
+        return False
+    before = os.sched_getscheduler(0)
+    param = os.sched_getparam(0)
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        return False
+    os.sched_setscheduler(0, before, param)
+    return True
+
+
+def set_policy_all_threads(policy: int, priority: int, pid: int | None = None) -> int:
+    """Every thread of process ``pid`` (default this one) to ``policy`` at ``priority``;
+    returns how many threads were changed (threads that end meanwhile are skipped)."""
+    task_dir = f"/proc/{'self' if pid is None else pid}/task"
+    tids = [int(t) for t in os.listdir(task_dir)] if os.path.isdir(task_dir) else [0]
+    n = 0
+    for tid in tids:
+        with contextlib.suppress(ProcessLookupError):
+            os.sched_setscheduler(tid, policy, os.sched_param(priority))
+            n += 1
+    return n
+
+
+def enable_realtime(priority: int = DEFAULT_PRIORITY) -> int:
+    """Put every thread of this process under SCHED_FIFO at ``priority``; returns how many
+    threads were changed. A priority outside 1..99 or no permission: :class:`UsageError`."""
+    if not 1 <= priority <= 99:
+        raise UsageError(f"--realtime {priority}: the SCHED_FIFO priority must be in 1..99")
+    try:
+        return set_policy_all_threads(os.SCHED_FIFO, priority)
+    except PermissionError:
+        raise UsageError(
+            f"--realtime {priority}: not permitted (SCHED_FIFO needs root, CAP_SYS_NICE or an "
+            "rtprio limit in /etc/security/limits.conf)"
+        ) from None
+
+
+def to_normal_priority() -> None:
+    """This thread (or a child between fork and exec) back to normal scheduling, if it is not."""
+    if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from groundstation.config.controller_config import (
@@ -11,6 +12,7 @@ from groundstation.config.controller_config import (
     load_mpc_config,
     load_tube_mpc_config,
 )
+from groundstation.config.controllers_loader import load_controllers
 from groundstation.config.fields import parse_table
 from groundstation.core.controllers.mpc_config import MpcConfig, TubeMpcConfig
 from groundstation.core.controllers.tube_mpc import build_tube_mpc
@@ -143,3 +145,53 @@ def test_tube_too_large_fails_when_the_controller_is_built(tmp_path: Path) -> No
         build_tube_mpc(tube, PAPER_VEHICLE, 1.0 / 30.0, load_disturbance(p))
     msg = str(exc.value)
     assert "\n" not in msg and msg.startswith("controllers.toml: tube_mpc.") and "empty" in msg
+
+
+def load_tube(extra: str) -> TubeMpcConfig:
+    t = parse_table("[tube_mpc]\n" + BASE + extra, "controllers.toml", ControllerConfigError)
+    return load_tube_mpc_config(t.table("tube_mpc"))
+
+
+def test_integral_ancillary_keys_load() -> None:
+    tube = load_tube('ancillary = "integral"\n')
+    assert tube.ancillary == "integral" and tube.ancillary_integral_weight is None
+    # the default integrator weight is the ancillary position weight (here Q[0][0] = 3)
+    assert tube.integral_weight == 3.0
+    np.testing.assert_array_equal(tube.ancillary_state_weight, np.diag([3.0, 1.0, 3.0]))
+    tube = load_tube('ancillary = "integral"\nancillary_integral_weight = 0.5\n')
+    assert tube.integral_weight == 0.5
+    assert load_tube("").ancillary == "proportional"  # the paper's law by default
+    assert TubeMpcConfig().ancillary == "proportional"
+
+
+@pytest.mark.parametrize(
+    ("extra", "expect"),
+    [
+        ('ancillary = "pi"\n', "tube_mpc.ancillary = 'pi': must be one of proportional, integral"),
+        (
+            'ancillary = "integral"\nancillary_integral_weight = 0.0\n',
+            "tube_mpc.ancillary_integral_weight = 0.0: must be > 0",
+        ),
+        (
+            'ancillary = "integral"\ninitial_nominal = "optimize"\n',
+            "tube_mpc.initial_nominal = 'optimize': must be \"propagate\" with ancillary",
+        ),
+        (
+            'ancillary = "integral"\nancillary_q = [0.0, 0.0, 0.0, 1.0]\n',
+            "tube_mpc.ancillary_integral_weight = None: defaults to the ancillary position weight",
+        ),
+    ],
+)
+def test_bad_integral_ancillary_keys_fail_in_one_line(extra: str, expect: str) -> None:
+    with pytest.raises(ControllerConfigError) as exc:
+        load_tube(extra)
+    msg = str(exc.value)
+    assert "\n" not in msg and msg.startswith("controllers.toml: ") and expect in msg
+
+
+def test_the_repository_controller_file_gives_mpc_and_tube_mpc_the_same_cost() -> None:
+    """The MPC baseline is the Tube-MPC's cost without the tube: the cost switches agree."""
+    cfg = load_controllers(REPO / "calibration" / "controllers.toml")
+    assert cfg.tube_mpc.ancillary in ("proportional", "integral")
+    assert cfg.tube_mpc.mpc.input_reference == cfg.mpc.input_reference
+    assert cfg.tube_mpc.mpc.q == cfg.mpc.q and cfg.tube_mpc.mpc.r == cfg.mpc.r

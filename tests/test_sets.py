@@ -218,3 +218,34 @@ def test_mrpi_of_a_point_disturbance_is_its_steady_state() -> None:
     m = mrpi_outer(a, w, 1e-6)
     np.testing.assert_allclose(m.outer.center, [2.0, -2.0])
     assert np.max(m.outer.interval_radius()) <= 1e-6
+
+
+@settings(max_examples=6, deadline=None)
+@given(seeds)
+def test_mrpi_outer_in_three_dimensions_is_invariant_and_within_epsilon(seed: int) -> None:
+    """The integral-form tube's case: a 3-state error system and a segment W through (B_d, 0).
+    Invariance is checked exactly, on every facet of S (few generators: a fast A)."""
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(3, 3))
+    a *= rng.uniform(0.3, 0.5) / float(np.max(np.abs(np.linalg.eigvals(a))))
+    b = np.append(rng.normal(size=2), 0.0)
+    w = Zonotope.from_segment(b, -0.5, 0.6)
+    eps = 1e-3 * float(np.max(np.abs(b)))
+    m = mrpi_outer(a, w, eps)
+    s = m.outer
+    assert m.epsilon <= eps and s.dim == 3
+    h = s.halfspaces()
+    image = s.linear_map(a).minkowski_sum(w)
+    assert np.all(image.support_many(h.F) <= h.g + 1e-12 * (1.0 + np.abs(h.g)))
+    # F_inf between the inner and outer sets, the outer within epsilon of the inner
+    c_inf = np.linalg.solve(np.eye(3) - a, w.center)
+    blocks, power = [], np.eye(3)
+    for _ in range(4 * m.terms):
+        blocks.append(power @ w.generators)
+        power = power @ a
+    f_long = Zonotope(c_inf, np.hstack(blocks))
+    d = rng.normal(size=(60, 3))
+    assert np.all(m.inner.support_many(d) <= f_long.support_many(d) + 1e-12)
+    assert np.all(f_long.support_many(d) <= s.support_many(d) + 1e-12)
+    slack = m.inner.support_many(d) + eps * np.sum(np.abs(d), axis=1) + 1e-12
+    assert np.all(s.support_many(d) <= slack)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
+from tube_certificate import certify_invariance
 
 from groundstation.core.controllers.base import PositionController
 from groundstation.core.controllers.mpc_config import MpcConfig, OsqpSettings, TubeMpcConfig
@@ -17,6 +18,7 @@ from groundstation.core.controllers.tube_mpc import (
 from groundstation.core.params import PAPER_VEHICLE
 from groundstation.core.signals import Estimate, Preview
 from groundstation.core.tube import PAPER_DISTURBANCE, design_tube
+from groundstation.errors import ControllerConfigError
 
 TS = 1.0 / 30.0
 NP = 10
@@ -72,23 +74,32 @@ def closed_loop(
     ctl.reset()
     # start at rest inside X_bar, with the initial error e0 = x - x_bar0 a point of S
     x_bar0 = np.array([[0.2 * FENCE[0][0], 0.0], [0.0, 0.0], [1.0, 0.0]])
-    e0 = np.empty((3, 2))
+    n_e = axes[0].error_dim
+    e0 = np.empty((3, n_e))
     for i, ax in enumerate(axes):
-        v = ax.S.vertices_2d()
+        if n_e == 2:
+            v = ax.S.vertices_2d()
+        else:  # extreme points of the 3-D S along random directions (vertices of S)
+            d = rng.normal(size=(24, 3))
+            v = ax.S.center + np.sign(d @ ax.S.generators) @ ax.S.generators.T
         pick = rng.integers(0, v.shape[0], size=e0_weights.size)
         e0[i] = e0_weights @ v[pick]
-    x = x_bar0 + e0
+    x = x_bar0 + e0[:, :2]
     if ctl.config.initial_nominal == "propagate":
         ctl._nominal = x_bar0.copy()  # the test chooses x_bar0; reset would pick x - c_S
+    if n_e == 3:
+        ctl._z = e0[:, 2].copy()  # and the integrator state, so e_aug(0) is that point of S
     lo = np.array([ax.sigma_bounds_mps2[0] for ax in axes])
     hi = np.array([ax.sigma_bounds_mps2[1] for ax in axes])
     kind = rng.integers(0, 3)
-    us, xs, status = [], [], []
+    us, xs, status, excess, holds = [], [], [], [], []
     for k in range(steps):
         t = k * TS
         out = ctl.step(t, estimate(t, x), hold_preview(t, target))
         us.append(out.a_world_mps2)
         status.append(out.diagnostics.status)
+        excess.append(out.diagnostics.extra["tube_box_excess"])
+        holds.append(out.diagnostics.extra.get("integrator_holds", 0.0))
         if kind == 0:
             sigma = rng.uniform(lo, hi)
         elif kind == 1:
@@ -97,7 +108,13 @@ def closed_loop(
             sigma = np.where((k // 25) % 2 == 0, hi, lo)
         x = np.einsum("aij,aj->ai", a, x) + b * (out.a_world_mps2 + sigma)[:, None]
         xs.append(x.copy())
-    return {"u": np.array(us), "x": np.array(xs), "status": np.array(status)}
+    return {
+        "u": np.array(us),
+        "x": np.array(xs),
+        "status": np.array(status),
+        "excess": np.array(excess),
+        "holds": np.array(holds),
+    }
 
 
 # Closed-loop runs are slow to shrink (minutes); a failure is reported unshrunk.
@@ -247,11 +264,15 @@ def test_offset_free_option_keeps_the_constraints(seed, target) -> None:
     assert np.all(p >= FENCE[0] - 1e-9) and np.all(p <= FENCE[1] + 1e-9)
 
 
-@pytest.mark.parametrize("mode", ["none", "input"])
+@pytest.mark.parametrize("mode", ["none", "input", "integral"])
 def test_constant_disturbance_offset_with_and_without_the_estimate(mode: str) -> None:
     """Plain form: a constant sigma leaves the ancillary law's offset sigma / K_p (no integral
-    action). With the input-disturbance estimate the offset goes to zero."""
-    cfg = TubeMpcConfig(mpc=MpcConfig(disturbance_model=mode))
+    action). With the input-disturbance estimate, or the integral ancillary law, the offset
+    goes to zero."""
+    if mode == "integral":
+        cfg = TubeMpcConfig(ancillary="integral")
+    else:
+        cfg = TubeMpcConfig(mpc=MpcConfig(disturbance_model=mode))
     ctl = build_tube_mpc(cfg, PAPER_VEHICLE, TS, PAPER_DISTURBANCE)
     a = np.array([ax.model.A for ax in ctl.design.axes])
     b = np.array([ax.model.B.reshape(2) for ax in ctl.design.axes])
@@ -264,11 +285,14 @@ def test_constant_disturbance_offset_with_and_without_the_estimate(mode: str) ->
     if mode == "none":
         k_p = ctl.K[:, 0]
         np.testing.assert_allclose(offset, 0.4 / k_p, rtol=0.02)
-    else:
+    elif mode == "input":
         assert np.all(np.abs(offset) < 1e-3)
         np.testing.assert_allclose(
             [out.diagnostics.extra[f"d_hat_{c}"] for c in "xyz"], 0.4, atol=1e-3
         )
+    else:  # the integrator carries the bias: K_z z = sigma
+        assert np.all(np.abs(offset) < 1e-3)
+        np.testing.assert_allclose(ctl.K_z * ctl.integrator_state, 0.4, atol=1e-3)
 
 
 def test_tube_keeps_the_fence_where_plain_mpc_crosses_it() -> None:
@@ -291,3 +315,123 @@ def test_tube_keeps_the_fence_where_plain_mpc_crosses_it() -> None:
         reached[ctl.name] = top
     assert FENCE[1][0] - 1e-3 < reached["tube-mpc"] <= FENCE[1][0]
     assert reached["mpc"] > FENCE[1][0]
+
+
+# ---- the integral ancillary law ----
+
+INTEGRAL = TubeMpcConfig(ancillary="integral")
+
+
+@pytest.fixture(scope="module")
+def integral_controller() -> TubeMpcController:
+    return build_tube_mpc(INTEGRAL, PAPER_VEHICLE, TS, PAPER_DISTURBANCE, FENCE)
+
+
+@settings(max_examples=10, deadline=None, phases=NO_SHRINK)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    target=st.tuples(st.floats(-4.0, 4.0), st.floats(-4.0, 4.0), st.floats(-1.0, 3.0)),
+    weights=st.lists(st.floats(0.01, 1.0), min_size=3, max_size=3),
+)
+def test_integral_form_keeps_the_constraints_and_the_tube(
+    integral_controller, seed, target, weights
+) -> None:
+    """Integral form, sigma in W, e_aug(0) a point of S: |u| <= u_max, |v| <= v_max and the
+    geofence hold, the augmented error never leaves S's bounding box and no input saturates
+    (so the anti-windup never acts)."""
+    w = np.array(weights) / np.sum(weights)
+    run = closed_loop(integral_controller, seed, np.array(target), 120, w)
+    assert np.all(np.abs(run["u"]) <= 3.5 + 1e-12)
+    assert np.all(run["status"] == "ok")
+    v, p = run["x"][:, :, 1], run["x"][:, :, 0]
+    assert np.all(np.abs(v) <= 2.0 + 1e-9)
+    assert np.all(p >= FENCE[0] - 1e-9) and np.all(p <= FENCE[1] + 1e-9)
+    assert np.all(run["excess"] <= 1e-12) and np.all(run["holds"] == 0.0)
+
+
+def test_integral_controller_error_is_the_error_model_and_stays_in_s(integral_controller) -> None:
+    """The controller's augmented error (x - x_bar, z) follows e_aug+ = A_K e_aug + (B_d, 0)
+    sigma to rounding, tick by tick, so the exact membership proof of test_tube applies to it:
+    run here on the controller's own sigma sequence, from reset (e_aug = c_S)."""
+    ctl = integral_controller
+    ctl.reset()
+    axes = ctl.design.axes
+    a = np.array([ax.model.A for ax in axes])
+    b = np.array([ax.model.B.reshape(2) for ax in axes])
+    rng = np.random.default_rng(4)
+    x = np.array([[0.0, 0.0], [0.3, 0.0], [1.0, 0.0]])
+    sigmas = []
+    e_prev = np.array([ax.S.center for ax in axes])  # reset puts e_aug(0) at the centre of S
+    for k in range(400):
+        t = k * TS
+        target = np.array([1.0, -1.0, 1.5]) if k < 200 else np.array([-1.0, 1.0, 0.5])
+        out = ctl.step(t, estimate(t, x), hold_preview(t, target))
+        sigma = np.where(rng.random(3) < 0.5, -0.5, 0.6)
+        x = np.einsum("aij,aj->ai", a, x) + b * (out.a_world_mps2 + sigma)[:, None]
+        x_bar = ctl.nominal_state
+        assert x_bar is not None
+        e_aug = np.column_stack([x - x_bar, ctl.integrator_state])  # e_aug(k + 1)
+        for i, ax in enumerate(axes):
+            model_next = ax.A_K @ e_prev[i] + np.r_[ax.model.B.reshape(2), 0.0] * sigma[i]
+            np.testing.assert_allclose(e_aug[i], model_next, rtol=0.0, atol=1e-12)
+        sigmas.append(sigma)
+        e_prev = e_aug
+    assert out.diagnostics.extra["integrator_holds"] == 0.0
+    seq = np.array(sigmas)
+    for i, ax in enumerate(axes):
+        # from reset e_aug(0) = c_S (all coefficients 0); e_aug(1) follows sigma(0), ...
+        xi0 = np.zeros((1, ax.S.n_generators))
+        assert certify_invariance(ax, xi0, seq[:, i : i + 1]) <= 1.0 + 1e-9
+
+
+def test_anti_windup_holds_the_integrator_while_the_input_saturates() -> None:
+    """A push outside W (5 m/s^2 on x, more than u_max) for 2 s: u_x sits on the limit, the x
+    integrator does not move while it does, the holds are counted; once the push ends the
+    vehicle returns to the target. The swing past the target stays small against the 1.5 m
+    excursion (~12 %; the same run integrating through the saturation swings ~84 %, -1.24 m)."""
+    ctl = build_tube_mpc(INTEGRAL, PAPER_VEHICLE, TS, PAPER_DISTURBANCE)
+    axes = ctl.design.axes
+    a = np.array([ax.model.A for ax in axes])
+    b = np.array([ax.model.B.reshape(2) for ax in axes])
+    x = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]])
+    target = np.array([0.0, 0.0, 1.0])
+    push = np.array([5.0, 0.0, 0.0])
+    saturated_ticks, frozen = 0, True
+    p_after = []
+    for k in range(600):
+        z_before = ctl.integrator_state
+        out = ctl.step(k * TS, estimate(k * TS, x), hold_preview(k * TS, target))
+        sigma = push if 30 <= k < 90 else np.zeros(3)
+        if abs(out.a_world_mps2[0]) >= 3.5:
+            saturated_ticks += 1
+            frozen &= ctl.integrator_state[0] == z_before[0]
+        x = np.einsum("aij,aj->ai", a, x) + b * (out.a_world_mps2 + sigma)[:, None]
+        if k >= 90:
+            p_after.append(x[0, 0])
+    assert saturated_ticks > 30 and frozen
+    assert ctl.integrator_holds >= saturated_ticks
+    assert out.diagnostics.extra["integrator_holds"] == float(ctl.integrator_holds)
+    p_after_arr = np.array(p_after)
+    peak = float(np.max(p_after_arr))
+    assert peak > 1.0  # pushed far out of the tube
+    assert np.min(p_after_arr) > -0.2 * peak
+    assert abs(p_after_arr[-1]) < 1e-3
+
+
+def test_integral_form_survives_solver_failure() -> None:
+    good = build_tube_mpc(INTEGRAL, PAPER_VEHICLE, TS, PAPER_DISTURBANCE)
+    starved = TubeMpcConfig(ancillary="integral", mpc=MpcConfig(osqp=OsqpSettings(max_iter=1)))
+    bad = TubeMpcController(starved, good.design)
+    x = np.array([[0.0, 0.0], [0.0, 0.0], [1.0, 0.0]])
+    for k in range(40):
+        out = bad.step(k * TS, estimate(k * TS, x), hold_preview(k * TS, np.array([1, 0.5, 1.2])))
+        assert np.all(np.abs(out.a_world_mps2) <= 3.5) and np.all(np.isfinite(out.a_world_mps2))
+    assert out.diagnostics.fallback_count == 40
+    assert np.all(np.isfinite(bad.integrator_state))
+    bad.reset()
+    np.testing.assert_allclose(bad.integrator_state, [ax.S.center[2] for ax in good.design.axes])
+
+
+def test_integral_form_rejects_the_optimized_initial_state() -> None:
+    with pytest.raises(ControllerConfigError, match="propagate"):
+        TubeMpcConfig(ancillary="integral", initial_nominal="optimize")

@@ -19,6 +19,7 @@ from pathlib import Path
 
 from groundstation.config.fields import Table, load_table
 from groundstation.core.controllers.mpc_config import (
+    ANCILLARY_LAWS,
     DISTURBANCE_MODELS,
     INITIAL_NOMINAL_MODES,
     INPUT_REFERENCES,
@@ -103,6 +104,12 @@ def load_tube_mpc_config(table: Table) -> TubeMpcConfig:
         ancillary_q=_matrix2(table, "ancillary_q") if table.has("ancillary_q") else None,
         ancillary_r=(
             table.number("ancillary_r", positive=True) if table.has("ancillary_r") else None
+        ),
+        ancillary=table.string("ancillary", d.ancillary, choices=ANCILLARY_LAWS),
+        ancillary_integral_weight=(
+            table.number("ancillary_integral_weight", positive=True)
+            if table.has("ancillary_integral_weight")
+            else None
         ),
         mrpi_epsilon=table.number("mrpi_epsilon", d.mrpi_epsilon, positive=True),
         mrpi_max_terms=table.integer("mrpi_max_terms", d.mrpi_max_terms, min_value=1),

@@ -9,15 +9,25 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from groundstation.config.mission_loader import load_mission
+from groundstation.core.axis_model import discretize_axis
+from groundstation.core.controllers.mpc import drag_per_s_of
 from groundstation.core.controllers.registry import CONTROLLERS
+from groundstation.core.lqr_design import dlqr
+from groundstation.drivers.calibration_dir import Calibration, load_calibration
 from groundstation.drivers.campaign import (
     TRIALS,
-    WHY_NOTES,
+    TUBE_CONTROLLERS,
+    VARIANTS,
     comparison_notes,
+    config_form,
     default_jobs,
+    default_variants,
+    explanation_notes,
     load_calibration_for,
     run_campaign,
     specs_for,
+    variant_label,
     write_csv,
     write_report,
 )
@@ -67,7 +77,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--offset-free",
         action="store_true",
         help="also run MPC and Tube-MPC in their offset-free form (input reference + disturbance "
-        "estimate; not the paper's form), reported as separate rows",
+        "estimate; not the paper's form), reported as separate rows (= --variants ...,offset-free)",
+    )
+    p.add_argument(
+        "--variants",
+        default="auto",
+        help="comma list of MPC/Tube-MPC variants run beside the calibration's form, reported as "
+        f"'<controller>+<variant>' rows: {', '.join(VARIANTS)}; 'none' for no variant; default "
+        "'auto' = 'paper' unless the calibration is already in the paper's form",
     )
     p.add_argument("--jobs", type=int, default=0, help="worker processes (default: one per core)")
     p.add_argument("--out", required=True, help="output directory")
@@ -85,7 +102,16 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(
             f"--attitude {args.attitude!r}: unknown (allowed: {', '.join(ATTITUDE_LOOPS)})"
         )
-    load_calibration_for(args.calibration)
+    cal = load_calibration(args.calibration)
+    if args.variants == "auto":
+        variants = default_variants(cal.controllers)
+    elif args.variants == "none":
+        variants = []
+    else:
+        variants = _names(args.variants, tuple(VARIANTS), "--variants")
+    if args.offset_free and "offset-free" not in variants:
+        variants.append("offset-free")
+    load_calibration_for(args.calibration, tuple(variants))
     out = Path(args.out)
     specs = specs_for(
         Path(args.missions),
@@ -95,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
         args.attitude,
         args.calibration,
         out,
-        args.offset_free,
+        variants=tuple(variants),
     )
     jobs = args.jobs or default_jobs()
     t0 = time.perf_counter()
@@ -112,17 +138,36 @@ def run(args: argparse.Namespace) -> int:
     plots: dict[str, list[str]] = {}
     for trial in trials:
         for ctrl in controllers:
-            log = out / "runs" / f"{trial}-{ctrl}-s0.mcap"
-            png = plot_run(log, out / "plots" / f"{trial}-{ctrl}.png")
-            plots.setdefault(trial, []).append(str(png.relative_to(out)))
+            for variant in ["", *(variants if ctrl in TUBE_CONTROLLERS else [])]:
+                tag = variant_label(ctrl, variant)
+                log = out / "runs" / f"{trial}-{tag}-s0.mcap"
+                png = plot_run(log, out / "plots" / f"{trial}-{tag}.png")
+                plots.setdefault(trial, []).append(str(png.relative_to(out)))
+    n_variants = sum(1 for c in controllers if c in TUBE_CONTROLLERS) * len(variants)
     header = (
-        f"{len(specs)} runs ({len(controllers)} controllers x {len(trials)} trials x {args.seeds} seeds), "
+        f"{len(specs)} runs ({len(controllers)} controllers"
+        + (f" + {n_variants} variant rows" if n_variants else "")
+        + f" x {len(trials)} trials x {args.seeds} seeds), "
         f"attitude loop {args.attitude}, {jobs} workers, {wall:.1f} s wall. Mean ± std over seeds; "
-        "'(paper)' rows are the paper's simulation figures."
+        "'(paper)' rows are the paper's simulation figures. MPC and Tube-MPC rows without a "
+        f"suffix: {config_form(cal.controllers)}."
     )
-    report = write_report(results, out, header, comparison_notes(results) + WHY_NOTES, plots)
+    notes = comparison_notes(results) + explanation_notes(
+        results, cal.controllers, _position_gain(cal, trials, Path(args.missions))
+    )
+    report = write_report(results, out, header, notes, plots)
     if args.json:
         print(json.dumps({"wall_time_s": wall, "runs": results}, indent=2))
     else:
         print(f"{len(specs)} runs in {wall:.1f} s on {jobs} workers; report: {report}")
     return 0
+
+
+def _position_gain(cal: Calibration, trials: list[str], missions: Path) -> float | None:
+    """K_p of the proportional ancillary LQR on x at the first trial's control rate (1/s^2), for
+    the report's offset estimate sigma / K_p."""
+    tube = cal.controllers.tube_mpc
+    rate_hz = load_mission(missions / f"{trials[0]}.toml").rate_hz
+    model = discretize_axis(drag_per_s_of(cal.params)[0], 1.0 / rate_hz)
+    k, _ = dlqr(model.A, model.B, tube.ancillary_q_matrix, tube.ancillary_r_matrix)
+    return float(k[0, 0])

@@ -21,6 +21,17 @@ is then built for what is left, ``sigma - d_hat in [lo - hi, hi - lo]`` (twice a
 the guarantee keeps holding), and U_bar is shrunk by the range of d_hat; that combination is our
 construction, not taken from a paper.
 
+Integral ancillary option (``TubeMpcConfig.ancillary = "integral"``, off by default): the paper's
+ancillary law is proportional, ``u = u_bar - K e``; the issue allows a documented alternative.
+With the option, each axis integrates the position error about the nominal,
+``z(k+1) = z(k) + Ts (p(k) - p_bar(k))``, and ``u = u_bar - K_x e - K_z z``, with
+``K_aug = [K_x, K_z]`` the LQR gain of the error system augmented with z. The tube is the mRPI
+set of that 3-state error system (see ``core/tube.py``). The integrator weight q_z defaults to
+the ancillary position weight, ``q_z = Q_anc[0, 0] * (1 s)^-2``: the integral of the position
+error over one second costs as much as the position error itself. That rule is a convention
+fixed before any campaign was run (the textbook starting point of LQI design), not a value
+searched for a figure.
+
 Validation raises :class:`ControllerConfigError` naming ``source`` (file and table), the field,
 the value and what is allowed, on one line.
 """
@@ -40,6 +51,7 @@ TERMINAL_COSTS = ("dare", "stage")
 INPUT_REFERENCES = ("zero", "model")
 DISTURBANCE_MODELS = ("none", "input")
 INITIAL_NOMINAL_MODES = ("propagate", "optimize")
+ANCILLARY_LAWS = ("proportional", "integral")
 
 PAPER_Q: Matrix2 = ((3.0, 0.0), (0.0, 1.0))
 """The paper's Q = diag(3, 1) on (position, velocity)."""
@@ -217,6 +229,16 @@ class TubeMpcConfig:
     """Q of the LQR that gives the ancillary gain K (None = ``mpc.q``)."""
     ancillary_r: float | None = None
     """R of that LQR (None = ``mpc.r``)."""
+    ancillary: str = "proportional"
+    """"proportional": the paper's u = u_bar - K (x - x_bar); "integral": u = u_bar - K_x (x -
+    x_bar) - K_z z with z(k+1) = z(k) + Ts (p - p_bar), K_aug from the LQR of the error system
+    augmented with z (the tube is then that system's mRPI set). "integral" needs
+    ``initial_nominal = "propagate"`` (z integrates the error about a nominal state that
+    follows the model; "optimize" would re-pick that error every tick)."""
+    ancillary_integral_weight: float | None = None
+    """q_z > 0, the LQR weight of the integrator state z (1 / (m^2 s^2)) in the integral form
+    (None = the ancillary position weight ``ancillary_q[0][0]`` numerically, i.e. q_z = Q_pp /
+    (1 s)^2: one second of integrated position error costs as much as that position error)."""
     mrpi_epsilon: float = 1e-5
     """epsilon of the mRPI outer approximation S, infinity norm over (p [m], v [m/s])."""
     mrpi_max_terms: int = 5000
@@ -239,6 +261,28 @@ class TubeMpcConfig:
             np.isfinite(self.ancillary_r) and self.ancillary_r > 0.0
         ):
             raise _fail(s, "ancillary_r", self.ancillary_r, "must be a finite number > 0")
+        if self.ancillary not in ANCILLARY_LAWS:
+            raise _fail(s, "ancillary", self.ancillary, f"must be one of {ANCILLARY_LAWS}")
+        w_z = self.ancillary_integral_weight
+        if w_z is not None and not (np.isfinite(w_z) and w_z > 0.0):
+            raise _fail(s, "ancillary_integral_weight", w_z, "must be a finite number > 0")
+        if self.ancillary == "integral":
+            if self.initial_nominal != "propagate":
+                raise _fail(
+                    s,
+                    "initial_nominal",
+                    self.initial_nominal,
+                    'must be "propagate" with ancillary = "integral" (the integrator sums the '
+                    "error about a propagated nominal state)",
+                )
+            if w_z is None and not self.ancillary_q_matrix[0, 0] > 0.0:
+                raise _fail(
+                    s,
+                    "ancillary_integral_weight",
+                    None,
+                    "defaults to the ancillary position weight, which is 0 here; the "
+                    "integrator needs a weight > 0 (set ancillary_integral_weight)",
+                )
         if not (np.isfinite(self.mrpi_epsilon) and self.mrpi_epsilon > 0.0):
             raise _fail(s, "mrpi_epsilon", self.mrpi_epsilon, "must be a finite number > 0")
         if self.mrpi_max_terms < 1:
@@ -253,3 +297,21 @@ class TubeMpcConfig:
     def ancillary_r_matrix(self) -> np.ndarray:
         """R of the ancillary LQR as a 1x1 array."""
         return np.array([[self.ancillary_r if self.ancillary_r is not None else self.mpc.r]])
+
+    @property
+    def integral_weight(self) -> float:
+        """q_z of the integral form, 1 / (m^2 s^2): the configured value or the position weight."""
+        w_z = self.ancillary_integral_weight
+        return float(w_z) if w_z is not None else float(self.ancillary_q_matrix[0, 0])
+
+    @property
+    def ancillary_state_weight(self) -> np.ndarray:
+        """Q of the ancillary LQR over the error state: Q_anc (2x2), or blkdiag(Q_anc, q_z)
+        (3x3) over (p - p_bar, v - v_bar, z) in the integral form."""
+        q = self.ancillary_q_matrix
+        if self.ancillary != "integral":
+            return q
+        out = np.zeros((3, 3))
+        out[:2, :2] = q
+        out[2, 2] = self.integral_weight
+        return out

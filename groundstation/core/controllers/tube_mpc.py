@@ -20,6 +20,17 @@ for the DARE terminal cost only), so recursive feasibility is not proven: a QP t
 infeasible takes the fallback below. With ``disturbance_model = "input"`` the estimate d_hat is
 subtracted from u, and the tube was built for sigma - d_hat (see ``core/tube.py``).
 
+Integral ancillary (``TubeMpcConfig.ancillary = "integral"``, "propagate" only): per axis
+``u = u_bar - K_x (x - x_bar) - K_z z`` with ``z(k+1) = z(k) + Ts (p(k) - p_bar(k))``, z = c_S,z
+at reset (the augmented error starts at the centre of S). While the augmented error stays in
+S (sigma in W), u is in U by the tightening and nothing saturates. Anti-windup: when the law
+asks for more than U (only possible once e_aug has left S: a disturbance outside W, a model
+mismatch, a clipped reset), u is clamped and that axis' integrator holds for the tick
+(conditional integration), so z does not wind up against the limit; such ticks are counted
+(``integrator_holds`` in the diagnostics). z is not clamped to the projection of S otherwise:
+a bias beyond W is then still integrated away, without the tube's guarantee (which the
+disturbance has already voided).
+
 The applied u is clamped to U, so the input constraint holds even when e leaves S (a
 disturbance outside W, model mismatch). Failure of the QP takes the fallback: the ancillary law
 about the previous nominal plan shifted by the ticks elapsed (u_bar from that plan; once it is
@@ -117,15 +128,22 @@ class TubeMpcController:
             mpc.r,
             mpc.osqp,
         )
-        self.K = np.array([ax.K.reshape(2) for ax in design.axes])
-        """(3, 2) ancillary gains, u = u_bar - K (x - x_bar)."""
+        self.integral = design.axes[0].ancillary == "integral"
+        """True for the integral ancillary law (augmented error (p, v, z))."""
+        self.K = np.array([ax.K.reshape(-1)[:2] for ax in design.axes])
+        """(3, 2) ancillary gains on x - x_bar (K_x of K_aug in the integral form)."""
+        self.K_z = np.array([ax.K.reshape(-1)[2] if self.integral else 0.0 for ax in design.axes])
+        """(3,) ancillary gains on the integrator z (0 in the proportional form)."""
+        self._k_nominal = np.array([ax.K_proportional.reshape(2) for ax in design.axes])
+        self._z_center = np.array([ax.S.center[2] if self.integral else 0.0 for ax in design.axes])
         self._a = np.array([ax.model.A for ax in design.axes])
         self._b = np.array([ax.model.B.reshape(2) for ax in design.axes])
         self._xbar_lo = np.array([ax.X_bar.lower for ax in design.axes])
         self._xbar_hi = np.array([ax.X_bar.upper for ax in design.axes])
-        self._s_center = np.array([ax.S.center for ax in design.axes])
+        self._s_center = np.array([ax.S.center[:2] for ax in design.axes])
         self._s_lo = np.array([ax.S_box.lower for ax in design.axes])
         self._s_hi = np.array([ax.S_box.upper for ax in design.axes])
+        self._ts = design.period_s
         self._ubar_lo = np.array([ax.U_bar.lower[0] for ax in design.axes])
         self._ubar_hi = np.array([ax.U_bar.upper[0] for ax in design.axes])
         self._u_lo = np.array([ax.U.lower[0] for ax in design.axes])
@@ -154,6 +172,14 @@ class TubeMpcController:
         self._plan_inputs: FloatArray | None = None
         self._plan_age = 0
         self.fallback_count = 0
+        self._z = self._z_center.copy()
+        self.integrator_holds = 0
+        """Ticks on which some axis saturated and its integrator held (integral form)."""
+
+    @property
+    def integrator_state(self) -> FloatArray:
+        """z per axis (3,), m s: the integral of p - p_bar (zeros in the proportional form)."""
+        return self._z.copy()
 
     @property
     def nominal_state(self) -> FloatArray | None:
@@ -207,7 +233,8 @@ class TubeMpcController:
             cost = None
             x_nom0, u_bar, traj = self._fallback_nominal(x, x_nom0, x_ref_now, ud[:, 0])
         e = x - x_nom0
-        u = u_bar - np.sum(self.K * e, axis=1)
+        z = self._z
+        u = u_bar - np.sum(self.K * e, axis=1) - self.K_z * z
         extra = {}
         if self.disturbance is not None and d_hat is not None:
             # the tube and U_bar were built for sigma - d_hat and for this extra term
@@ -217,12 +244,32 @@ class TubeMpcController:
                 "d_hat_y": float(d_hat[1]),
                 "d_hat_z": float(d_hat[2]),
             }
-        u = np.clip(u, self._u_lo, self._u_hi)
+        u_clamped = np.clip(u, self._u_lo, self._u_hi)
         if self.disturbance is not None:
-            self.disturbance.applied(u)
+            self.disturbance.applied(u_clamped)
         if not optimize:
             self._nominal = np.einsum("aij,aj->ai", self._a, x_nom0) + self._b * u_bar[:, None]
-        excess = float(np.max(np.maximum(np.maximum(self._s_lo - e, e - self._s_hi), 0.0)))
+        if self.integral:
+            # Conditional integration: an axis whose input saturated keeps its z (anti-windup).
+            free = u_clamped == u
+            if not free.all():
+                self.integrator_holds += 1
+            self._z = np.where(free, z + self._ts * e[:, 0], z)
+            e_full = np.column_stack([e, z])
+            extra.update(
+                {
+                    "z_x": float(z[0]),
+                    "z_y": float(z[1]),
+                    "z_z": float(z[2]),
+                    "integrator_holds": float(self.integrator_holds),
+                }
+            )
+        else:
+            e_full = e
+        u = u_clamped
+        excess = float(
+            np.max(np.maximum(np.maximum(self._s_lo - e_full, e_full - self._s_hi), 0.0))
+        )
         return ControlOutput(
             a_world_mps2=u,
             diagnostics=ControlDiagnostics(
@@ -256,7 +303,9 @@ class TubeMpcController:
             )
             return x_nom0, u_bar, traj
         u_bar = np.clip(
-            u_ref_now - np.sum(self.K * (x_nom0 - x_ref_now), axis=1), self._ubar_lo, self._ubar_hi
+            u_ref_now - np.sum(self._k_nominal * (x_nom0 - x_ref_now), axis=1),
+            self._ubar_lo,
+            self._ubar_hi,
         )
         return x_nom0, u_bar, hold_trajectory(self._a, self._b, x_nom0, u_bar, np_)
 

@@ -14,6 +14,13 @@ a new MCAP: ``/estimate`` and ``/reference`` copied, ``/control/setpoint``,
 has them) recomputed, ``/events`` copied, ``run.driver = "replay"``. It is open loop: the
 vehicle did not fly these commands, so the log has no mocap channel (``analyze`` refuses it
 rather than report the original flight's errors under the new controller's name).
+
+Mission of a log with ``selection`` events (the mission or controller changed on the ground
+between trials; the metadata names only the first): both the player's scene and the
+counterfactual use the mission in force at the log's first trial
+(``segment.first_trial_span``), the metadata's when there is no selection. A counterfactual of
+such a log re-runs every tick against that one mission: replay one trial's log, or read ticks
+of later trials with that in mind.
 """
 
 from __future__ import annotations
@@ -32,7 +39,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from groundstation.analysis.arrays import LogArrays, RawLog, read_records
-from groundstation.analysis.segment import mission_of_log, params_of_log
+from groundstation.analysis.segment import first_trial_span, mission_of_log, params_of_log
 from groundstation.config.controllers_loader import parse_controllers
 from groundstation.core.attitude_mapping import map_acceleration
 from groundstation.core.controllers.registry import make_controller
@@ -212,12 +219,8 @@ class Player:
         self._clock = clock
         self._sleep = sleep
         self._max_sleep = max_sleep_s
-        try:
-            self.mission: Mission | None = mission_of_log(LogArrays(raw))
-        except LogError:
-            self.mission = None
-        name = raw.metadata.get("mission", {}).get("name", "")
-        self.state = SnapshotState(name, raw.metadata.get("controller", {}).get("name", ""))
+        self.mission, name, controller = _playback_mission(raw)
+        self.state = SnapshotState(name, controller)
         self._index = 0
         self._position = self._times[0]
         self._paused = False
@@ -378,6 +381,24 @@ class CounterfactualResult:
     """Steps whose status was not "ok"."""
 
 
+def _playback_mission(raw: RawLog) -> tuple[Mission | None, str, str]:
+    """The mission (None if unreadable), its name and the controller's for playback: those in
+    force at the first trial. Playback shows a log whatever its mission metadata holds, so an
+    unreadable selection falls back to the metadata, and an unreadable mission to its name."""
+    arrays = LogArrays(raw)
+    try:
+        span = first_trial_span(arrays)
+        return span.mission, span.mission.name, span.controller
+    except LogError:
+        pass
+    name = raw.metadata.get("mission", {}).get("name", "")
+    controller = raw.metadata.get("controller", {}).get("name", "")
+    try:
+        return mission_of_log(arrays), name, controller
+    except LogError:
+        return None, name, controller
+
+
 def params_of(raw: RawLog) -> VehicleParams:
     """The vehicle parameters recorded in a log's calibration metadata."""
     return params_of_log(LogArrays(raw))
@@ -405,7 +426,7 @@ def counterfactual(
 ) -> CounterfactualResult:
     """Re-run ``controller`` open loop on the logged estimates and references; log to ``out``."""
     raw = read_records(src)
-    mission = mission_of_log(LogArrays(raw))
+    mission = first_trial_span(LogArrays(raw)).mission
     prm = params if params is not None else params_of(raw)
     cfg = controllers if controllers is not None else controllers_of(raw)
     ctrl = make_controller(controller, cfg, prm, mission)

@@ -4,7 +4,9 @@
 computes each trial's metrics with the ``analyze`` definitions (a log holding one trial gives
 exactly its ``analyze --json`` record; a log holding several gives one record per trial), and
 groups trials by mission, then by controller and source (the run metadata's ``driver``: sim,
-mock, live), so logs of one mission from different sources sit side by side.
+mock, live), so logs of one mission from different sources sit side by side. Each trial is
+judged against the mission and named by the controller in force at its start: a live log's
+``selection`` events change both between trials (its metadata names only the first).
 
 Per mission: one table, controller x source rows, metric columns, "mean ± std (n)" over the
 complete trials (sample standard deviation, ddof = 1; aborted and truncated trials are listed
@@ -38,10 +40,13 @@ import numpy.typing as npt
 
 from groundstation.analysis.arrays import LogArrays, load_log, read_records
 from groundstation.analysis.segment import (
+    MissionSpan,
     TrialSegment,
+    analyzed_trial,
     mission_of_log,
     position_topic,
     segment_log,
+    spans_of_log,
     trial_metrics,
 )
 from groundstation.core.missions import Mission
@@ -76,7 +81,10 @@ class TrialResult:
     trials_in_log: int
     """How many trials the log holds."""
     record: dict[str, Any]
-    """Its ``analyze --json`` record (the whole log's when the log holds one trial)."""
+    """Its ``analyze --json`` record (the whole log's when the log holds one trial and no
+    selection)."""
+    mission_def: Mission
+    """The mission it was flown and is judged against (the one in force at its start)."""
 
     @property
     def mission(self) -> str:
@@ -108,9 +116,25 @@ class LoadedLog:
     arrays: LogArrays
     """The data."""
     mission: Mission
-    """Its mission."""
+    """Its metadata's mission (the first in force; each trial has its own: ``mission_def``)."""
     trials: list[TrialResult]
     """Its trials."""
+    spans: tuple[MissionSpan, ...]
+    """The missions and controllers in force over it (one span: no selection)."""
+
+    @property
+    def selections(self) -> int:
+        """How many times the mission or controller was changed in the log."""
+        return len(self.spans) - 1
+
+    def analyze_record(self) -> dict[str, Any]:
+        """Its ``analyze --json`` record (the same rule, :func:`analyzed_trial`, and numbers)."""
+        mission, segment = analyzed_trial(self.spans, [t.segment for t in self.trials])
+        if segment is not None:
+            return next(t.record for t in self.trials if t.segment is segment)
+        if len(self.trials) == 1:
+            return self.trials[0].record
+        return trial_metrics(self.arrays, mission, None).as_json()
 
 
 @dataclass(frozen=True)
@@ -177,17 +201,21 @@ def load_trials(path: str | Path, missions: dict[str, Mission] | None = None) ->
     mission = cached if cached is not None else mission_of_log(arrays)
     if missions is not None and text is not None:
         missions[text] = mission
-    segments = segment_log(arrays, mission)
+    spans = tuple(spans_of_log(arrays, mission, missions))
+    segments = segment_log(arrays, spans=spans)
     if not segments:
         raise LogError(
             f"{arrays.path}: no trial in the log (no trial_start event and no reference)"
         )
+    # One trial and one mission: exactly what `analyze` computes for the log; else one window
+    # each (with selections, the reference around a trial may be another mission's).
+    whole = len(segments) == 1 and len(spans) == 1
     results: list[TrialResult] = []
     for seg in segments:
-        # One trial: exactly what `analyze` computes for the log; several: one window each.
-        lm = trial_metrics(arrays, mission, None if len(segments) == 1 else seg)
-        results.append(TrialResult(arrays.path, seg, len(segments), lm.as_json()))
-    return LoadedLog(arrays=arrays, mission=mission, trials=results)
+        m = seg.mission if seg.mission is not None else mission
+        lm = trial_metrics(arrays, m, None if whole else seg)
+        results.append(TrialResult(arrays.path, seg, len(segments), lm.as_json(), m))
+    return LoadedLog(arrays=arrays, mission=mission, trials=results, spans=spans)
 
 
 def _order(values: Sequence[str], preferred: Sequence[str]) -> list[str]:
@@ -252,6 +280,15 @@ def _notes(trials: Sequence[TrialResult], logs: Sequence[LoadedLog]) -> list[str
             notes.append(
                 f"{a.path}: the log ends at {end} without its closing summary (cut short, e.g. by a crash); "
                 "its last trial is judged up to there."
+            )
+        if lg.selections:
+            flown = ", ".join(
+                f"{t.segment.index + 1}: {t.mission} with {t.controller}" for t in lg.trials
+            )
+            notes.append(
+                f"{a.path}: the mission or controller was changed {lg.selections} time"
+                f"{'s' if lg.selections > 1 else ''} on the ground; each trial is judged against "
+                f"the mission in force at its start (trial {flown})."
             )
     for t in trials:
         if t.segment.status != "complete":
@@ -501,7 +538,9 @@ def _render_figures(mission: Mission, runs: Sequence[_Run]) -> list[Figure]:
         axes[2, j].set_ylabel("thrust sp [N]")
         axes[2, j].set_xlabel("mission time [s]")
         axes[0, j].set_title(f"{s} (limits dotted)")
-        axes[0, j].legend(fontsize=7)
+        if axes[0, j].get_legend_handles_labels()[0]:
+            # A log without setpoints (e.g. hand-made) draws no line to label.
+            axes[0, j].legend(fontsize=7)
         for i in range(3):
             axes[i, j].grid(alpha=0.3)
     save(
@@ -728,10 +767,12 @@ def write_report(
     trials = [t for lg in loaded for t in lg.trials]
     tables = summarize(trials)
     notes = skipped + _notes(trials, loaded)
-    for name in sorted({lg.mission.name for lg in loaded}):
-        variants = {lg.mission.text for lg in loaded if lg.mission.name == name}
+    for name in sorted({t.mission_def.name for t in trials}):
+        variants = {t.mission_def.text for t in trials if t.mission_def.name == name}
         if len(variants) > 1:
-            durations = sorted({lg.mission.duration_s for lg in loaded if lg.mission.name == name})
+            durations = sorted(
+                {t.mission_def.duration_s for t in trials if t.mission_def.name == name}
+            )
             notes.append(
                 f"mission {name!r} comes in {len(variants)} different definitions (durations "
                 f"{', '.join(f'{d:g}' for d in durations)} s): grouped by name, each trial judged "
@@ -742,13 +783,13 @@ def write_report(
     fig_dir.mkdir(parents=True, exist_ok=True)
 
     rendered: dict[str, list[Figure]] = {}
-    missions = {lg.mission.name: lg.mission for lg in loaded}
+    missions = {t.mission_def.name: t.mission_def for t in trials}
     if figures:
         for name, mission in missions.items():
             runs: list[_Run] = []
             seen: set[tuple[str, str]] = set()
             ranked = sorted(
-                (t for lg in loaded if lg.mission.name == name for t in lg.trials),
+                (t for t in trials if t.mission_def.name == name),
                 key=lambda t: (
                     t.segment.status != "complete",
                     _seed_key(t),
@@ -770,8 +811,8 @@ def write_report(
                         t.source,
                         lg.arrays,
                         t.segment,
-                        t.trials_in_log > 1,
-                        lg.mission,
+                        t.trials_in_log > 1 or lg.selections > 0,
+                        t.mission_def,
                     )
                 )
             rendered[name] = _render_figures(mission, runs)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +37,9 @@ class LogMetrics:
     """Mission-time window the metrics cover, s."""
     metrics: TrackingMetrics
     """The figures."""
+    scope: str = ""
+    """What part of the log is measured when it is not the whole trial window ('' otherwise),
+    for the text output; not in the JSON record."""
 
     def as_json(self) -> dict[str, Any]:
         """The ``analyze --json`` record (keys fixed by the docs)."""
@@ -85,13 +88,35 @@ def mission_of(log: LogData) -> Mission:
 
 
 def analyze_log(path: str | Path) -> LogMetrics:
-    """Metrics of one log (read whole, truncated logs included): the whole trial window.
+    """Metrics of one log (read whole, truncated logs included).
 
-    One implementation with the report's per-trial metrics (analysis/segment.py), so the
-    report's numbers and ``analyze --json`` cannot drift apart.
+    A log without selection events: the whole trial window against the metadata's mission. A
+    log with selections (the mission or controller changed on the ground between trials): the
+    last trial flown, against the mission and with the controller in force at its start (the
+    report, ``--report``, has every trial). One implementation with the report's per-trial
+    metrics (analysis/segment.py), so the report's numbers and ``analyze --json`` cannot drift
+    apart.
     """
     from groundstation.analysis.arrays import load_log
-    from groundstation.analysis.segment import mission_of_log, trial_metrics
+    from groundstation.analysis.segment import (
+        analyzed_trial,
+        segment_log,
+        spans_of_log,
+        trial_metrics,
+    )
 
     log = load_log(path)
-    return trial_metrics(log, mission_of_log(log), None)
+    spans = spans_of_log(log)
+    if len(spans) == 1:
+        return trial_metrics(log, spans[0].mission, None)
+    segments = segment_log(log, spans=spans)
+    mission, segment = analyzed_trial(spans, segments)
+    lm = trial_metrics(log, mission, segment)
+    if segment is None:
+        return lm
+    changes = len(spans) - 1
+    return replace(
+        lm,
+        scope=f"trial {segment.index + 1} of {len(segments)} (the last; {changes} selection"
+        f"{'s' if changes > 1 else ''} changed the mission or controller; --report has every trial)",
+    )

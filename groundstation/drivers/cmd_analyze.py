@@ -1,5 +1,10 @@
 """``groundstation analyze LOG... [--json] [--report DIR]``: trial metrics from MCAP logs, and the
-paper-style report (Markdown, self-contained HTML, PNG figures, JSON) of many logs."""
+paper-style report (Markdown, self-contained HTML, PNG figures, JSON) of many logs.
+
+One record per log. A log whose mission or controller was changed on the ground between trials
+(``selection`` events of the live service) is measured on its last trial, against the mission
+and with the controller in force then; the report (``--report``) has one record per trial.
+"""
 
 from __future__ import annotations
 
@@ -19,10 +24,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="metrics (RMSE, max error, rise/overshoot/settling) of MCAP logs",
         description="Compute the trial metrics of each LOG (fast sim, mock or real flight). "
         "RMSE and max error over the tracking window; rise time (10-90 %%), overshoot and "
-        "settling time (2 %% band) for step-like trials, null where they do not apply.",
+        "settling time (2 %% band) for step-like trials, null where they do not apply. A log "
+        "whose mission or controller was changed between trials (dashboard selection) is "
+        "measured on its LAST trial, against the mission and controller in force then; "
+        "--report gives every trial.",
     )
     p.add_argument("logs", nargs="+", metavar="LOG", help="MCAP log(s)")
-    p.add_argument("--json", action="store_true", help="print a JSON list, one record per log")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print a JSON list, one record per log (its last trial if it has selections)",
+    )
     p.add_argument(
         "--report",
         metavar="DIR",
@@ -39,13 +51,16 @@ def run(args: argparse.Namespace) -> int:
     """Analyze every log; the first bad log stops with its one-line error."""
     if getattr(args, "report", None):
         return _report(args)
-    results = [analyze_log(p).as_json() for p in args.logs]
+    measured = [analyze_log(p) for p in args.logs]
+    results = [lm.as_json() for lm in measured]
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
-    for r in results:
+    for lm, r in zip(measured, results, strict=True):
         status = "" if r["complete"] else f"  [log ends at t = {r['end_t_s']:.2f} s: truncated]"
         print(f"{r['log']}: {r['mission']} with {r['controller']} (seed {r['seed']}){status}")
+        if lm.scope:
+            print(f"  measured: {lm.scope}")
         print_metrics(r)
     return 0
 
@@ -53,19 +68,12 @@ def run(args: argparse.Namespace) -> int:
 def _report(args: argparse.Namespace) -> int:
     """``--report DIR``: the report; with ``--json`` also the records, from the same reading."""
     from groundstation.analysis.report import write_report
-    from groundstation.analysis.segment import trial_metrics
 
     t0 = time.perf_counter()
     rep = write_report(args.logs, args.report, figures=not args.no_figures)
     if args.json:
         # One record per log, exactly as without --report (per-trial records: report.json).
-        records = [
-            lg.trials[0].record
-            if len(lg.trials) == 1
-            else trial_metrics(lg.arrays, lg.mission, None).as_json()
-            for lg in rep.logs
-        ]
-        print(json.dumps(records, indent=2))
+        print(json.dumps([lg.analyze_record() for lg in rep.logs], indent=2))
     out = sys.stderr if args.json else sys.stdout
     for note in rep.notes:
         print(f"note: {note}", file=out)

@@ -59,12 +59,12 @@ def test_each_variant_sets_all_three_switches_and_nothing_else(variant: str, exp
 
 
 def test_the_paper_form_is_recognized_and_added_only_when_the_calibration_is_not_in_it() -> None:
-    assert variant_of(PAPER) == "paper" and default_variants(PAPER) == []
+    assert variant_of(PAPER) == "paper" and default_variants(PAPER) == ["offset-free"]
     ours = variant_config(PAPER, "integral")
-    assert default_variants(ours) == ["paper"]
+    assert default_variants(ours) == ["paper", "offset-free"]
     # a mix that is none of the variants (MPC cost differs from the Tube-MPC's)
     mixed = dataclasses.replace(PAPER, mpc=dataclasses.replace(PAPER.mpc, input_reference="model"))
-    assert variant_of(mixed) is None and default_variants(mixed) == ["paper"]
+    assert variant_of(mixed) is None and default_variants(mixed) == ["paper", "offset-free"]
     assert variant_config(PAPER, "") is PAPER
 
 

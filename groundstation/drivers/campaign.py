@@ -171,8 +171,9 @@ def is_paper_form(controllers: ControllersConfig) -> bool:
 
 def default_variants(controllers: ControllersConfig) -> list[str]:
     """Variants a campaign adds unless told otherwise: the paper's form when the calibration is
-    not in it, so every report shows the paper-form rows."""
-    return [] if is_paper_form(controllers) else ["paper"]
+    not in it, so every report shows the paper-form rows; and the offset-free form, the fair
+    comparison for a Tube-MPC with integral action (MPC given a disturbance estimate too)."""
+    return ["offset-free"] if is_paper_form(controllers) else ["paper", "offset-free"]
 
 
 def _run_one(spec: RunSpec) -> dict[str, Any]:

@@ -84,7 +84,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="auto",
         help="comma list of MPC/Tube-MPC variants run beside the calibration's form, reported as "
         f"'<controller>+<variant>' rows: {', '.join(VARIANTS)}; 'none' for no variant; default "
-        "'auto' = 'paper' unless the calibration is already in the paper's form",
+        "'auto' = 'paper' (unless the calibration is already in the paper's form) and "
+        "'offset-free'",
     )
     p.add_argument("--jobs", type=int, default=0, help="worker processes (default: one per core)")
     p.add_argument("--out", required=True, help="output directory")

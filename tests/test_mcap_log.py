@@ -1,4 +1,5 @@
-"""MCAP log: round trip on a real file, truncation, and a simulator killed with SIGKILL."""
+"""MCAP log: round trip on a real file, the format readers rely on, truncation, and a writer and
+a simulator killed with SIGKILL."""
 
 from __future__ import annotations
 
@@ -14,10 +15,12 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
+from groundstation.analysis.arrays import read_records
 from groundstation.drivers.analysis import analyze_log
 from groundstation.drivers.cli import main
 from groundstation.edges.mcap_log import (
     LOG_FORMAT_VERSION,
+    PROFILE,
     SCHEMAS,
     LogWriter,
     read_log,
@@ -102,6 +105,77 @@ def test_file_is_standard_mcap_with_json_schemas(tmp_path: Path) -> None:
     assert stamps == sorted(stamps)
 
 
+def test_records_are_what_every_reader_expects(tmp_path: Path) -> None:
+    # The parts of the format that read_log, analysis.arrays (a direct record scan that takes
+    # uncompressed chunks as they are) and Foxglove rely on, whoever's writer made the file.
+    path = tmp_path / "a.mcap"
+    write_sample_log(path, 50)
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == PROFILE
+        assert {m.name: m.metadata for m in reader.iter_metadata()} == META
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        assert summary.statistics.message_count == 101
+        assert summary.chunk_indexes
+        assert {c.compression for c in summary.chunk_indexes} == {""}
+        seqs: dict[str, list[int]] = {}
+        for _, channel, message in reader.iter_messages(log_time_order=False):
+            assert message.publish_time == message.log_time
+            seqs.setdefault(channel.topic, []).append(message.sequence)
+    assert seqs == {
+        "/mocap/quad/pose": list(range(1, 51)),
+        "/estimate": list(range(1, 51)),
+        "/events": [1],
+    }
+    # One schema record per schema name, however many channels use it.
+    with LogWriter(path, META) as log:
+        log.write("/mocap/a/pose", 0.0, pose_message(0.0, 0.0))
+        log.write("/mocap/b/pose", 0.0, pose_message(0.0, 0.0))
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    assert [s.name for s in summary.schemas.values()] == ["foxglove.PoseInFrame"]
+    assert len(summary.channels) == 2
+    raw = read_records(path)
+    assert raw.complete and raw.metadata == META
+    assert raw.schemas == {
+        "/mocap/a/pose": "foxglove.PoseInFrame",
+        "/mocap/b/pose": "foxglove.PoseInFrame",
+    }
+
+
+def test_writer_errors_are_log_errors(tmp_path: Path) -> None:
+    (tmp_path / "dir.mcap").mkdir()
+    with pytest.raises(LogError, match="cannot create log"):
+        LogWriter(tmp_path / "dir.mcap", META)
+    if Path("/dev/full").exists():  # every write fails with ENOSPC: a full disk
+        with pytest.raises(LogError, match="/dev/full"):
+            LogWriter("/dev/full", META)
+
+
+def test_a_message_is_logged_as_it_was_when_written(tmp_path: Path) -> None:
+    # The writer hands messages to the MCAP library in bursts, but encodes each one at once.
+    path = tmp_path / "a.mcap"
+    with LogWriter(path, META) as log:
+        msg: dict[str, object] = {"t_s": 0.0, "p_world_m": [0.0, 0.0, 0.0]}
+        for k in range(3):
+            msg["t_s"] = float(k)
+            log.write("/estimate", float(k), msg)
+    assert [m["t_s"] for m in read_log(path).topic("/estimate")] == [0.0, 1.0, 2.0]
+
+
+def test_writes_after_close_are_ignored(tmp_path: Path) -> None:
+    path = tmp_path / "a.mcap"
+    log = LogWriter(path, META)
+    log.write("/estimate", 0.0, {"t_s": 0.0})
+    log.close()
+    log.write("/estimate", 1.0, {"t_s": 1.0})
+    log.flush()
+    log.close()
+    assert read_log(path).topic("/estimate") == [{"t_s": 0.0}]
+
+
 def test_non_finite_numbers_become_null(tmp_path: Path) -> None:
     path = tmp_path / "a.mcap"
     with LogWriter(path, META) as log:
@@ -150,6 +224,70 @@ def test_log_writer_flushes_as_it_goes(tmp_path: Path) -> None:
     finally:
         log.close()
     assert read_log(path).complete
+
+
+# A writer in its own process that logs poses at 100 Hz of log time and then waits to be killed.
+# It says "ready" after writing: whatever it wrote is then in the kernel's hands or in its own
+# memory, and SIGKILL throws away only the latter.
+_CHILD = """
+import sys, time
+from groundstation.edges.mcap_log import LogWriter, stamp
+path, n, chunk_size, flush_interval_s = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), float(sys.argv[4])
+meta = {"run": {"driver": "test", "seed": "7", "log_format_version": sys.argv[5]}}
+log = LogWriter(path, meta, chunk_size=chunk_size, flush_interval_s=flush_interval_s)
+for k in range(n):
+    t = k / 100.0
+    log.write("/mocap/quad/pose", t, {"timestamp": stamp(t), "frame_id": "world", "t_s": t, "k": k})
+print("ready", flush=True)
+time.sleep(60)
+"""
+
+
+def kill_writer_midway(path: Path, n: int, chunk_size: int, flush_interval_s: float) -> None:
+    """Run _CHILD, SIGKILL it once it has written ``n`` poses, leave its file at ``path``."""
+    args = [str(path), str(n), str(chunk_size), str(flush_interval_s), LOG_FORMAT_VERSION]
+    proc = subprocess.Popen(
+        [sys.executable, "-c", _CHILD, *args],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        assert proc.stdout.readline().strip() == "ready"
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait(timeout=10)
+    assert proc.returncode == -signal.SIGKILL
+
+
+@pytest.mark.parametrize(
+    ("n", "chunk_size", "flush_interval_s", "at_least"),
+    [
+        # Flushed every 0.5 s of log time: all but the last half second survives.
+        (1234, 64 * 1024, 0.5, 1234 - 50),
+        # Never flushed after the metadata, but the writer finishes a chunk whenever it fills
+        # (4 kB here, ~45 poses): all but the open chunk survives.
+        (1234, 4096, 1e9, 1234 - 60),
+        # Killed before the first flush and inside the first chunk: the metadata survives.
+        (3, 64 * 1024, 0.5, 0),
+    ],
+)
+def test_writer_killed_with_sigkill_leaves_a_readable_prefix(
+    tmp_path: Path, n: int, chunk_size: int, flush_interval_s: float, at_least: int
+) -> None:
+    path = tmp_path / "killed.mcap"
+    kill_writer_midway(path, n, chunk_size, flush_interval_s)
+    log = read_log(path)
+    assert not log.complete
+    assert log.metadata["run"]["driver"] == "test"
+    ks = [m["k"] for m in log.topic("/mocap/quad/pose")]
+    assert ks == list(range(len(ks)))  # a prefix, in order, nothing garbled
+    assert at_least <= len(ks) <= n
+    # The fast reader (analysis.arrays) reads the same prefix.
+    raw = read_records(path)
+    assert not raw.complete
+    assert raw.topic("/mocap/quad/pose") == log.topic("/mocap/quad/pose")
 
 
 def test_not_a_log(tmp_path: Path) -> None:

@@ -216,6 +216,7 @@ def run_sim(
                 },
             ),
         )
+    pose_log = _PoseLog(log, topic_pose) if log is not None else None
     command = VehicleCommand(
         q_world_body_sp=vehicle.state.q_world_body,
         thrust_normalized=setup.params.thrust_n_to_normalized(vehicle.state.thrust_n),
@@ -238,18 +239,19 @@ def run_sim(
                 break
             vehicle.advance_to(k * dt, command)
             t = k * dt
+            # The true state at tick k, read once for the mocap sample and the true-state log.
+            state: RigidBodyState | None = None
             if k == next_sample:
-                pending.append(
-                    (k + latency_ticks, _mocap_sample(vehicle.state, setup.mocap, noise))
-                )
+                state = vehicle.state
+                pending.append((k + latency_ticks, _mocap_sample(state, setup.mocap, noise)))
                 next_sample += mocap_every
             if k == next_control:
                 # Poses reach the estimator after the mocap latency: deliver those that have.
                 while pending and pending[0][0] <= k:
                     arrival, pose = pending.popleft()
                     pipeline.on_pose(pose)
-                    if log is not None:
-                        _log_pose(log, topic_pose, arrival * dt, pose)
+                    if pose_log is not None:
+                        pose_log.write(arrival * dt, pose)
                 mission_t = t - shift
                 if not trial_started and mission_t >= 0.0:
                     trial_started = True
@@ -276,7 +278,7 @@ def run_sim(
                     )
                     if log is not None:
                         _log_tick(log, t, mission_t, res, command, lat, controller.name)
-                        _log_true_state(log, t, vehicle.state)
+                        _log_true_state(log, t, state if state is not None else vehicle.state)
                         if ticks % foxglove_every == 0:
                             _log_foxglove(log, t, mission_t, res, setup.mocap.body)
                 next_control += control_every
@@ -330,27 +332,35 @@ def _mocap_sample(state: RigidBodyState, m: MocapSimConfig, noise: _NoiseBlocks)
     )
 
 
-def _log_pose(log: LogWriter, topic: str, t_s: float, pose: PoseSample) -> None:
-    p, q = pose.p_world_m, pose.q_world_body
-    log.write(
-        topic,
-        t_s,
-        {
-            "timestamp": stamp(pose.t_s),
+class _PoseLog:
+    """Writes ``/mocap/<body>/pose`` (foxglove.PoseInFrame), the most frequent channel (120 Hz).
+
+    The message's nested dicts are made once and refilled for each pose (LogWriter.write
+    encodes a message before it returns): building them anew was ~1 us of every pose.
+    """
+
+    def __init__(self, log: LogWriter, topic: str) -> None:
+        self._write = log.write
+        self._topic = topic
+        self._position = {"x": 0.0, "y": 0.0, "z": 0.0}
+        self._orientation = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+        self._message: dict[str, object] = {
+            "timestamp": stamp(0.0),
             "frame_id": "world",
-            "pose": {
-                "position": {"x": float(p[0]), "y": float(p[1]), "z": float(p[2])},
-                "orientation": {
-                    "x": float(q[1]),
-                    "y": float(q[2]),
-                    "z": float(q[3]),
-                    "w": float(q[0]),
-                },
-            },
-            "t_s": pose.t_s,
-            "arrival_t_s": t_s,
-        },
-    )
+            "pose": {"position": self._position, "orientation": self._orientation},
+            "t_s": 0.0,
+            "arrival_t_s": 0.0,
+        }
+
+    def write(self, arrival_t_s: float, pose: PoseSample) -> None:
+        """Log ``pose``, which reached the estimator at ``arrival_t_s``."""
+        p, o, m = self._position, self._orientation, self._message
+        p["x"], p["y"], p["z"] = pose.p_world_m.tolist()
+        o["w"], o["x"], o["y"], o["z"] = pose.q_world_body.tolist()
+        m["timestamp"] = stamp(pose.t_s)
+        m["t_s"] = pose.t_s
+        m["arrival_t_s"] = arrival_t_s
+        self._write(self._topic, arrival_t_s, m)
 
 
 def _log_tick(
@@ -363,14 +373,15 @@ def _log_tick(
     controller: str,
 ) -> None:
     e, ref, d = res.estimate, res.preview, res.output.diagnostics
+    # Small arrays as lists: orjson writes a list faster than it reads a numpy array (same text).
     log.write(
         "/estimate",
         t_s,
         {
             "t_s": t_s,
-            "p_world_m": e.p_world_m,
-            "v_world_mps": e.v_world_mps,
-            "q_world_body": [float(c) for c in e.q_world_body],
+            "p_world_m": e.p_world_m.tolist(),
+            "v_world_mps": e.v_world_mps.tolist(),
+            "q_world_body": e.q_world_body.tolist(),
         },
     )
     log.write(
@@ -379,9 +390,9 @@ def _log_tick(
         {
             "t_s": t_s,
             "mission_t_s": mission_t_s,
-            "p_world_m": ref.p_world_m[0],
-            "v_world_mps": ref.v_world_mps[0],
-            "a_world_mps2": ref.a_world_mps2[0],
+            "p_world_m": ref.p_world_m[0].tolist(),
+            "v_world_mps": ref.v_world_mps[0].tolist(),
+            "a_world_mps2": ref.a_world_mps2[0].tolist(),
             "yaw_rad": float(ref.yaw_rad[0]),
         },
     )
@@ -390,27 +401,25 @@ def _log_tick(
         t_s,
         {
             "t_s": t_s,
-            "a_world_mps2": res.output.a_world_mps2,
-            "q_world_body": list(command.q_world_body_sp),
+            "a_world_mps2": res.output.a_world_mps2.tolist(),
+            "q_world_body": command.q_world_body_sp,
             "thrust_n": res.setpoint.thrust_n,
             "thrust_normalized": command.thrust_normalized,
         },
     )
-    log.write(
-        "/control/diagnostics",
-        t_s,
-        {
-            "t_s": t_s,
-            "controller": controller,
-            "status": d.status,
-            "cost": d.cost,
-            "iterations": d.iterations,
-            "solve_time_s": d.solve_time_s,
-            "fallback_count": d.fallback_count,
-            "step_latency_s": latency_s,
-            **{k: float(v) for k, v in d.extra.items()},
-        },
-    )
+    diagnostics = {
+        "t_s": t_s,
+        "controller": controller,
+        "status": d.status,
+        "cost": d.cost,
+        "iterations": d.iterations,
+        "solve_time_s": d.solve_time_s,
+        "fallback_count": d.fallback_count,
+        "step_latency_s": latency_s,
+    }
+    if d.extra:
+        diagnostics.update({k: float(v) for k, v in d.extra.items()})
+    log.write("/control/diagnostics", t_s, diagnostics)
     if d.nominal_p_world_m is not None:
         log.write(
             "/control/nominal",
@@ -465,10 +474,11 @@ def _log_true_state(log: LogWriter, t_s: float, s: RigidBodyState) -> None:
         t_s,
         {
             "t_s": t_s,
-            "p_world_m": list(s.p_world_m),
-            "v_world_mps": list(s.v_world_mps),
-            "q_world_body": list(s.q_world_body),
-            "w_body_radps": list(s.w_body_radps),
+            # Tuples go out as JSON arrays, as lists would.
+            "p_world_m": s.p_world_m,
+            "v_world_mps": s.v_world_mps,
+            "q_world_body": s.q_world_body,
+            "w_body_radps": s.w_body_radps,
             "thrust_n": s.thrust_n,
         },
     )

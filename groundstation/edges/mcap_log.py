@@ -5,33 +5,58 @@ message uses its layout (``foxglove.PoseInFrame`` for mocap poses, ``foxglove.Lo
 so Foxglove shows them without a converter. Every message also carries ``t_s``: the driver's
 clock in seconds (the fast sim's virtual time; the live service's monotonic clock).
 
-Crash safety: the python mcap Writer keeps a whole chunk in memory, so chunks are small
-(``chunk_size``) and :meth:`LogWriter.maybe_flush` finishes the open chunk and flushes the file
-at least every ``flush_interval_s`` of log time. A killed process leaves a file that has no
-summary but that :func:`read_log` reads up to its last flushed chunk.
+Writing goes through the Foxglove SDK's MCAP writer (Rust, ``foxglove-sdk``): ~1 us a message
+in the SDK where the pure-Python ``mcap`` Writer took ~10 us, which is what lets the fast sim log
+every channel at 100x real time. Each :class:`LogWriter` has its own ``foxglove.Context``, never
+the SDK's global one, so two writers in one process (a campaign, the tests) cannot see each
+other's channels. Reading stays on the ``mcap`` package (:func:`read_log`).
+
+A message is encoded when it is written (so the caller may reuse or change it afterwards) and
+handed to the SDK in bursts: at every flush, and whenever ``chunk_size`` bytes are waiting. In a
+burst an SDK call costs ~1 us; called once per message between the simulator's own steps it
+cost ~2.7 us (cold caches), which was a third of the fast sim's logging time.
+
+Crash safety: the SDK writer streams the open chunk into the file (its header carries a
+placeholder length until the chunk is finished) and finishes a chunk when it reaches
+``chunk_size``; :meth:`LogWriter.maybe_flush` hands over what waits, finishes the open chunk and
+flushes the file at least every ``flush_interval_s`` of log time. A killed process leaves a file
+that has no summary but that :func:`read_log` reads up to its last finished chunk: everything
+up to the last flush, and every chunk that filled since (tests/test_mcap_log.py kills a writer
+and the simulator with SIGKILL and reads what they left).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
+import math
 import struct
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import TYPE_CHECKING, Any
 
 import orjson
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Metadata, Schema
+from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from groundstation.errors import LogError
+
+if TYPE_CHECKING:
+    import foxglove
 
 LOG_FORMAT_VERSION = "1"
 """Version of our channel layout; recorded in the ``run`` metadata and checked on read."""
 
 PROFILE = "groundstation"
+
+_LogFn = Callable[[bytes, int], None]
+"""A channel's log function: the encoded message and its log time, ns."""
+
+# orjson: ~10x faster than json here, numpy arrays as lists, NaN/inf as null.
+_dumps = orjson.dumps
+_NUMPY = orjson.OPT_SERIALIZE_NUMPY
 
 _NUM = {"type": "number"}
 _VEC3 = {"type": "array", "items": _NUM, "minItems": 3, "maxItems": 3}
@@ -232,13 +257,18 @@ def schema_for_topic(topic: str) -> str:
 
 
 def stamp(t_s: float) -> dict[str, int]:
-    """A Foxglove ``time`` {sec, nsec} for t_s >= 0."""
-    ns = round(max(0.0, t_s) * 1e9)
-    return {"sec": ns // 1_000_000_000, "nsec": ns % 1_000_000_000}
+    """A Foxglove ``time`` {sec, nsec} for t_s >= 0 (earlier times, and NaN, give 0)."""
+    sec, nsec = divmod(round(t_s * 1e9) if t_s > 0.0 else 0, 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
 
 
 class LogWriter:
-    """Writes one MCAP file. Use as a context manager, or call :meth:`close` on every path."""
+    """Writes one MCAP file. Use as a context manager, or call :meth:`close` on every path.
+
+    Metadata records are written first, in the order given (the SDK skips an empty record, so a
+    name whose mapping is empty is absent from the file). Channels are created on their first
+    message; each has its sequence numbers from 1, and publish time equals log time.
+    """
 
     def __init__(
         self,
@@ -248,53 +278,85 @@ class LogWriter:
         chunk_size: int = 64 * 1024,
         flush_interval_s: float = 0.5,
     ) -> None:
+        # Imported here, not with the module: readers (analysis, reports) never load the SDK,
+        # which registers an exit hook when it is imported.
+        import foxglove
+        from foxglove.mcap import MCAPWriteOptions
+
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._context = foxglove.Context()
+        options = MCAPWriteOptions(compression=None, profile=PROFILE, chunk_size=chunk_size)
         try:
-            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._writer = foxglove.open_mcap(
+                self.path, allow_overwrite=True, context=self._context, writer_options=options
+            )
         except OSError as exc:
             raise LogError(f"{self.path}: cannot create log ({exc.strerror or exc})") from None
-        self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.NONE)
-        self._writer.start(profile=PROFILE, library="groundstation")
-        self._schemas: dict[str, int] = {}
-        self._channels: dict[str, int] = {}
-        self._seq: dict[str, int] = {}
+        self._schemas: dict[str, foxglove.Schema] = {}
+        self._log: dict[str, _LogFn] = {}
+        # Encoded messages not yet handed to the SDK: (channel's log function, JSON, log time ns).
+        self._pending: list[tuple[_LogFn, bytes, int]] = []
+        self._pending_bytes = 0
+        self._chunk_size = chunk_size
         self._flush_interval_s = flush_interval_s
-        self._last_flush_t: float | None = None
+        # Log time at which the next message flushes; -inf until the first message sets the
+        # interval's start (a float compare per message, not a None check and a subtraction).
+        self._next_flush_t = -math.inf
         self._closed = False
-        for name, data in metadata.items():
-            self._writer.add_metadata(name, dict(data))
-        self._writer.flush()
+        try:
+            for name, data in metadata.items():
+                self._writer.write_metadata(name, dict(data))
+            self._writer.flush()
+        except RuntimeError as exc:  # the SDK's FoxgloveError, e.g. the disk is full
+            self._closed = True
+            with contextlib.suppress(RuntimeError):
+                self._writer.close()
+            raise LogError(f"{self.path}: cannot write log metadata ({exc})") from None
 
-    def _channel(self, topic: str) -> int:
-        cid = self._channels.get(topic)
-        if cid is not None:
-            return cid
-        schema = schema_for_topic(topic)
-        sid = self._schemas.get(schema)
-        if sid is None:
-            sid = self._writer.register_schema(
-                name=schema, encoding="jsonschema", data=json.dumps(SCHEMAS[schema]).encode()
+    def _channel(self, topic: str) -> _LogFn:
+        """The log function of ``topic``'s channel, created on first use."""
+        from foxglove import Schema as SdkSchema  # loaded by __init__ already
+
+        schema_name = schema_for_topic(topic)
+        schema = self._schemas.get(schema_name)
+        if schema is None:
+            schema = SdkSchema(
+                name=schema_name,
+                encoding="jsonschema",
+                data=json.dumps(SCHEMAS[schema_name]).encode(),
             )
-            self._schemas[schema] = sid
-        cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
-        self._channels[topic] = cid
-        self._seq[topic] = 0
-        return cid
+            self._schemas[schema_name] = schema
+        # Context._create_channel is what foxglove.Channel(..., context=) calls; Channel itself
+        # also files every channel in a module-level registry that is never emptied (~14 kB per
+        # writer kept for the life of the process), and its log() re-checks each message's type.
+        log = self._context._create_channel(topic, message_encoding="json", schema=schema).log
+        self._log[topic] = log
+        return log
 
     def write(self, topic: str, t_s: float, message: Mapping[str, Any]) -> None:
-        """Log ``message`` (JSON-able; it should carry ``t_s``) on ``topic`` at driver time t_s."""
+        """Log ``message`` (JSON-able; it should carry ``t_s``) on ``topic`` at driver time t_s.
+
+        The message is encoded before this returns: the caller may reuse or change it.
+        """
         if self._closed:
             return
-        cid = self._channel(topic)
-        # orjson: ~10x faster than json here, numpy arrays as lists, NaN/inf as null.
-        data = orjson.dumps(message, option=orjson.OPT_SERIALIZE_NUMPY)
-        ns = round(max(0.0, t_s) * 1e9)
-        self._seq[topic] += 1
-        self._writer.add_message(
-            channel_id=cid, log_time=ns, data=data, publish_time=ns, sequence=self._seq[topic]
-        )
-        self.maybe_flush(t_s)
+        log = self._log.get(topic) or self._channel(topic)
+        data = _dumps(message, option=_NUMPY)
+        self._pending.append((log, data, round(t_s * 1e9) if t_s > 0.0 else 0))
+        self._pending_bytes += len(data)
+        if t_s >= self._next_flush_t:
+            self.maybe_flush(t_s)
+        elif self._pending_bytes >= self._chunk_size:
+            self._hand_over()
+
+    def _hand_over(self) -> None:
+        """Give the waiting messages to the SDK writer, in order (a full chunk goes to the file)."""
+        pending = self._pending
+        self._pending = []
+        self._pending_bytes = 0
+        for log, data, ns in pending:
+            log(data, ns)
 
     def event(self, t_s: float, kind: str, message: str, level: int = 2) -> None:
         """An event on ``/events`` (foxglove.Log layout; level 2 = INFO, 3 = WARNING, 4 = ERROR)."""
@@ -315,26 +377,32 @@ class LogWriter:
 
     def maybe_flush(self, t_s: float) -> None:
         """Finish the open chunk and flush the file if ``flush_interval_s`` of log time passed."""
-        if self._last_flush_t is None:
-            self._last_flush_t = t_s
-        elif t_s - self._last_flush_t >= self._flush_interval_s:
+        if self._next_flush_t == -math.inf:
+            self._next_flush_t = t_s + self._flush_interval_s
+        elif t_s >= self._next_flush_t:
             self.flush()
-            self._last_flush_t = t_s
+            self._next_flush_t = t_s + self._flush_interval_s
 
     def flush(self) -> None:
-        """Write everything buffered to the OS (a killed process keeps it)."""
-        if not self._closed:
+        """Finish the open chunk and write it to the OS (a killed process keeps it)."""
+        if self._closed:
+            return
+        self._hand_over()
+        try:
             self._writer.flush()
+        except RuntimeError as exc:
+            raise LogError(f"{self.path}: cannot write log ({exc})") from None
 
     def close(self) -> None:
         """Write the summary and close the file (idempotent)."""
         if self._closed:
             return
+        self._hand_over()
         self._closed = True
         try:
-            self._writer.finish()
-        finally:
-            self._file.close()
+            self._writer.close()
+        except RuntimeError as exc:
+            raise LogError(f"{self.path}: cannot finish log ({exc})") from None
 
     def __enter__(self) -> LogWriter:
         return self
@@ -387,8 +455,6 @@ def read_log(path: str | Path) -> LogData:
         )
     data = LogData(path=p)
     channels: dict[int, str] = {}
-    from mcap.records import Footer
-
     for rec in iter_records(p):
         if isinstance(rec, Message):
             topic = channels.get(rec.channel_id)

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from playwright.sync_api import Browser, expect
+from playwright.sync_api import Browser, Page, expect
 
 from groundstation.edges.mcap_log import read_log
 
@@ -94,28 +94,41 @@ def demo(tmp_path: Path) -> Iterator[dict[str, object]]:
                 proc.wait(timeout=10)
 
 
+def _take_control(page: Page, url: str) -> None:
+    """Open the demo's dashboard on the ground and take control."""
+    page.goto(url)
+    page.get_by_text("You are client").wait_for(timeout=60_000)
+    expect(page.get_by_text("Flight: idle")).to_be_visible(timeout=30_000)
+    page.get_by_role("button", name="Take control").click()
+    expect(page.get_by_text("Control: you")).to_be_visible(timeout=10_000)
+
+
+def _start_trial(page: Page) -> None:
+    """Click "Start trial" until the flight starts.
+
+    Preflight needs PX4 (the mock) to fuse vision for a few seconds: click again while the state
+    machine refuses (each refusal shows its reason in the panel) and it stays idle.
+    """
+    flying = re.compile(r"Flight: (preflight|armed|takeoff|trial)")
+    deadline = time.monotonic() + 90
+    while time.monotonic() < deadline:
+        page.get_by_role("button", name="Start trial").click()
+        try:
+            expect(page.get_by_text(flying)).to_be_visible(timeout=4_000)
+            return
+        except AssertionError:
+            continue
+    raise AssertionError("the flight did not start within 90 s of clicks on 'Start trial'")
+
+
 def test_one_click_in_demo_flies_the_circle_with_the_tube(
     demo: dict[str, object], browser: Browser
 ) -> None:
     ctx = browser.new_context(viewport={"width": 1500, "height": 1000})
     page = ctx.new_page()
     try:
-        page.goto(str(demo["url"]))
-        page.get_by_text("You are client").wait_for(timeout=60_000)
-        expect(page.get_by_text("Flight: idle")).to_be_visible(timeout=30_000)
-        page.get_by_role("button", name="Take control").click()
-        expect(page.get_by_text("Control: you")).to_be_visible(timeout=10_000)
-        # Preflight needs PX4 (the mock) to fuse vision for a few seconds: click again while the
-        # state machine refuses (each refusal shows its reason in the panel) and it stays idle.
-        flying = re.compile(r"Flight: (preflight|armed|takeoff|trial)")
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            page.get_by_role("button", name="Start trial").click()
-            try:
-                expect(page.get_by_text(flying)).to_be_visible(timeout=4_000)
-                break
-            except AssertionError:
-                continue
+        _take_control(page, str(demo["url"]))
+        _start_trial(page)
         expect(page.get_by_text("PX4 mode: OFFBOARD")).to_be_visible(timeout=30_000)
         expect(page.get_by_text("Flight: trial")).to_be_visible(timeout=60_000)
         page.wait_for_timeout(4_000)
@@ -144,11 +157,7 @@ def test_demo_flies_the_mission_and_controller_selected_in_the_panel(
     ctx = browser.new_context(viewport={"width": 1500, "height": 1000})
     page = ctx.new_page()
     try:
-        page.goto(str(demo["url"]))
-        page.get_by_text("You are client").wait_for(timeout=60_000)
-        expect(page.get_by_text("Flight: idle")).to_be_visible(timeout=30_000)
-        page.get_by_role("button", name="Take control").click()
-        expect(page.get_by_text("Control: you")).to_be_visible(timeout=10_000)
+        _take_control(page, str(demo["url"]))
         mission, controller = (
             page.get_by_role("combobox", name="Mission", exact=True),
             page.get_by_role("combobox", name="Controller", exact=True),
@@ -166,15 +175,7 @@ def test_demo_flies_the_mission_and_controller_selected_in_the_panel(
         expect(mission).to_have_value("missions/takeoff.toml")
         expect(controller).to_have_value("lqr")
 
-        flying = re.compile(r"Flight: (preflight|armed|takeoff|trial)")
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            page.get_by_role("button", name="Start trial").click()
-            try:
-                expect(page.get_by_text(flying)).to_be_visible(timeout=4_000)
-                break
-            except AssertionError:
-                continue
+        _start_trial(page)
         expect(page.get_by_text("Flight: trial")).to_be_visible(timeout=60_000)
 
         # In the air a pick is refused with the reason, and the selector goes back.
@@ -217,24 +218,12 @@ def test_browsers_crowding_in_and_the_operator_leaving_mid_flight_change_nothing
     page = ctx.new_page()
     crowd = []
     try:
-        page.goto(str(demo["url"]))
-        page.get_by_text("You are client").wait_for(timeout=60_000)
-        expect(page.get_by_text("Flight: idle")).to_be_visible(timeout=30_000)
-        page.get_by_role("button", name="Take control").click()
-        expect(page.get_by_text("Control: you")).to_be_visible(timeout=10_000)
+        _take_control(page, str(demo["url"]))
         mission = page.get_by_role("combobox", name="Mission", exact=True)
         mission.click()
         page.get_by_role("option", name="missions/takeoff.toml", exact=True).click()
         expect(page.get_by_text("Mission: takeoff")).to_be_visible(timeout=15_000)
-        flying = re.compile(r"Flight: (preflight|armed|takeoff|trial)")
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            page.get_by_role("button", name="Start trial").click()
-            try:
-                expect(page.get_by_text(flying)).to_be_visible(timeout=4_000)
-                break
-            except AssertionError:
-                continue
+        _start_trial(page)
         expect(page.get_by_text("Flight: trial")).to_be_visible(timeout=60_000)
         # Mid-trial: four browsers at once (small windows: each renders in software on the same
         # two cores), then the operator's browser closes.

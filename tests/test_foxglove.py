@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from groundstation.analysis import foxglove as fx
 from groundstation.analysis.arrays import load_log, read_records
@@ -173,3 +175,20 @@ def test_structural_validation_finds_damage(tube_log: Path, tmp_path: Path) -> N
     bad = tmp_path / "flipped.mcap"
     bad.write_bytes(bytes(data))
     assert any("crc" in p.lower() for p in fx.check_mcap(bad).problems)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=3, max_size=3),
+    st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=3, max_size=3),
+)
+def test_tracking_error_is_the_numpy_difference_and_norm(p: list[float], r: list[float]) -> None:
+    """The plain-float form gives numpy's e = p - p_ref and |e| bit for bit, from arrays (the
+    sim) or lists (a log's messages)."""
+    e = np.asarray(p) - np.asarray(r)
+    for args in ((np.asarray(p), np.asarray(r)), (p, r)):
+        m = fx.tracking_error(1.5, 1.0, *args)
+        assert m["e_world_m"] == e.tolist()
+        assert m["e_norm_m"] == float(np.linalg.norm(e))
+        assert (m["t_s"], m["mission_t_s"]) == (1.5, 1.0)
+    assert all(type(c) is float for c in m["e_world_m"])

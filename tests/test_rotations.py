@@ -18,6 +18,7 @@ from groundstation.core.rotations import (
     quat_rotate,
     quat_to_euler,
     quat_to_matrix,
+    rows_to_quat,
     wrap_pi,
     yaw_of_quat,
 )
@@ -152,3 +153,46 @@ def test_w_maps_body_rates_to_euler_rates(
     e_minus = quat_to_euler(matrix_to_quat(r0 @ expm(_skew(w) * -h)))
     rates = np.array([wrap_pi(a - b) for a, b in zip(e_plus, e_minus, strict=True)]) / (2 * h)
     np.testing.assert_allclose(rates, euler_rates_matrix(phi, theta) @ w, atol=1e-5)
+
+
+def shepperd_numpy(m: np.ndarray) -> np.ndarray:
+    """Shepperd's method on a numpy matrix, element by element: the form matrix_to_quat had
+    before its scalar core, kept as the reference the scalar form must match bit for bit."""
+    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    if tr > 0.0:
+        s = math.sqrt(tr + 1.0) * 2.0
+        q = np.array(
+            [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
+        )
+    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
+        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
+        q = np.array(
+            [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
+        )
+    elif m[1, 1] > m[2, 2]:
+        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
+        q = np.array(
+            [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
+        )
+    else:
+        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
+        q = np.array(
+            [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
+        )
+    q = q / np.linalg.norm(q)
+    return q if q[0] >= 0.0 else -q
+
+
+@given(unit_quats(), component, component, component)
+def test_rows_to_quat_is_shepperd_bit_for_bit(
+    q: tuple[float, float, float, float], a: float, b: float, c: float
+) -> None:
+    """The scalar form (run on every control tick) gives the numpy form's doubles exactly, on
+    every branch (the draws cover all four largest-component cases), also for a matrix that is
+    slightly off a rotation (as one built from floats is)."""
+    r = quat_to_matrix(q) + 1e-9 * np.array([[a, b, c], [b, c, a], [c, a, b]])
+    row0, row1, row2 = r.tolist()
+    got = rows_to_quat(row0, row1, row2)
+    assert got == tuple(shepperd_numpy(r).tolist())
+    assert got == tuple(matrix_to_quat(r).tolist())
+    assert got[0] >= 0.0

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from groundstation.core.params import GRAVITY_MPS2, VehicleParams
-from groundstation.core.rotations import matrix_to_quat
+from groundstation.core.rotations import rows_to_quat
 from groundstation.core.signals import AttitudeSetpoint, FloatArray
 
 
@@ -25,7 +25,10 @@ def map_acceleration(
 ) -> AttitudeSetpoint:
     """The attitude setpoint that produces acceleration ``a_world_mps2`` at heading ``yaw_rad``."""
     m = params.mass_kg
-    fx, fy, fz = (float(c) for c in m * np.asarray(a_world_mps2, dtype=float))
+    # Plain floats throughout: this runs on every control tick, and numpy's per-call overhead on
+    # a 3-vector and a 3x3 matrix was most of its time (the products are the same doubles).
+    ax, ay, az = np.asarray(a_world_mps2, dtype=float).tolist()
+    fx, fy, fz = m * ax, m * ay, m * az
     fz += m * GRAVITY_MPS2
     # Never ask for a downward thrust vector: keep at least the minimum thrust upward.
     fz = max(fz, params.min_thrust_n * math.cos(params.max_tilt_rad))
@@ -46,5 +49,5 @@ def map_acceleration(
     xx, xy, xz = xx / n, xy / n, xz / n
     # y_b = z_b x x_b.
     yx, yy, yz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
-    r = np.array([[xx, yx, zx], [xy, yy, zy], [xz, yz, zz]])
-    return AttitudeSetpoint(t_s=t_s, q_world_body=matrix_to_quat(r), thrust_n=thrust_n)
+    q = rows_to_quat((xx, yx, zx), (xy, yy, zy), (xz, yz, zz))
+    return AttitudeSetpoint(t_s=t_s, q_world_body=np.array(q), thrust_n=thrust_n)

@@ -76,11 +76,15 @@ class PoseEstimator:
         p22 = self._P22 + q * dt
         s = p11 + c.position_std_m**2
         k1, k2 = p11 / s, p12 / s
-        for i, z in enumerate(pose.p_world_m.tolist()):
-            pp = self._p[i] + dt * self._v[i]
-            r = z - pp
-            self._p[i] = pp + k1 * r
-            self._v[i] = self._v[i] + k2 * r
+        # Per axis: predicted p~ = p + dt v, innovation r = z - p~, p = p~ + k1 r, v = v + k2 r.
+        # Written out for the three axes: this runs on every pose (120 Hz), where a loop's
+        # indexing cost more than its arithmetic.
+        z0, z1, z2 = pose.p_world_m.tolist()
+        (p0, p1, p2), (v0, v1, v2) = self._p, self._v
+        p0, p1, p2 = p0 + dt * v0, p1 + dt * v1, p2 + dt * v2
+        r0, r1, r2 = z0 - p0, z1 - p1, z2 - p2
+        self._p = [p0 + k1 * r0, p1 + k1 * r1, p2 + k1 * r2]
+        self._v = [v0 + k2 * r0, v1 + k2 * r1, v2 + k2 * r2]
         self._P11 = (1 - k1) * p11
         self._P12 = (1 - k1) * p12
         self._P22 = p22 - k2 * p12
@@ -93,7 +97,12 @@ class PoseEstimator:
         if self._t is None:
             return None
         dt = t_s - self._t
-        p = np.array(self._p) + dt * np.array(self._v)
+        # p + dt v on floats, then one array: numpy's per-call overhead on 3-vectors was most of
+        # this call's cost on every control tick (the same products and sums, bit for bit).
+        (px, py, pz), (vx, vy, vz) = self._p, self._v
         return Estimate(
-            t_s=t_s, p_world_m=p, v_world_mps=np.array(self._v), q_world_body=self._q_world_body
+            t_s=t_s,
+            p_world_m=np.array([px + dt * vx, py + dt * vy, pz + dt * vz]),
+            v_world_mps=np.array(self._v),
+            q_world_body=self._q_world_body,
         )

@@ -8,6 +8,7 @@ Scalar (float) versions are used in the simulator's inner loop; numpy versions e
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -52,30 +53,35 @@ def quat_to_matrix(q: FloatArray | Quat) -> FloatArray:
 
 def matrix_to_quat(r: FloatArray) -> FloatArray:
     """Unit quaternion (w, x, y, z), w >= 0, of a rotation matrix (Shepperd's method)."""
-    m = np.asarray(r, dtype=float)
-    tr = m[0, 0] + m[1, 1] + m[2, 2]
+    row0, row1, row2 = np.asarray(r, dtype=float).tolist()
+    return np.array(rows_to_quat(row0, row1, row2))
+
+
+def rows_to_quat(row0: Sequence[float], row1: Sequence[float], row2: Sequence[float]) -> Quat:
+    """Scalar :func:`matrix_to_quat` of the matrix with rows ``row0..row2`` (Shepperd's method).
+
+    The control tick's attitude mapping has its matrix as floats already: numpy's per-element
+    indexing and 4-element arrays cost more than the arithmetic here. Same operations in the same
+    order as before on the same IEEE doubles, so the result is bit for bit what it was.
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = row0, row1, row2
+    tr = m00 + m11 + m22
     if tr > 0.0:
         s = math.sqrt(tr + 1.0) * 2.0
-        q = np.array(
-            [0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s]
-        )
-    elif m[0, 0] > m[1, 1] and m[0, 0] > m[2, 2]:
-        s = math.sqrt(1.0 + m[0, 0] - m[1, 1] - m[2, 2]) * 2.0
-        q = np.array(
-            [(m[2, 1] - m[1, 2]) / s, 0.25 * s, (m[0, 1] + m[1, 0]) / s, (m[0, 2] + m[2, 0]) / s]
-        )
-    elif m[1, 1] > m[2, 2]:
-        s = math.sqrt(1.0 + m[1, 1] - m[0, 0] - m[2, 2]) * 2.0
-        q = np.array(
-            [(m[0, 2] - m[2, 0]) / s, (m[0, 1] + m[1, 0]) / s, 0.25 * s, (m[1, 2] + m[2, 1]) / s]
-        )
+        w, x, y, z = 0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s
+    elif m00 > m11 and m00 > m22:
+        s = math.sqrt(1.0 + m00 - m11 - m22) * 2.0
+        w, x, y, z = (m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s
+    elif m11 > m22:
+        s = math.sqrt(1.0 + m11 - m00 - m22) * 2.0
+        w, x, y, z = (m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s
     else:
-        s = math.sqrt(1.0 + m[2, 2] - m[0, 0] - m[1, 1]) * 2.0
-        q = np.array(
-            [(m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, 0.25 * s]
-        )
-    q = q / np.linalg.norm(q)
-    return q if q[0] >= 0.0 else -q
+        s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
+        w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
+    # Summed in index order, as np.linalg.norm does for 4 elements (tests/test_rotations.py).
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    return (w, x, y, z) if w >= 0.0 else (-w, -x, -y, -z)
 
 
 def euler_to_quat(phi: float, theta: float, psi: float) -> FloatArray:

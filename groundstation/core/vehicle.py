@@ -87,6 +87,7 @@ class SimulatedVehicle:
         compiled = getattr(attitude, "compiled_arrays", None)
         self._compiled = compiled() if compiled is not None else None
         self._q_sp = np.array([1.0, 0.0, 0.0, 0.0])
+        self._command: VehicleCommand | None = None  # the one in _u[0] and _q_sp
         self._x = np.zeros(STATE_SIZE)
         self._u = np.zeros(INPUT_SIZE)
         self._x[6] = 1.0
@@ -133,15 +134,24 @@ class SimulatedVehicle:
     @property
     def state(self) -> RigidBodyState:
         """The true state now."""
-        x = self._x.tolist()
+        # Read on every control tick of the fast sim (the true-state log): one list of floats,
+        # tuples of it (no numpy slices), fields by position (keywords cost a frozen dataclass
+        # more).
+        x0, x1, x2, x3, x4, x5, x6, x7, x8, x9, x10, x11, x12, x13 = self._x[:14].tolist()
         return RigidBodyState(
-            t_s=self.t_s,
-            p_world_m=(x[0], x[1], x[2]),
-            v_world_mps=(x[3], x[4], x[5]),
-            q_world_body=(x[6], x[7], x[8], x[9]),
-            w_body_radps=(x[10], x[11], x[12]),
-            thrust_n=x[13],
+            self._t0 + self._tick * self._dt,  # t_s
+            (x0, x1, x2),  # p_world_m
+            (x3, x4, x5),  # v_world_mps
+            (x6, x7, x8, x9),  # q_world_body
+            (x10, x11, x12),  # w_body_radps
+            x13,  # thrust_n
         )
+
+    def pose(self) -> tuple[float, Vec3, Quat]:
+        """The true pose now, (t_s, p_world_m, q_world_body): what a mocap system samples,
+        without the rest of :attr:`state` (the fast sim samples it 120 times a second)."""
+        x0, x1, x2, _, _, _, x6, x7, x8, x9 = self._x[:10].tolist()
+        return self._t0 + self._tick * self._dt, (x0, x1, x2), (x6, x7, x8, x9)
 
     def advance_to(self, t_s: float, command: VehicleCommand) -> None:
         """Integrate to the physics tick nearest ``t_s`` holding ``command``.
@@ -151,8 +161,12 @@ class SimulatedVehicle:
         """
         target = round((t_s - self._t0) / self._dt)
         u = self._u
-        u[0] = self._params.normalized_to_thrust_n(command.thrust_normalized)
-        self._q_sp[:] = command.q_world_body_sp
+        if command is not self._command:
+            # A command is held over several calls (the fast sim advances to every mocap sample,
+            # the command changes at the control rate): convert and copy it once.
+            self._command = command
+            u[0] = self._params.normalized_to_thrust_n(command.thrust_normalized)
+            self._q_sp[:] = command.q_world_body_sp
         while self._tick < target:
             n = min(target - self._tick, DISTURBANCE_HOLD_TICKS)
             self._apply_disturbance()

@@ -237,13 +237,14 @@ def run_sim(
             k = min(next_sample, next_control)
             if k > end_tick:
                 break
-            vehicle.advance_to(k * dt, command)
             t = k * dt
-            # The true state at tick k, read once for the mocap sample and the true-state log.
-            state: RigidBodyState | None = None
+            vehicle.advance_to(t, command)
             if k == next_sample:
-                state = vehicle.state
-                pending.append((k + latency_ticks, _mocap_sample(state, setup.mocap, noise)))
+                # The mocap needs the true pose only; the whole state is read at control ticks.
+                pose_t, p_true, q_true = vehicle.pose()
+                pending.append(
+                    (k + latency_ticks, _mocap_sample(pose_t, p_true, q_true, setup.mocap, noise))
+                )
                 next_sample += mocap_every
             if k == next_control:
                 # Poses reach the estimator after the mocap latency: deliver those that have.
@@ -264,21 +265,16 @@ def run_sim(
                 if res is not None:
                     ticks += 1
                     latencies.append(lat)
-                    q_sp = res.setpoint.q_world_body
+                    qw, qx, qy, qz = res.setpoint.q_world_body.tolist()
                     command = VehicleCommand(
-                        q_world_body_sp=(
-                            float(q_sp[0]),
-                            float(q_sp[1]),
-                            float(q_sp[2]),
-                            float(q_sp[3]),
-                        ),
+                        q_world_body_sp=(qw, qx, qy, qz),
                         thrust_normalized=setup.params.thrust_n_to_normalized(
                             res.setpoint.thrust_n
                         ),
                     )
                     if log is not None:
                         _log_tick(log, t, mission_t, res, command, lat, controller.name)
-                        _log_true_state(log, t, state if state is not None else vehicle.state)
+                        _log_true_state(log, t, vehicle.state)
                         if ticks % foxglove_every == 0:
                             _log_foxglove(log, t, mission_t, res, setup.mocap.body)
                 next_control += control_every
@@ -318,15 +314,22 @@ class _NoiseBlocks:
         return row
 
 
-def _mocap_sample(state: RigidBodyState, m: MocapSimConfig, noise: _NoiseBlocks) -> PoseSample:
-    """The pose a mocap system reports: position noise, small-angle attitude noise."""
+def _mocap_sample(
+    t_s: float,
+    p_world_m: tuple[float, float, float],
+    q_world_body: tuple[float, float, float, float],
+    m: MocapSimConfig,
+    noise: _NoiseBlocks,
+) -> PoseSample:
+    """The pose a mocap system reports of the true pose: position noise, small-angle attitude
+    noise."""
     n = noise.next6()
     sp, sa = m.position_noise_std_m, 0.5 * m.attitude_noise_std_rad
-    px, py, pz = state.p_world_m
-    q = quat_mul(state.q_world_body, (1.0, sa * n[3], sa * n[4], sa * n[5]))
+    px, py, pz = p_world_m
+    q = quat_mul(q_world_body, (1.0, sa * n[3], sa * n[4], sa * n[5]))
     qn = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     return PoseSample(
-        t_s=state.t_s,
+        t_s=t_s,
         p_world_m=np.array([px + sp * n[0], py + sp * n[1], pz + sp * n[2]]),
         q_world_body=np.array([q[0] / qn, q[1] / qn, q[2] / qn, q[3] / qn]),
     )

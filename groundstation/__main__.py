@@ -6,4 +6,5 @@ import sys
 
 from groundstation.drivers.cli import main
 
-sys.exit(main())
+if __name__ == "__main__":  # not when multiprocessing's spawn imports it
+    sys.exit(main())

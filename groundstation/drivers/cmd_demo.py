@@ -29,11 +29,13 @@ from groundstation.drivers.calibration_dir import load_calibration, resolve_cali
 from groundstation.drivers.live_service import LIVE_CONTROLLERS, LiveService, LiveSettings
 from groundstation.drivers.realtime import (
     DEFAULT_PRIORITY,
+    bound_gil_wait,
     enable_realtime,
     realtime_permitted,
     to_normal_priority,
 )
-from groundstation.edges.dashboard.server import Dashboard, DashboardConfig
+from groundstation.edges.dashboard.process import DashboardProcess
+from groundstation.edges.dashboard.server import DashboardConfig
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.errors import CalibrationError, UsageError
 
@@ -218,7 +220,7 @@ def run(args: argparse.Namespace) -> int:
     priority = _realtime_priority(args)
     service = LiveService(settings, views=[fan_out], mission_view=show_mission)
     one_click = OneClickStart(service.submit)
-    dashboard = Dashboard(
+    dashboard = DashboardProcess(
         DashboardConfig(port=args.port), one_click.submit, missions, list(LIVE_CONTROLLERS)
     )
     dashboard.start()
@@ -247,6 +249,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     try:
+        bound_gil_wait()  # the dashboard's threads share this process's GIL with the loop
         return asyncio.run(service.run())
     finally:
         dashboard.stop()

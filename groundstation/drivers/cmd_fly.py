@@ -25,7 +25,7 @@ from groundstation.drivers.live_service import (
     LiveSettings,
     timing_summary,
 )
-from groundstation.drivers.realtime import enable_realtime
+from groundstation.drivers.realtime import bound_gil_wait, enable_realtime
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.errors import CalibrationError, UsageError
 
@@ -141,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
     dashboard = None
     views: list[Callable[[LiveSnapshot], None]] = []
     if not args.no_dashboard:
-        from groundstation.edges.dashboard.server import Dashboard, DashboardConfig
+        from groundstation.edges.dashboard.process import DashboardProcess
+        from groundstation.edges.dashboard.server import DashboardConfig
 
         # The service is built after the dashboard, whose clicks must reach it: late binding.
         holder: list[LiveService] = []
@@ -150,7 +151,7 @@ def run(args: argparse.Namespace) -> int:
         missions = sorted(str(m) for m in Path(args.mission).parent.glob("*.toml"))
         if str(args.mission) not in missions:
             missions.insert(0, str(args.mission))
-        dashboard = Dashboard(
+        dashboard = DashboardProcess(
             DashboardConfig(port=args.dashboard_port),
             lambda cmd: holder[0].submit(cmd) if holder else None,
             missions,
@@ -176,6 +177,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     try:
+        bound_gil_wait()  # the dashboard's threads share this process's GIL with the loop
         code = asyncio.run(service.run())
     finally:
         if dashboard is not None:

@@ -17,12 +17,25 @@ from __future__ import annotations
 
 import contextlib
 import os
+import sys
 
 from groundstation.errors import UsageError
 
 DEFAULT_PRIORITY = 10
 """SCHED_FIFO priority of our processes: above every normal process, below the kernel's own
 RT threads (50+ on PREEMPT_RT kernels)."""
+
+
+GIL_SWITCH_INTERVAL_S = 0.0005
+"""The service processes' ``sys.setswitchinterval``: how long the control loop's thread waits, at
+most, for the GIL held by another thread of the process (the dashboard's push and websocket
+threads) before CPython makes that thread drop it. CPython's default (5 ms) would let a busy
+dashboard delay a control tick by milliseconds."""
+
+
+def bound_gil_wait() -> None:
+    """Set this process's GIL switch interval to :data:`GIL_SWITCH_INTERVAL_S`."""
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
 
 
 def realtime_permitted() -> bool:

@@ -108,33 +108,58 @@ def register(sub: argparse._SubParsersAction) -> None:
 class OneClickStart:
     """Makes "Start trial" on the ground mean the whole flight: arm, then take off once armed
     (the state machine starts the trial at the start point and lands after it). Every step is
-    still a request the state machine may refuse, with its reason shown."""
+    still a request the state machine may refuse, with its reason shown.
 
-    def __init__(self, submit: Callable[[OperatorCommand], None]) -> None:
+    The pending take-off is dropped when its arm is refused (a refusal newer than the click:
+    the snapshot's last result may still show the previous click's refusal), when the operator
+    arms, disarms, lands or aborts by hand, or when the vehicle has not left the ground states
+    within ``PENDING_TAKEOFF_S`` of the click, so that a later manual arm never takes off.
+    """
+
+    PENDING_TAKEOFF_S = 20.0
+    """How long a click's take-off waits for its arm to get under way, s."""
+
+    def __init__(
+        self, submit: Callable[[OperatorCommand], None], clock: Callable[[], float] = time.monotonic
+    ) -> None:
         self._submit = submit
+        self._clock = clock
         self._state = "idle"
+        self._last_result = ""
         self._pending_takeoff: OperatorCommand | None = None
+        self._pending_since = 0.0
+        self._result_at_click = ""
 
     def submit(self, cmd: OperatorCommand) -> None:
-        """Called on viser's threads: only posts commands."""
+        """Called on the dashboard's threads: only posts commands."""
         if cmd.kind == "start_trial" and self._state in ("idle", "landed"):
+            self._result_at_click = self._last_result
+            self._pending_since = self._clock()
             self._pending_takeoff = OperatorCommand("takeoff", client_id=cmd.client_id)
             self._submit(OperatorCommand("arm", client_id=cmd.client_id))
             return
-        if cmd.kind in ("abort", "land"):
+        if cmd.kind in ("abort", "land", "arm", "disarm"):
             self._pending_takeoff = None
         self._submit(cmd)
 
     def update(self, snap: LiveSnapshot) -> None:
         """A view on the service's loop: sends the take-off once armed."""
         self._state = snap.flight_state
-        if self._pending_takeoff is not None and snap.flight_state == "armed":
+        result = snap.last_command_result
+        self._last_result = result
+        if self._pending_takeoff is None:
+            return
+        if snap.flight_state == "armed":
             self._submit(self._pending_takeoff)
             self._pending_takeoff = None
-        elif self._pending_takeoff is not None and snap.last_command_result.startswith(
-            "arm: refused"
-        ):
-            self._pending_takeoff = None
+        else:
+            refused = result.startswith("arm: refused") and result != self._result_at_click
+            stale = (
+                snap.flight_state in ("idle", "landed")
+                and self._clock() - self._pending_since > self.PENDING_TAKEOFF_S
+            )
+            if refused or stale:
+                self._pending_takeoff = None
 
 
 def _realtime_priority(args: argparse.Namespace) -> int | None:

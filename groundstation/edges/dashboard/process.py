@@ -132,8 +132,7 @@ class DashboardProcess:
         if kind == "error":
             self._proc.join(timeout=5.0)
             raise DashboardError(str(payload))
-        self._url = str(payload)
-        print(f"dashboard: {self._url}", flush=True)
+        self._url = str(payload)  # the child's Dashboard.start() has printed it, once
         self._reader = threading.Thread(
             target=self._read_commands, name="dashboard-commands", daemon=True
         )

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from playwright.sync_api import Browser, Page, expect
 
-from groundstation.edges.mcap_log import read_log
+from groundstation.edges.mcap_log import LogData, read_log
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -121,6 +121,17 @@ def _start_trial(page: Page) -> None:
     raise AssertionError("the flight did not start within 90 s of clicks on 'Start trial'")
 
 
+def _stop_and_read_log(demo: dict[str, object]) -> LogData:
+    """Ctrl-C the demo (it lands, hands to PX4 land if flying, and closes the log); its log."""
+    proc = demo["proc"]
+    assert isinstance(proc, subprocess.Popen)
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=60)
+    log = read_log(Path(str(demo["log"])))
+    assert log.complete
+    return log
+
+
 def test_one_click_in_demo_flies_the_circle_with_the_tube(
     demo: dict[str, object], browser: Browser
 ) -> None:
@@ -135,12 +146,7 @@ def test_one_click_in_demo_flies_the_circle_with_the_tube(
         page.screenshot(path=str(REPO / "docs" / "demo.png"))
     finally:
         ctx.close()
-    proc = demo["proc"]
-    assert isinstance(proc, subprocess.Popen)
-    proc.send_signal(signal.SIGINT)  # lands (hands to PX4 land) and closes the log
-    proc.wait(timeout=60)
-    log = read_log(Path(str(demo["log"])))
-    assert log.complete
+    log = _stop_and_read_log(demo)
     poses = log.topic("/mocap/quad1/pose")
     z = np.array([m["pose"]["position"]["z"] for m in poses])
     xy = np.array([[m["pose"]["position"][k] for k in "xy"] for m in poses])
@@ -188,12 +194,7 @@ def test_demo_flies_the_mission_and_controller_selected_in_the_panel(
         expect(page.get_by_text("Flight: landed")).to_be_visible(timeout=60_000)
     finally:
         ctx.close()
-    proc = demo["proc"]
-    assert isinstance(proc, subprocess.Popen)
-    proc.send_signal(signal.SIGINT)
-    proc.wait(timeout=60)
-    log = read_log(Path(str(demo["log"])))
-    assert log.complete
+    log = _stop_and_read_log(demo)
     events = [(e["kind"], e["message"]) for e in log.topic("/events")]
     assert [m.split("\n", 1)[0] for k, m in events if k == "selection"] == [
         "mission takeoff (missions/takeoff.toml, takeoff, 30 Hz, 12 s) with tube-mpc",
@@ -240,12 +241,7 @@ def test_browsers_crowding_in_and_the_operator_leaving_mid_flight_change_nothing
             c.close()
         with contextlib.suppress(Exception):
             ctx.close()
-    proc = demo["proc"]
-    assert isinstance(proc, subprocess.Popen)
-    proc.send_signal(signal.SIGINT)
-    proc.wait(timeout=60)
-    log = read_log(Path(str(demo["log"])))
-    assert log.complete
+    log = _stop_and_read_log(demo)
     events = [(e["kind"], e["message"]) for e in log.topic("/events")]
     assert ("trial_end", "trial takeoff ends (trial end)") in events, events
     faults = [m for k, m in events if k == "fsm" and m.startswith("fault")]

@@ -9,7 +9,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
-.PHONY: setup demo test lint browser
+.PHONY: setup demo test test-narrow-simd lint browser
 setup: $(STAMP)
 
 # Debian's chromium for the dashboard's browser tests (installed here, never assumed).
@@ -24,8 +24,20 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff format --check groundstation tests
 	$(VENV)/bin/mypy groundstation
 
+# numpy's x86 dispatch groups above the X86_V2 baseline: switched off, numpy computes as on an
+# older CPU (its last bits may differ; the tests must not depend on them).
+WIDE_SIMD := X86_V3 X86_V4 AVX512_ICL AVX512_SPR
+
 # The browser tests run in their own pytest process: Playwright's sync API keeps an event loop
 # running in the main thread, which asyncio.run() in the other tests must not meet.
+# The second pass runs the socket-free tests again with numpy's wide SIMD kernels off.
 test: lint browser
 	$(VENV)/bin/python -m pytest -q --ignore=tests/browser
+	NPY_DISABLE_CPU_FEATURES="$(WIDE_SIMD)" $(VENV)/bin/python -m pytest -q -p no:cacheprovider \
+		--ignore=tests/browser --ignore=tests/e2e
 	$(VENV)/bin/python -m pytest -q tests/browser
+
+# Only the second pass (socket-free tests with wide SIMD off).
+test-narrow-simd: $(STAMP)
+	NPY_DISABLE_CPU_FEATURES="$(WIDE_SIMD)" $(VENV)/bin/python -m pytest -q -p no:cacheprovider \
+		--ignore=tests/browser --ignore=tests/e2e

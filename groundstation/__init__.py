@@ -2,7 +2,8 @@
 
 Layout: ``core`` is pure (no sockets, no clocks, no globals; time is an argument), ``config``
 loads and validates TOML into typed objects, ``edges`` are adapters (MCAP, zenoh, MAVLink,
-viser), ``drivers`` put them together (fast sim, live service, mock vehicle, CLI).
+viser), ``analysis`` turns logs into metrics and reports; the drivers put them together, one package
+per role (``live``, ``sim``, ``mock``, ``bench``), and ``cli`` parses arguments and prints.
 """
 
 from __future__ import annotations

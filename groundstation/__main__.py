@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from groundstation.drivers.cli import main
+from groundstation.cli.main import main
 
 if __name__ == "__main__":  # not when multiprocessing's spawn imports it
     sys.exit(main())

@@ -15,10 +15,10 @@ from groundstation.analysis.arrays import load_log, read_records
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.drivers.run_metadata import build_metadata
-from groundstation.drivers.sim import SimSetup, run_sim
 from groundstation.edges.mcap_log import LogWriter, read_log
+from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import LogError
+from groundstation.sim.fast_sim import SimSetup, run_sim
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 

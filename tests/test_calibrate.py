@@ -20,6 +20,7 @@ from groundstation.analysis.calibrate import (
     estimate_hover,
     estimate_yaw_offset,
 )
+from groundstation.cli import calibrate as cmd_calibrate
 from groundstation.config.calibration_loader import load_vehicle, read_provenance
 from groundstation.config.controller_config import load_disturbance
 from groundstation.config.fields import load_table
@@ -27,11 +28,10 @@ from groundstation.config.mission_loader import parse_mission
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.missions import Mission
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.drivers import cmd_calibrate
-from groundstation.drivers.run_metadata import build_metadata
-from groundstation.drivers.sim import SimSetup, run_sim
 from groundstation.edges.mcap_log import LogWriter, stamp
+from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import GroundstationError
+from groundstation.sim.fast_sim import SimSetup, run_sim
 
 REPO = Path(__file__).resolve().parents[1]
 TRUE_HOVER = 0.42

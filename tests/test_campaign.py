@@ -9,9 +9,11 @@ from typing import Any
 
 import pytest
 
+from groundstation.cli.main import main
 from groundstation.core.controllers.mpc_config import TubeMpcConfig
 from groundstation.core.controllers.suite import ControllersConfig
-from groundstation.drivers.campaign import (
+from groundstation.errors import ControllerConfigError
+from groundstation.sim.campaign import (
     VARIANTS,
     _run_one,
     comparison_notes,
@@ -22,8 +24,6 @@ from groundstation.drivers.campaign import (
     variant_label,
     variant_of,
 )
-from groundstation.drivers.cli import main
-from groundstation.errors import ControllerConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = ControllersConfig()

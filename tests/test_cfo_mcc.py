@@ -38,7 +38,7 @@ CONFIGS = {
     "250Hz": DEFAULT_CFO_MCC,
     "500Hz": replace(DEFAULT_CFO_MCC, rate_hz=500.0),
 }
-SNIPPET = Path("/work/notes/controllers_cfo.toml")
+REPO_CONTROLLERS = Path(__file__).resolve().parents[1] / "calibration" / "controllers.toml"
 
 
 # ----------------------------------------------------------------------------- rigid-body plant
@@ -499,8 +499,10 @@ def test_sampled_stability_check_depends_on_the_rate() -> None:
         replace(fast, rate_hz=250.0)  # ... but not at 250 Hz
 
 
-def test_snippet_loads_to_the_defaults() -> None:
-    cfg = load_cfo_mcc_config(load_table(SNIPPET, ControllerConfigError).table("cfo_mcc"))
+def test_the_repository_calibration_loads_to_the_defaults() -> None:
+    """calibration/controllers.toml's [cfo_mcc] is the code's default (one fact, two places)."""
+    table = load_table(REPO_CONTROLLERS, ControllerConfigError).table("cfo_mcc")
+    cfg = load_cfo_mcc_config(table)
     assert cfg == DEFAULT_CFO_MCC
 
 

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from groundstation.cli import tube as cmd_tube
 from groundstation.core.controllers.mpc import drag_per_s_of
 from groundstation.core.controllers.mpc_config import TubeMpcConfig
 from groundstation.core.params import PAPER_VEHICLE
 from groundstation.core.tube import DisturbanceSet, design_tube
-from groundstation.drivers import cmd_tube
 
 
 def parser() -> argparse.ArgumentParser:
@@ -73,7 +73,7 @@ def test_text_output_names_every_part(tmp_path: Path, capsys: pytest.CaptureFixt
 def test_cli_reports_a_bad_disturbance_file_in_one_line(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    from groundstation.drivers.cli import main
+    from groundstation.cli.main import main
 
     d = calibration(tmp_path, 0.7, 0.6)
     assert main(["tube", "--calibration", str(d)]) == 2

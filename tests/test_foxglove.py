@@ -3,6 +3,8 @@ files' structure through the mcap library (reader, summary, indexes, CRCs)."""
 
 from __future__ import annotations
 
+import decimal
+import math
 from pathlib import Path
 from typing import Any
 
@@ -16,8 +18,8 @@ from groundstation.analysis.arrays import load_log, read_records
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.drivers.sim import SimSetup, run_sim
 from groundstation.edges.mcap_log import CHANNEL_SCHEMAS, SCHEMAS, LogWriter, schema_for_topic
+from groundstation.sim.fast_sim import SimSetup, run_sim
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 HALF_M = 0.12
@@ -182,13 +184,17 @@ def test_structural_validation_finds_damage(tube_log: Path, tmp_path: Path) -> N
     st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=3, max_size=3),
     st.lists(st.floats(-1e3, 1e3, allow_nan=False), min_size=3, max_size=3),
 )
-def test_tracking_error_is_the_numpy_difference_and_norm(p: list[float], r: list[float]) -> None:
-    """The plain-float form gives numpy's e = p - p_ref and |e| bit for bit, from arrays (the
-    sim) or lists (a log's messages)."""
-    e = np.asarray(p) - np.asarray(r)
+def test_tracking_error_is_the_difference_and_its_norm(p: list[float], r: list[float]) -> None:
+    """The plain-float form gives e = p - p_ref and |e|, from arrays (the sim) or lists (a log's
+    messages), against the definition: the difference is exactly rounded on every CPU (IEEE
+    754), and |e| is within 1 ulp of sqrt(sum e_i^2) computed exactly in decimal."""
+    e = [a - b for a, b in zip(p, r, strict=True)]
+    with decimal.localcontext() as ctx:
+        ctx.prec = 1000  # the sum of three squared doubles, exactly
+        exact = float(sum(decimal.Decimal(c) ** 2 for c in e).sqrt())
     for args in ((np.asarray(p), np.asarray(r)), (p, r)):
         m = fx.tracking_error(1.5, 1.0, *args)
-        assert m["e_world_m"] == e.tolist()
-        assert m["e_norm_m"] == float(np.linalg.norm(e))
+        assert m["e_world_m"] == e  # IEEE subtraction: one correctly rounded result
+        assert abs(m["e_norm_m"] - exact) <= math.ulp(exact)
         assert (m["t_s"], m["mission_t_s"]) == (1.5, 1.0)
     assert all(type(c) is float for c in m["e_world_m"])

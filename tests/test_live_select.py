@@ -23,17 +23,17 @@ from typing import Any
 import numpy as np
 import pytest
 
+from groundstation.bench.e2e import free_port, make_calibration_dir
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.core.flight_fsm import STATES, FsmState, reconfigure_refusal
 from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand, mission_view
 from groundstation.core.pipeline import TickResult
 from groundstation.core.signals import PoseSample
-from groundstation.drivers.bench_e2e import free_port, make_calibration_dir
-from groundstation.drivers.calibration_dir import load_calibration
-from groundstation.drivers.live_service import LiveService, LiveSettings, LiveStats
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.edges.mcap_log import read_log
+from groundstation.live.service import LiveService, LiveSettings, LiveStats
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -320,7 +320,7 @@ def test_a_selection_is_refused_while_flying_with_the_reason(
 def test_the_build_runs_off_the_loop_and_arming_waits_for_it(
     start: Callable[..., Running], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import groundstation.drivers.live_service as live
+    import groundstation.live.service as live
 
     real_build = live.build_selection
     threads: list[str] = []

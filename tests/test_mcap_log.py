@@ -16,8 +16,8 @@ import pytest
 from mcap.reader import make_reader
 
 from groundstation.analysis.arrays import read_records
-from groundstation.drivers.analysis import analyze_log
-from groundstation.drivers.cli import main
+from groundstation.analysis.trial import analyze_log
+from groundstation.cli.main import main
 from groundstation.edges.mcap_log import (
     LOG_FORMAT_VERSION,
     PROFILE,

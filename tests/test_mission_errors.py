@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.drivers.cli import main
+from groundstation.cli.main import main
 
 REPO = Path(__file__).resolve().parent.parent
 CIRCLE = (REPO / "missions" / "circle.toml").read_text(encoding="utf-8")

@@ -21,7 +21,6 @@ from groundstation.core.attitude.px4_like import Px4AttitudeConfig, Px4LikeAttit
 from groundstation.core.params import PAPER_VEHICLE
 from groundstation.core.rotations import euler_to_quat, quat_to_euler
 from groundstation.core.vehicle import SimulatedVehicle
-from groundstation.drivers.mock_px4 import FORCE_MAGIC, MockPx4, MockPx4Config
 from groundstation.edges.mavlink import px4_modes as modes
 from groundstation.edges.mavlink.px4_vehicle_side import (
     AttitudeQuaternionOut,
@@ -52,6 +51,7 @@ from groundstation.edges.mavlink.px4_vehicle_side import (
     pack_param_value,
     unpack_param_value,
 )
+from groundstation.mock.px4 import FORCE_MAGIC, MockPx4, MockPx4Config
 
 DT = 0.004
 GCS = ("127.0.0.1", 14540)
@@ -640,7 +640,7 @@ def test_link_answers_the_first_peer_and_its_target_and_can_be_impaired() -> Non
     asyncio.run(scenario())
 
 
-# -- the wall-clock service (drivers/mock.py): faults, mocap, control channel -----------------
+# -- the wall-clock service (mock/service.py): faults, mocap, control channel -----------------
 
 
 @dataclass
@@ -674,7 +674,7 @@ class FakeSink:
     ],
 )
 def test_fault_specs_parse(spec: str, field: str, value: object, duration: float | None) -> None:
-    from groundstation.drivers.mock import MockFaults, apply_fault_changes, parse_fault_spec
+    from groundstation.mock.service import MockFaults, apply_fault_changes, parse_fault_spec
 
     changes, dur = parse_fault_spec(spec)
     assert dur == duration
@@ -685,8 +685,8 @@ def test_fault_specs_parse(spec: str, field: str, value: object, duration: float
     "spec", ["no-such-fault", "packet-loss=1.5", "delay=-1", "wind=1,2", "mocap-freeze@0"]
 )
 def test_bad_fault_specs_are_usage_errors(spec: str) -> None:
-    from groundstation.drivers.mock import MockFaults, apply_fault_changes, parse_fault_spec
     from groundstation.errors import UsageError
+    from groundstation.mock.service import MockFaults, apply_fault_changes, parse_fault_spec
 
     with pytest.raises(UsageError):
         changes, _ = parse_fault_spec(spec)
@@ -694,7 +694,7 @@ def test_bad_fault_specs_are_usage_errors(spec: str) -> None:
 
 
 def test_fan_fault_pushes_along_its_axis() -> None:
-    from groundstation.drivers.mock import MockFaults, _RuntimeDisturbance, apply_fault_changes
+    from groundstation.mock.service import MockFaults, _RuntimeDisturbance, apply_fault_changes
 
     d = _RuntimeDisturbance(PAPER_VEHICLE.mass_kg, seed=0)
     d.configure(apply_fault_changes(MockFaults(), {"fan": True, "wind": "0,0.1,0"}))
@@ -704,7 +704,7 @@ def test_fan_fault_pushes_along_its_axis() -> None:
 
 
 def test_service_publishes_mocap_and_plays_mocap_faults() -> None:
-    from groundstation.drivers.mock import MockConfig, MockVehicleService
+    from groundstation.mock.service import MockConfig, MockVehicleService
 
     sink = FakeSink([], [])
 
@@ -744,8 +744,8 @@ def test_service_publishes_mocap_and_plays_mocap_faults() -> None:
 
 
 def test_control_channel_sets_timed_faults_and_reports_status() -> None:
-    from groundstation.drivers.mock import MockConfig, MockMocapConfig, MockVehicleService
-    from groundstation.drivers.mock import control_request as request
+    from groundstation.mock.service import MockConfig, MockMocapConfig, MockVehicleService
+    from groundstation.mock.service import control_request as request
 
     async def scenario() -> None:
         config = MockConfig(

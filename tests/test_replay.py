@@ -14,13 +14,13 @@ import pytest
 from groundstation.analysis.arrays import load_log, read_records
 from groundstation.analysis.replay import Player, counterfactual
 from groundstation.analysis.segment import trial_metrics
+from groundstation.cli import replay as cmd_replay
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.drivers import cmd_replay
-from groundstation.drivers.sim import SimSetup, run_sim
 from groundstation.errors import LogError
+from groundstation.sim.fast_sim import SimSetup, run_sim
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 

@@ -14,13 +14,13 @@ import pytest
 
 from groundstation.analysis.arrays import read_records
 from groundstation.analysis.report import Report, fmt_stat, summarize, write_report
+from groundstation.cli import analyze as cmd_analyze
+from groundstation.cli.main import main
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.drivers import cmd_analyze
-from groundstation.drivers.cli import main
-from groundstation.drivers.sim import SimSetup, run_sim
 from groundstation.edges.mcap_log import LogWriter
+from groundstation.sim.fast_sim import SimSetup, run_sim
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
 

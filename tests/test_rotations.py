@@ -156,8 +156,9 @@ def test_w_maps_body_rates_to_euler_rates(
 
 
 def shepperd_numpy(m: np.ndarray) -> np.ndarray:
-    """Shepperd's method on a numpy matrix, element by element: the form matrix_to_quat had
-    before its scalar core, kept as the reference the scalar form must match bit for bit."""
+    """Shepperd's method on a numpy matrix, element by element, normalized by np.linalg.norm: an
+    independent reference for the scalar form (numpy may pick other SIMD kernels per CPU, so
+    the two agree to a few ulps, not bit for bit)."""
     tr = m[0, 0] + m[1, 1] + m[2, 2]
     if tr > 0.0:
         s = math.sqrt(tr + 1.0) * 2.0
@@ -184,15 +185,16 @@ def shepperd_numpy(m: np.ndarray) -> np.ndarray:
 
 
 @given(unit_quats(), component, component, component)
-def test_rows_to_quat_is_shepperd_bit_for_bit(
+def test_rows_to_quat_is_shepperd_to_a_few_ulps(
     q: tuple[float, float, float, float], a: float, b: float, c: float
 ) -> None:
-    """The scalar form (run on every control tick) gives the numpy form's doubles exactly, on
-    every branch (the draws cover all four largest-component cases), also for a matrix that is
-    slightly off a rotation (as one built from floats is)."""
+    """The scalar form (run on every control tick) agrees with the numpy form on every branch
+    (the draws cover all four largest-component cases), also for a matrix that is slightly off
+    a rotation (as one built from floats is). Tolerance: 4 ulps of 1.0 absolute (components are
+    <= 1 and the two normalize with differently ordered sums)."""
     r = quat_to_matrix(q) + 1e-9 * np.array([[a, b, c], [b, c, a], [c, a, b]])
     row0, row1, row2 = r.tolist()
     got = rows_to_quat(row0, row1, row2)
-    assert got == tuple(shepperd_numpy(r).tolist())
-    assert got == tuple(matrix_to_quat(r).tolist())
+    np.testing.assert_allclose(got, shepperd_numpy(r), rtol=0.0, atol=4 * np.finfo(float).eps)
+    assert got == tuple(matrix_to_quat(r).tolist())  # one implementation behind both names
     assert got[0] >= 0.0

@@ -20,8 +20,8 @@ from groundstation.analysis.segment import (
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.missions import Mission
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.drivers.run_metadata import build_metadata
 from groundstation.edges.mcap_log import LogWriter, stamp
+from groundstation.edges.run_metadata import build_metadata
 
 RATE_HZ = 30.0
 DURATION_S = 4.0

@@ -27,13 +27,13 @@ from groundstation.analysis.segment import (
     spans_of_log,
     trial_metrics,
 )
+from groundstation.analysis.trial import analyze_log
+from groundstation.cli.main import main
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.drivers.analysis import analyze_log
-from groundstation.drivers.cli import main
-from groundstation.drivers.run_metadata import build_metadata
 from groundstation.edges.mcap_log import LogWriter, stamp
+from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import LogError
 
 MOCAP_HZ = 120.0
@@ -425,10 +425,10 @@ def test_mission_spans_parse_a_mission_once(tmp_path: Path) -> None:
 
 def test_the_live_services_own_selection_records_are_read(tmp_path: Path) -> None:
     """The payload built by ``live_service.build_selection`` itself (not this file's copy)."""
+    from groundstation.config.calibration_dir import load_calibration
     from groundstation.config.mocap_config import load_mocap_config
-    from groundstation.drivers.calibration_dir import load_calibration
-    from groundstation.drivers.live_service import LiveSettings, build_selection
     from groundstation.edges.mavlink.link_config import Px4LinkConfig
+    from groundstation.live.service import LiveSettings, build_selection
 
     cal_dir = Path(__file__).resolve().parents[1] / "calibration"
     settings = LiveSettings(

@@ -18,13 +18,13 @@ from typing import Any
 
 import pytest
 
+from groundstation.analysis.trial import analyze_log
+from groundstation.cli.main import main
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission, parse_mission
 from groundstation.core.missions import Mission, PointToPointTrial, Reference, TakeoffTrial
-from groundstation.drivers.analysis import analyze_log
-from groundstation.drivers.calibration_dir import load_calibration
-from groundstation.drivers.cli import main
-from groundstation.drivers.sim import SimSetup, run_sim
 from groundstation.edges.mcap_log import read_log
+from groundstation.sim.fast_sim import SimSetup, run_sim
 
 REPO = Path(__file__).resolve().parent.parent
 MISSIONS = REPO / "missions"

@@ -23,9 +23,9 @@ from groundstation.analysis.ulog import (
 )
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.drivers.run_metadata import build_metadata
 from groundstation.edges.mavlink.frames import q_enu_flu_to_ned_frd
 from groundstation.edges.mcap_log import LogWriter, stamp
+from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import LogError
 
 OFFSET_S = 123.456

@@ -462,9 +462,8 @@ def tracking_error(
     t_s: float, mission_t_s: float, p_world_m: npt.ArrayLike, p_ref_world_m: npt.ArrayLike
 ) -> dict[str, Any]:
     """``/control/error``: e = p - p_ref (world ENU, m) and |e|, for a plot panel."""
-    # Plain floats: the fast sim logs this at 10 Hz and numpy's overhead on two 3-vectors was
-    # ~9 us a call. |e| sums the squares in index order, as np.linalg.norm does on a 3-vector,
-    # so the logged values are the same doubles.
+    # Plain floats: the fast sim logs this at 10 Hz and numpy's per-call overhead on two
+    # 3-vectors costs more than the arithmetic. hypot neither underflows nor overflows.
     px, py, pz = np.asarray(p_world_m, dtype=float).reshape(3).tolist()
     rx, ry, rz = np.asarray(p_ref_world_m, dtype=float).reshape(3).tolist()
     ex, ey, ez = px - rx, py - ry, pz - rz
@@ -472,7 +471,7 @@ def tracking_error(
         "t_s": t_s,
         "mission_t_s": mission_t_s,
         "e_world_m": [ex, ey, ez],
-        "e_norm_m": math.sqrt(ex * ex + ey * ey + ez * ez),
+        "e_norm_m": math.hypot(ex, ey, ez),
     }
 
 

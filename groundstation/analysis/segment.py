@@ -40,11 +40,11 @@ from typing import Any
 import numpy as np
 
 from groundstation.analysis.arrays import LogArrays
+from groundstation.analysis.trial import LogMetrics, mission_of
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.metrics import StepMetrics, TrackingMetrics, step_response, tracking_errors
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import VehicleParams
-from groundstation.drivers.analysis import LogMetrics, mission_of
 from groundstation.edges.mcap_log import LogData
 from groundstation.errors import LogError, MissionError
 

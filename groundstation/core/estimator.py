@@ -97,8 +97,8 @@ class PoseEstimator:
         if self._t is None:
             return None
         dt = t_s - self._t
-        # p + dt v on floats, then one array: numpy's per-call overhead on 3-vectors was most of
-        # this call's cost on every control tick (the same products and sums, bit for bit).
+        # p + dt v on floats, then one array: numpy's per-call overhead on 3-vectors would be most
+        # of this call's cost on every control tick.
         (px, py, pz), (vx, vy, vz) = self._p, self._v
         return Estimate(
             t_s=t_s,

@@ -60,9 +60,8 @@ def matrix_to_quat(r: FloatArray) -> FloatArray:
 def rows_to_quat(row0: Sequence[float], row1: Sequence[float], row2: Sequence[float]) -> Quat:
     """Scalar :func:`matrix_to_quat` of the matrix with rows ``row0..row2`` (Shepperd's method).
 
-    The control tick's attitude mapping has its matrix as floats already: numpy's per-element
-    indexing and 4-element arrays cost more than the arithmetic here. Same operations in the same
-    order as before on the same IEEE doubles, so the result is bit for bit what it was.
+    Plain floats because the control tick's attitude mapping has its matrix as floats already,
+    and numpy's per-element indexing and 4-element arrays cost more than the arithmetic here.
     """
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = row0, row1, row2
     tr = m00 + m11 + m22
@@ -78,7 +77,6 @@ def rows_to_quat(row0: Sequence[float], row1: Sequence[float], row2: Sequence[fl
     else:
         s = math.sqrt(1.0 + m22 - m00 - m11) * 2.0
         w, x, y, z = (m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s
-    # Summed in index order, as np.linalg.norm does for 4 elements (tests/test_rotations.py).
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
     return (w, x, y, z) if w >= 0.0 else (-w, -x, -y, -z)

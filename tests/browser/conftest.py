@@ -5,7 +5,7 @@ The browser is the system's /usr/bin/chromium (installed by tests/browser/setup.
 browser test would let a broken dashboard pass CI.
 
 The browser and its flags are the ones ``bench --only dashboard`` uses
-(groundstation/drivers/headless_browser.py).
+(groundstation/bench/headless_browser.py).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ from pathlib import Path
 import pytest
 from playwright.sync_api import Browser, sync_playwright
 
-from groundstation.drivers.dashboard_preview import LogTrack, PreviewRig
-from groundstation.drivers.headless_browser import CHROMIUM, LAUNCH_ARGS
+from groundstation.analysis.dashboard_preview import LogTrack, PreviewRig
+from groundstation.bench.headless_browser import CHROMIUM, LAUNCH_ARGS
 from groundstation.edges.dashboard import DashboardConfig
 from groundstation.edges.mcap_log import read_log
 

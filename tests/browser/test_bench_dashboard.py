@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from groundstation.drivers import headless_browser
-from groundstation.drivers.bench_e2e import REPO_CALIBRATION, bench_dashboard_cost
+from groundstation.bench import headless_browser
+from groundstation.bench.e2e import REPO_CALIBRATION, bench_dashboard_cost
 from groundstation.errors import UsageError
 
 

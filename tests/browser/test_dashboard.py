@@ -21,9 +21,9 @@ from hypothesis import strategies as st
 from PIL import Image
 from playwright.sync_api import Browser, BrowserContext, Page, ViewportSize, expect
 
+from groundstation.analysis.dashboard_preview import FakeFlight, LogTrack, PreviewRig, mission_view
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.live_view import LiveSnapshot, OperatorCommand
-from groundstation.drivers.dashboard_preview import FakeFlight, LogTrack, PreviewRig, mission_view
 from groundstation.edges.dashboard import (
     Dashboard,
     DashboardConfig,

@@ -36,11 +36,11 @@ from typing import Any
 
 import pytest
 
+from groundstation.bench.e2e import free_port, make_calibration_dir
 from groundstation.config.mission_loader import load_mission
-from groundstation.drivers.bench_e2e import free_port, make_calibration_dir
-from groundstation.drivers.mock import control_request
-from groundstation.drivers.realtime import realtime_permitted, set_policy_all_threads
 from groundstation.edges.mcap_log import LogData, read_log
+from groundstation.edges.realtime import realtime_permitted, set_policy_all_threads
+from groundstation.mock.service import control_request
 
 REPO = Path(__file__).resolve().parents[2]
 RT_PRIORITY = 10

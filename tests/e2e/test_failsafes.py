@@ -19,9 +19,9 @@ from typing import TYPE_CHECKING, Any
 import pytest
 from pymavlink import mavutil
 
+from groundstation.analysis.trial import analyze_log
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.core.flight_fsm import FsmConfig
-from groundstation.drivers.analysis import analyze_log
-from groundstation.drivers.calibration_dir import load_calibration
 from groundstation.edges.mcap_log import read_log
 
 if TYPE_CHECKING:

@@ -22,11 +22,11 @@ from typing import TYPE_CHECKING, Any
 
 import pytest
 
+from groundstation.analysis.trial import analyze_log
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.registry import CONTROLLERS
-from groundstation.drivers.analysis import analyze_log
-from groundstation.drivers.calibration_dir import load_calibration
-from groundstation.drivers.sim import SimSetup, run_sim
+from groundstation.sim.fast_sim import SimSetup, run_sim
 
 if TYPE_CHECKING:
     from conftest import Flight, Lab
@@ -164,7 +164,7 @@ def test_the_end_to_end_bench_pairs_each_setpoint_with_the_pose_that_caused_it()
     """A short ``bench_end_to_end`` run: every trial setpoint is paired with its pose's publish
     time (the tagged seq), and the figures are plausible (latency positive and far below a
     control period; the stages add up to it)."""
-    from groundstation.drivers.bench_e2e import REPO_CALIBRATION, bench_end_to_end
+    from groundstation.bench.e2e import REPO_CALIBRATION, bench_end_to_end
 
     r = bench_end_to_end(
         calibration=REPO_CALIBRATION, ticks=90, rates_hz=(30.0,), tick_sources=("mocap",)

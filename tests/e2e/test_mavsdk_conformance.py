@@ -35,10 +35,10 @@ from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
 from groundstation.core.rotations import quat_to_euler
-from groundstation.drivers.mock import MockConfig, MockMocapConfig, MockVehicleService
 from groundstation.edges.mavlink import px4_modes as modes
 from groundstation.edges.mavlink.frames import enu_to_ned, q_enu_flu_to_ned_frd
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
+from groundstation.mock.service import MockConfig, MockMocapConfig, MockVehicleService
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(90)]
 

@@ -27,15 +27,15 @@ import pytest
 
 from groundstation.analysis.arrays import load_log
 from groundstation.analysis.segment import trial_metrics
+from groundstation.cli.demo import OneClickStart
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission, parse_mission
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand
 from groundstation.core.missions import Reference
-from groundstation.drivers.calibration_dir import load_calibration
-from groundstation.drivers.cmd_demo import OneClickStart
-from groundstation.drivers.live_service import LiveService, LiveSettings
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.edges.mcap_log import read_log
+from groundstation.live.service import LiveService, LiveSettings
 
 if TYPE_CHECKING:
     from conftest import Lab

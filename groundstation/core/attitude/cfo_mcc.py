@@ -173,16 +173,18 @@ def discrete_observer_gains(
     """
     l1, l2, l3 = continuous_gains
     s_roots = np.roots([1.0, l1, l2, l3])
-    z_poly = np.real(np.poly(np.exp(s_roots * period_s)))
     phi = integrator_chain(period_s)
     c_phi = phi[0:1, :]
     obs = np.vstack([c_phi, c_phi @ phi, c_phi @ phi @ phi])
-    p_of_phi = (
-        np.linalg.matrix_power(phi, 3)
-        + z_poly[1] * (phi @ phi)
-        + z_poly[2] * phi
-        + z_poly[3] * np.eye(3)
-    )
+    # p(Phi) = prod (Phi - z_i I) with z_i = exp(s_i T), written as prod (N + w_i I) with the
+    # nilpotent N = Phi - I (N^3 = 0) and w_i = 1 - z_i from expm1: at a small |s_i| T the z_i
+    # sit next to 1 and the expanded polynomial in Phi would lose most digits to cancellation.
+    w = -np.expm1(s_roots * period_s)
+    e1 = float(np.real(w.sum()))
+    e2 = float(np.real(w[0] * w[1] + w[0] * w[2] + w[1] * w[2]))
+    e3 = float(np.real(w.prod()))
+    n = phi - np.eye(3)
+    p_of_phi = e1 * (n @ n) + e2 * n + e3 * np.eye(3)
     gain = p_of_phi @ np.linalg.solve(obs, np.array([0.0, 0.0, 1.0]))
     return (float(gain[0]), float(gain[1]), float(gain[2]))
 

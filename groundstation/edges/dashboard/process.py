@@ -49,8 +49,8 @@ def _child_main(
     outbox: Queue[tuple[str, Any]],
 ) -> None:
     """The child: run the dashboard until told to stop (or the parent's queue closes)."""
-    from groundstation.drivers.realtime import to_normal_priority
     from groundstation.edges.dashboard.server import Dashboard
+    from groundstation.edges.realtime import to_normal_priority
 
     to_normal_priority()
     # Ctrl-C reaches the whole process group: the parent lands and then stops this child.

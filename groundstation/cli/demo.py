@@ -20,24 +20,24 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from groundstation.cli import sim as cmd_sim
+from groundstation.config.calibration_dir import load_calibration, resolve_calibration_dir
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.core.controllers.registry import CONTROLLERS
 from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand
-from groundstation.drivers import cmd_sim
-from groundstation.drivers.calibration_dir import load_calibration, resolve_calibration_dir
-from groundstation.drivers.live_service import LIVE_CONTROLLERS, LiveService, LiveSettings
-from groundstation.drivers.realtime import (
+from groundstation.edges.dashboard.process import DashboardProcess
+from groundstation.edges.dashboard.server import DashboardConfig
+from groundstation.edges.mavlink.link_config import Px4LinkConfig
+from groundstation.edges.realtime import (
     DEFAULT_PRIORITY,
     bound_gil_wait,
     enable_realtime,
     realtime_permitted,
     to_normal_priority,
 )
-from groundstation.edges.dashboard.process import DashboardProcess
-from groundstation.edges.dashboard.server import DashboardConfig
-from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.errors import CalibrationError, UsageError
+from groundstation.live.service import LIVE_CONTROLLERS, LiveService, LiveSettings
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -1,7 +1,7 @@
 """PX4 as the mock vehicle plays it: commander, EKF2's vision gate, offboard, land, parameters.
 
 A state machine with time as an argument (``handle(t, rx)``, ``step(t)``, ``telemetry(t)``), so
-it runs the same on the wall clock (``drivers/mock.py``) and on a fake clock in tests. It speaks
+it runs the same on the wall clock (``mock/service.py``) and on a fake clock in tests. It speaks
 only the plain dataclasses of :mod:`groundstation.edges.mavlink.px4_vehicle_side` (our frames);
 the UDP link and pymavlink stay there. Its airframe is a :class:`SimulatedVehicle` (the fast
 sim's model and attitude loop): OFFBOARD attitude setpoints go straight to the vehicle's attitude

@@ -12,7 +12,7 @@ the live service (which replaces both parts: its own snapshots and its own ``sub
 - :class:`PreviewFeeder` runs a thread that builds a :class:`LiveSnapshot` from both at
   ``feed_hz`` and hands it to a sink (``Dashboard.update``).
 
-Run: ``python -m groundstation.drivers.dashboard_preview LOG.mcap [--port 8080]``.
+Run: ``python -m groundstation.analysis.dashboard_preview LOG.mcap [--port 8080]``.
 """
 
 from __future__ import annotations
@@ -569,7 +569,7 @@ class PreviewRig:
 def main(argv: Sequence[str] | None = None) -> int:
     """Serve the dashboard on a log until Ctrl-C."""
     ap = argparse.ArgumentParser(
-        prog="python -m groundstation.drivers.dashboard_preview",
+        prog="python -m groundstation.analysis.dashboard_preview",
         description="Play a fast-sim MCAP log into the dashboard with a fake flight state machine.",
     )
     ap.add_argument("log", help="MCAP log from `groundstation sim MISSION --log PATH`")

@@ -7,11 +7,11 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.config.calibration_dir import Calibration
 from groundstation.core.attitude_mapping import map_acceleration
 from groundstation.core.controllers.registry import CONTROLLERS, make_controller
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.signals import Estimate
-from groundstation.drivers.calibration_dir import Calibration
 
 
 def bench_controller_steps(

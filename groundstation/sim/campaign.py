@@ -25,12 +25,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from groundstation.analysis.trial import analyze_log
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.suite import ControllersConfig
-from groundstation.drivers.analysis import analyze_log
-from groundstation.drivers.calibration_dir import load_calibration
-from groundstation.drivers.sim import SimSetup, run_sim
 from groundstation.edges.mcap_log import read_log
+from groundstation.sim.fast_sim import SimSetup, run_sim
 
 TRIALS = ("takeoff", "point_to_point", "circle", "fan")
 

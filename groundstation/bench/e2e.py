@@ -16,7 +16,7 @@ against the mock vehicle, which runs in this process so that its hooks see both 
 
 With ``realtime`` (default: when the OS permits it) this process and ``fly`` run under
 SCHED_FIFO, as a lab would run the ground station; without it, figures on a loaded host
-measure the OS scheduler as much as the code (see groundstation/drivers/realtime.py).
+measure the OS scheduler as much as the code (see groundstation/edges/realtime.py).
 
 Also here: :func:`make_calibration_dir` (a copy of a calibration directory with its own zenoh
 port, for benches and the end-to-end tests) and :func:`free_port`.
@@ -43,17 +43,17 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mocap_config import load_mocap_config
-from groundstation.drivers.calibration_dir import load_calibration
-from groundstation.drivers.mock import MockConfig, MockHooks, MockVehicleService
-from groundstation.drivers.realtime import (
+from groundstation.edges.mavlink.px4_vehicle_side import AttitudeTargetIn, VehicleLinkConfig
+from groundstation.edges.mcap_log import read_log
+from groundstation.edges.realtime import (
     realtime_permitted,
     set_policy_all_threads,
     to_normal_priority,
 )
-from groundstation.edges.mavlink.px4_vehicle_side import AttitudeTargetIn, VehicleLinkConfig
-from groundstation.edges.mcap_log import read_log
 from groundstation.errors import BenchError, UsageError
+from groundstation.mock.service import MockConfig, MockHooks, MockVehicleService
 
 Progress = Callable[[str], None]
 
@@ -363,7 +363,7 @@ async def _open_browser(
     browser = await asyncio.create_subprocess_exec(
         sys.executable,
         "-m",
-        "groundstation.drivers.headless_browser",
+        "groundstation.bench.headless_browser",
         url,
         stdin=asyncio.subprocess.PIPE,
         stdout=asyncio.subprocess.PIPE,
@@ -505,7 +505,7 @@ def bench_dashboard_cost(
     Figures per condition: the median over its flights of the tick-period jitter p99 and of
     the latency p50/p99; and the median of the paired differences (browser - idle).
     """
-    from groundstation.drivers.headless_browser import CHROMIUM, MISSING_BROWSER
+    from groundstation.bench.headless_browser import CHROMIUM, MISSING_BROWSER
 
     if pairs < 1 or ticks < 100:
         raise UsageError(f"pairs = {pairs}, ticks = {ticks}: need pairs >= 1 and ticks >= 100")
@@ -634,7 +634,7 @@ def format_end_to_end(result: dict[str, Any]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m groundstation.drivers.bench_e2e [--json] ...`` (``groundstation bench`` calls
+    """``python -m groundstation.bench.e2e [--json] ...`` (``groundstation bench`` calls
     :func:`bench_end_to_end` itself)."""
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     p.add_argument("--calibration", default=None)

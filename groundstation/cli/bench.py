@@ -21,10 +21,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
-from groundstation.drivers.calibration_dir import load_calibration
-from groundstation.drivers.sim import SimSetup, run_sim
 from groundstation.errors import UsageError
+from groundstation.sim.fast_sim import SimSetup, run_sim
 
 SECTIONS = ("sim", "controllers", "tube", "campaign", "e2e", "dashboard")
 
@@ -110,7 +110,7 @@ def bench_tube(calibration: str | None, repeats: int) -> dict[str, Any]:
 def bench_campaign(calibration: str | None) -> dict[str, Any]:
     """Wall time of the 4 x 4 x 3 campaign on all cores."""
     from groundstation.core.controllers.registry import CONTROLLERS
-    from groundstation.drivers.campaign import TRIALS, campaign_wall_clock, default_jobs, specs_for
+    from groundstation.sim.campaign import TRIALS, campaign_wall_clock, default_jobs, specs_for
 
     with tempfile.TemporaryDirectory() as tmp:
         specs = specs_for(
@@ -131,7 +131,7 @@ def run(args: argparse.Namespace) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             figures["fast_sim"] = bench_sim_speed(args.repeats, args.calibration, Path(tmp))
     if "controllers" in sections:
-        from groundstation.drivers.bench_controllers import bench_controller_steps
+        from groundstation.bench.controllers import bench_controller_steps
 
         cal = load_calibration(args.calibration)
         figures["controllers"] = bench_controller_steps(
@@ -142,13 +142,13 @@ def run(args: argparse.Namespace) -> int:
     if "campaign" in sections:
         figures["campaign"] = bench_campaign(args.calibration)
     if "e2e" in sections:
-        from groundstation.drivers.bench_e2e import bench_end_to_end
+        from groundstation.bench.e2e import bench_end_to_end
 
         figures["e2e"] = bench_end_to_end(
             calibration=args.calibration, ticks=args.ticks, progress=_progress
         )
     if "dashboard" in sections:
-        from groundstation.drivers.bench_e2e import bench_dashboard_cost
+        from groundstation.bench.e2e import bench_dashboard_cost
 
         figures["dashboard"] = bench_dashboard_cost(
             calibration=args.calibration, pairs=args.pairs, ticks=args.ticks, progress=_progress
@@ -192,11 +192,11 @@ def _print(f: dict[str, Any]) -> None:
         c = f["campaign"]
         print(f"campaign {c['runs']} runs on {c['jobs']} workers: {c['wall_time_s']:.1f} s wall")
     if "e2e" in f:
-        from groundstation.drivers.bench_e2e import format_end_to_end
+        from groundstation.bench.e2e import format_end_to_end
 
         print(format_end_to_end(f["e2e"]))
     if "dashboard" in f:
-        from groundstation.drivers.bench_e2e import format_dashboard_cost
+        from groundstation.bench.e2e import format_dashboard_cost
 
         print(format_dashboard_cost(f["dashboard"]))
 

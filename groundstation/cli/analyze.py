@@ -13,8 +13,8 @@ import json
 import sys
 import time
 
-from groundstation.drivers.analysis import analyze_log
-from groundstation.drivers.cmd_sim import print_metrics
+from groundstation.analysis.trial import analyze_log
+from groundstation.cli.sim import print_metrics
 
 
 def register(sub: argparse._SubParsersAction) -> None:

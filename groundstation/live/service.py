@@ -30,7 +30,7 @@ Tick timing (``LiveSettings.tick_source``):
   busy wait for the rest (asyncio's sleep wakes up to ~1 ms late: epoll has a 1 ms timeout).
 A tick that starts so late that the next one's window has passed counts the skipped deadlines as
 missed. On a loaded host the OS scheduler, not this loop, is the limit: ``fly --realtime`` runs
-the process under SCHED_FIFO (see cmd_fly).
+the process under SCHED_FIFO (see groundstation/cli/fly.py).
 
 Safety: setpoints are only ever sent from a fresh control tick; the state machine decides when
 streaming stops, and it only stops in the air after PX4 reports AUTO.LAND (a hand-over on
@@ -64,6 +64,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.config.calibration_dir import Calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import MocapConfig
 from groundstation.core.controllers.base import PositionController
@@ -91,15 +92,14 @@ from groundstation.core.mocap_gate import MocapSample
 from groundstation.core.params import GRAVITY_MPS2
 from groundstation.core.pipeline import ControlPipeline, TickResult
 from groundstation.core.rotations import euler_to_quat, yaw_of_quat
-from groundstation.drivers.calibration_dir import Calibration
-from groundstation.drivers.realtime import to_normal_priority
-from groundstation.drivers.run_metadata import build_metadata
 from groundstation.edges.mavlink.commands import MavResult
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.edges.mavlink.px4_link import Px4Link
 from groundstation.edges.mavlink.telemetry import GlobalOrigin
 from groundstation.edges.mcap_log import LogWriter, stamp
 from groundstation.edges.mocap_zenoh import MocapSubscriber, post_to_loop
+from groundstation.edges.realtime import to_normal_priority
+from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import GroundstationError, UsageError
 
 _log = logging.getLogger(__name__)

@@ -1,7 +1,7 @@
 """A headless Chromium holding a dashboard page open: ``bench --only dashboard`` and the browser
 tests use the same browser and flags.
 
-``python -m groundstation.drivers.headless_browser URL`` opens URL in Debian's Chromium (driven by
+``python -m groundstation.bench.headless_browser URL`` opens URL in Debian's Chromium (driven by
 Playwright with the system browser; ``playwright install`` is never used), waits until the viser
 client is connected, prints ``connected <monotonic time>`` on stdout, and keeps the page open
 until its stdin closes (or ``--max-s``). The bench runs it as its own process at normal priority,

@@ -1,4 +1,4 @@
-"""The ``groundstation`` command. Each sub-command lives in its own ``cmd_*`` module.
+"""The ``groundstation`` command. Each sub-command lives in its own module of ``groundstation.cli``.
 
 User mistakes (bad files, unknown names, bad logs) end as one line on stderr and exit code 2;
 never a traceback.
@@ -16,7 +16,18 @@ from groundstation.errors import GroundstationError
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every sub-command registered."""
-    from groundstation.drivers import cmd_analyze, cmd_bench, cmd_demo, cmd_sim
+    from groundstation.cli import (
+        analyze,
+        bench,
+        calibrate,
+        campaign,
+        demo,
+        fly,
+        mock,
+        replay,
+        sim,
+        tube,
+    )
 
     parser = argparse.ArgumentParser(
         prog="groundstation",
@@ -25,23 +36,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"groundstation {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for module in (cmd_demo, cmd_sim, cmd_analyze, cmd_bench):
+    for module in (demo, sim, analyze, bench, tube, campaign, mock, fly, replay, calibrate):
         module.register(sub)
-    for name in ("cmd_tube", "cmd_campaign", "cmd_mock", "cmd_fly", "cmd_replay", "cmd_calibrate"):
-        _register_optional(sub, name)
     return parser
-
-
-def _register_optional(sub: argparse._SubParsersAction, name: str) -> None:
-    import importlib
-
-    try:
-        module = importlib.import_module(f"groundstation.drivers.{name}")
-    except ModuleNotFoundError as exc:
-        if exc.name != f"groundstation.drivers.{name}":
-            raise
-        return
-    module.register(sub)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -8,12 +8,12 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from groundstation.analysis.trial import analyze_log
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.registry import CONTROLLERS
-from groundstation.drivers.analysis import analyze_log
-from groundstation.drivers.calibration_dir import load_calibration
-from groundstation.drivers.sim import ATTITUDE_LOOPS, SimSetup, run_sim
 from groundstation.errors import UsageError
+from groundstation.sim.fast_sim import ATTITUDE_LOOPS, SimSetup, run_sim
 
 
 def register(sub: argparse._SubParsersAction) -> None:

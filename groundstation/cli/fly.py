@@ -14,20 +14,20 @@ import logging
 from collections.abc import Callable
 from pathlib import Path
 
+from groundstation.config.calibration_dir import load_calibration, resolve_calibration_dir
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.core.live_view import LiveSnapshot
-from groundstation.drivers.calibration_dir import load_calibration, resolve_calibration_dir
-from groundstation.drivers.live_service import (
+from groundstation.edges.mavlink.link_config import Px4LinkConfig
+from groundstation.edges.realtime import bound_gil_wait, enable_realtime
+from groundstation.errors import CalibrationError, UsageError
+from groundstation.live.service import (
     LIVE_CONTROLLERS,
     TICK_SOURCES,
     LiveService,
     LiveSettings,
     timing_summary,
 )
-from groundstation.drivers.realtime import bound_gil_wait, enable_realtime
-from groundstation.edges.mavlink.link_config import Px4LinkConfig
-from groundstation.errors import CalibrationError, UsageError
 
 _log = logging.getLogger(__name__)
 

@@ -22,9 +22,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mocap_config import MocapConfig, load_mocap_config
-from groundstation.drivers.calibration_dir import load_calibration
-from groundstation.drivers.mock import (
+from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
+from groundstation.edges.realtime import DEFAULT_PRIORITY, enable_realtime
+from groundstation.errors import UsageError
+from groundstation.mock.px4 import MockPx4Config
+from groundstation.mock.service import (
     ATTITUDE_LOOPS,
     FAULT_NAMES,
     MockConfig,
@@ -34,10 +38,6 @@ from groundstation.drivers.mock import (
     apply_fault_changes,
     parse_fault_spec,
 )
-from groundstation.drivers.mock_px4 import MockPx4Config
-from groundstation.drivers.realtime import DEFAULT_PRIORITY, enable_realtime
-from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
-from groundstation.errors import UsageError
 
 
 def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,unused-ignore]

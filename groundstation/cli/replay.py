@@ -145,7 +145,7 @@ def _counterfactual(args: argparse.Namespace) -> int:
     out = Path(args.out) if args.out else src.with_name(f"{src.stem}-cf-{args.controller}.mcap")
     controllers = params = None
     if args.calibration is not None:
-        from groundstation.drivers.calibration_dir import load_calibration
+        from groundstation.config.calibration_dir import load_calibration
 
         cal = load_calibration(args.calibration)
         controllers, params = cal.controllers, cal.params

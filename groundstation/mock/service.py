@@ -47,7 +47,6 @@ from groundstation.core.disturbance import Fan, FanConfig
 from groundstation.core.params import PAPER_VEHICLE, VehicleParams
 from groundstation.core.rotations import Quat, Vec3, euler_to_quat, quat_mul
 from groundstation.core.vehicle import RigidBodyState, SimulatedVehicle
-from groundstation.drivers.mock_px4 import MockPx4, MockPx4Config
 from groundstation.edges.mavlink.px4_vehicle_side import (
     AttitudeTargetIn,
     LinkImpairment,
@@ -56,6 +55,7 @@ from groundstation.edges.mavlink.px4_vehicle_side import (
     VehicleLinkConfig,
 )
 from groundstation.errors import UsageError
+from groundstation.mock.px4 import MockPx4, MockPx4Config
 
 _log = logging.getLogger(__name__)
 

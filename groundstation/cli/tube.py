@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.config.calibration_dir import resolve_calibration_dir
 from groundstation.config.calibration_loader import load_vehicle
 from groundstation.config.controller_config import load_disturbance, load_tube_mpc_config
 from groundstation.config.fields import load_table
@@ -33,7 +34,6 @@ from groundstation.core.tube import (
     augmented_error_model,
     design_tube,
 )
-from groundstation.drivers.calibration_dir import resolve_calibration_dir
 from groundstation.errors import ControllerConfigError
 
 PAPER_S_M = 0.527

@@ -35,8 +35,8 @@ from groundstation.core.pipeline import ControlPipeline, TickResult
 from groundstation.core.rotations import euler_to_quat, quat_mul
 from groundstation.core.signals import PoseSample
 from groundstation.core.vehicle import RigidBodyState, SimulatedVehicle, VehicleCommand
-from groundstation.drivers.run_metadata import build_metadata
 from groundstation.edges.mcap_log import LogWriter, stamp
+from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import UsageError
 
 ATTITUDE_LOOPS = ("px4", "cfo-mcc")

@@ -9,13 +9,14 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from groundstation.config.calibration_dir import Calibration, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.axis_model import discretize_axis
 from groundstation.core.controllers.mpc import drag_per_s_of
 from groundstation.core.controllers.registry import CONTROLLERS
 from groundstation.core.lqr_design import dlqr
-from groundstation.drivers.calibration_dir import Calibration, load_calibration
-from groundstation.drivers.campaign import (
+from groundstation.errors import UsageError
+from groundstation.sim.campaign import (
     TRIALS,
     TUBE_CONTROLLERS,
     VARIANTS,
@@ -31,9 +32,8 @@ from groundstation.drivers.campaign import (
     write_csv,
     write_report,
 )
-from groundstation.drivers.campaign_plots import plot_run
-from groundstation.drivers.sim import ATTITUDE_LOOPS
-from groundstation.errors import UsageError
+from groundstation.sim.campaign_plots import plot_run
+from groundstation.sim.fast_sim import ATTITUDE_LOOPS
 
 
 def _names(value: str, allowed: tuple[str, ...], flag: str) -> list[str]:

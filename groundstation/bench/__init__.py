@@ -1,0 +1,1 @@
+"""Speed figures: benches and the headless browser they use."""

@@ -1,0 +1,1 @@
+"""The ``groundstation`` command: argument parsing and printing, one module per sub-command."""

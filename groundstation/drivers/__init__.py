@@ -1,1 +1,0 @@
-"""Drivers: fast sim, live service, mock vehicle, CLI."""

@@ -1,0 +1,1 @@
+"""Fast simulator (virtual time, no sockets) and campaigns."""

@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 from groundstation.analysis import foxglove as fx
 from groundstation.analysis.arrays import load_log, read_records
 from groundstation.config.mission_loader import parse_mission
+from groundstation.core import foxglove_views as fv
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import PAPER_VEHICLE
 from groundstation.edges.mcap_log import CHANNEL_SCHEMAS, SCHEMAS, LogWriter, schema_for_topic
@@ -87,11 +88,11 @@ def test_channels_for_foxglove_are_registered() -> None:
 
 def test_builders_give_complete_valid_messages() -> None:
     mission = parse_mission((MISSIONS / "circle.toml").read_text(), "circle")
-    tf = fx.frame_transforms(1.5, [0.1, 0.2, 1.0], [1.0, 0.0, 0.0, 0.0], "quad")
+    tf = fv.frame_transforms(1.5, [0.1, 0.2, 1.0], [1.0, 0.0, 0.0, 0.0], "quad")
     assert fx.validate("foxglove.FrameTransforms", tf, complete=True) == []
     assert tf["transforms"][0]["rotation"] == {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
     nominal: Any = [[0, 0, 1], [0.1, 0, 1]]
-    scene = fx.control_scene(
+    scene = fv.control_scene(
         2.0,
         nominal_p_world_m=nominal,
         tube_center_world_m=[0, 0, 1],
@@ -100,21 +101,21 @@ def test_builders_give_complete_valid_messages() -> None:
     assert fx.validate("foxglove.SceneUpdate", scene, complete=True) == []
     size = scene["entities"][0]["cubes"][0]["size"]
     assert (size["x"], size["y"], size["z"]) == pytest.approx((0.2, 0.4, 0.6))
-    ref = fx.reference_scene(0.0, mission)
+    ref = fv.reference_scene(0.0, mission)
     assert fx.validate("foxglove.SceneUpdate", ref, complete=True) == []
     pts = ref["entities"][0]["lines"][0]["points"]
     radius = [np.hypot(p["x"], p["y"]) for p in pts]
     assert np.allclose(radius, 1.0)  # the circle mission's reference, r = 1 m
     fence = ref["entities"][1]["lines"][0]
-    assert fence["type"] == fx.LINE_LIST and len(fence["points"]) == 24  # 12 box edges
+    assert fence["type"] == fv.LINE_LIST and len(fence["points"]) == 24  # 12 box edges
 
 
 def test_validation_rejects_what_foxglove_would_not_read() -> None:
-    scene = fx.control_scene(0.0, tube_center_world_m=[0, 0, 1], tube_halfwidth_m=[0.1, 0.1, 0.1])
+    scene = fv.control_scene(0.0, tube_center_world_m=[0, 0, 1], tube_halfwidth_m=[0.1, 0.1, 0.1])
     scene["entities"][0]["lifetime"] = {"sec": 0, "nsec": 2_000_000_000}
     scene["entities"][0]["cubes"][0]["color"]["r"] = "red"
     scene["entities"][0]["shape"] = "box"
-    line = fx.line_primitive([[0, 0, 0], [1, 1, 1]], (1, 1, 1, 1))
+    line = fv.line_primitive([[0, 0, 0], [1, 1, 1]], (1, 1, 1, 1))
     line["type"] = 7
     scene["entities"][0]["lines"] = [line]
     problems = fx.validate("foxglove.SceneUpdate", scene)
@@ -193,7 +194,7 @@ def test_tracking_error_is_the_difference_and_its_norm(p: list[float], r: list[f
         ctx.prec = 1000  # the sum of three squared doubles, exactly
         exact = float(sum(decimal.Decimal(c) ** 2 for c in e).sqrt())
     for args in ((np.asarray(p), np.asarray(r)), (p, r)):
-        m = fx.tracking_error(1.5, 1.0, *args)
+        m = fv.tracking_error(1.5, 1.0, *args)
         assert m["e_world_m"] == e  # IEEE subtraction: one correctly rounded result
         assert abs(m["e_norm_m"] - exact) <= math.ulp(exact)
         assert (m["t_s"], m["mission_t_s"]) == (1.5, 1.0)

@@ -41,6 +41,7 @@ from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
+from groundstation.core.log_time import stamp
 from groundstation.errors import LogError
 
 if TYPE_CHECKING:
@@ -254,12 +255,6 @@ def schema_for_topic(topic: str) -> str:
         raise LogError(
             f"topic {topic!r}: unknown channel (allowed: {', '.join(CHANNEL_SCHEMAS)}, /mocap/<body>/pose)"
         ) from None
-
-
-def stamp(t_s: float) -> dict[str, int]:
-    """A Foxglove ``time`` {sec, nsec} for t_s >= 0 (earlier times, and NaN, give 0)."""
-    sec, nsec = divmod(round(t_s * 1e9) if t_s > 0.0 else 0, 1_000_000_000)
-    return {"sec": sec, "nsec": nsec}
 
 
 class LogWriter:

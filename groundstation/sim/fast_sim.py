@@ -21,7 +21,6 @@ from pathlib import Path
 
 import numpy as np
 
-from groundstation.analysis import foxglove as fox
 from groundstation.core.attitude.base import AttitudeController
 from groundstation.core.attitude.cfo_mcc import CfoMccAttitude
 from groundstation.core.attitude.px4_like import Px4LikeAttitude
@@ -29,20 +28,19 @@ from groundstation.core.controllers.registry import make_controller
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.disturbance import Disturbance, Fan, PaperSigma, SumOfDisturbances
 from groundstation.core.estimator import PoseEstimator
+from groundstation.core.log_time import stamp
 from groundstation.core.missions import Mission, Reference, TakeoffTrial
 from groundstation.core.params import VehicleParams
-from groundstation.core.pipeline import ControlPipeline, TickResult
+from groundstation.core.pipeline import ControlPipeline
 from groundstation.core.rotations import euler_to_quat, quat_mul
 from groundstation.core.signals import PoseSample
+from groundstation.core.tick_record import TickLog, TickRecord
 from groundstation.core.vehicle import RigidBodyState, SimulatedVehicle, VehicleCommand
-from groundstation.edges.mcap_log import LogWriter, stamp
+from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import UsageError
 
 ATTITUDE_LOOPS = ("px4", "cfo-mcc")
-
-FOXGLOVE_RATE_HZ = 10.0
-"""Rate of the Foxglove visualization channels (/tf, /scene, /control/error) in sim logs, Hz."""
 
 
 @dataclass(frozen=True)
@@ -217,12 +215,11 @@ def run_sim(
             ),
         )
     pose_log = _PoseLog(log, topic_pose) if log is not None else None
+    tick_log = TickLog(mission, setup.mocap.body)
     command = VehicleCommand(
         q_world_body_sp=vehicle.state.q_world_body,
         thrust_normalized=setup.params.thrust_n_to_normalized(vehicle.state.thrust_n),
     )
-    # Foxglove's 3D and plot channels at ~10 Hz: enough to watch, a third of the logging cost.
-    foxglove_every = max(1, round(mission.rate_hz / FOXGLOVE_RATE_HZ))
     pending: deque[tuple[int, PoseSample]] = deque()
     latencies: list[float] = []
     ticks = 0
@@ -258,7 +255,6 @@ def run_sim(
                     trial_started = True
                     if log is not None:
                         log.event(t, "trial_start", f"trial {mission.name} starts")
-                        log.write("/scene/reference", t, fox.reference_scene(t, mission))
                 w0 = time.perf_counter()
                 res = pipeline.tick(t, mission_t)
                 lat = time.perf_counter() - w0
@@ -273,10 +269,17 @@ def run_sim(
                         ),
                     )
                     if log is not None:
-                        _log_tick(log, t, mission_t, res, command, lat, controller.name)
-                        _log_true_state(log, t, vehicle.state)
-                        if ticks % foxglove_every == 0:
-                            _log_foxglove(log, t, mission_t, res, setup.mocap.body)
+                        rec = TickRecord.from_tick(
+                            t,
+                            res,
+                            mission_t_s=mission_t,
+                            thrust_normalized=command.thrust_normalized,
+                            step_latency_s=lat,
+                            controller=controller.name,
+                            true_state=vehicle.state,
+                        )
+                        for topic, t_s, msg in tick_log.messages(rec):
+                            log.write(topic, t_s, msg)
                 next_control += control_every
                 if progress is not None:
                     progress(mission_t)
@@ -364,124 +367,3 @@ class _PoseLog:
         m["t_s"] = pose.t_s
         m["arrival_t_s"] = arrival_t_s
         self._write(self._topic, arrival_t_s, m)
-
-
-def _log_tick(
-    log: LogWriter,
-    t_s: float,
-    mission_t_s: float,
-    res: TickResult,
-    command: VehicleCommand,
-    latency_s: float,
-    controller: str,
-) -> None:
-    e, ref, d = res.estimate, res.preview, res.output.diagnostics
-    # Small arrays as lists: orjson writes a list faster than it reads a numpy array (same text).
-    log.write(
-        "/estimate",
-        t_s,
-        {
-            "t_s": t_s,
-            "p_world_m": e.p_world_m.tolist(),
-            "v_world_mps": e.v_world_mps.tolist(),
-            "q_world_body": e.q_world_body.tolist(),
-        },
-    )
-    log.write(
-        "/reference",
-        t_s,
-        {
-            "t_s": t_s,
-            "mission_t_s": mission_t_s,
-            "p_world_m": ref.p_world_m[0].tolist(),
-            "v_world_mps": ref.v_world_mps[0].tolist(),
-            "a_world_mps2": ref.a_world_mps2[0].tolist(),
-            "yaw_rad": float(ref.yaw_rad[0]),
-        },
-    )
-    log.write(
-        "/control/setpoint",
-        t_s,
-        {
-            "t_s": t_s,
-            "a_world_mps2": res.output.a_world_mps2.tolist(),
-            "q_world_body": command.q_world_body_sp,
-            "thrust_n": res.setpoint.thrust_n,
-            "thrust_normalized": command.thrust_normalized,
-        },
-    )
-    diagnostics = {
-        "t_s": t_s,
-        "controller": controller,
-        "status": d.status,
-        "cost": d.cost,
-        "iterations": d.iterations,
-        "solve_time_s": d.solve_time_s,
-        "fallback_count": d.fallback_count,
-        "step_latency_s": latency_s,
-    }
-    if d.extra:
-        diagnostics.update({k: float(v) for k, v in d.extra.items()})
-    log.write("/control/diagnostics", t_s, diagnostics)
-    if d.nominal_p_world_m is not None:
-        log.write(
-            "/control/nominal",
-            t_s,
-            {
-                "t_s": t_s,
-                "p_world_m": d.nominal_p_world_m,
-                "v_world_mps": d.nominal_v_world_mps if d.nominal_v_world_mps is not None else [],
-            },
-        )
-    if d.tube_halfwidth_m is not None:
-        center = d.nominal_p_world_m[0] if d.nominal_p_world_m is not None else e.p_world_m
-        log.write(
-            "/control/tube",
-            t_s,
-            {
-                "t_s": t_s,
-                "halfwidth_m": d.tube_halfwidth_m,
-                "center_world_m": center,
-            },
-        )
-
-
-def _log_foxglove(
-    log: LogWriter, t_s: float, mission_t_s: float, res: TickResult, body: str
-) -> None:
-    """Foxglove 3D/plot channels: the body frame, tube and nominal path, tracking error."""
-    e = res.estimate
-    log.write("/tf", t_s, fox.frame_transforms(t_s, e.p_world_m, e.q_world_body, body))
-    d = res.output.diagnostics
-    if d.nominal_p_world_m is not None:
-        log.write(
-            "/scene",
-            t_s,
-            fox.control_scene(
-                t_s,
-                nominal_p_world_m=d.nominal_p_world_m,
-                tube_center_world_m=d.nominal_p_world_m[0],
-                tube_halfwidth_m=d.tube_halfwidth_m,
-            ),
-        )
-    log.write(
-        "/control/error",
-        t_s,
-        fox.tracking_error(t_s, mission_t_s, e.p_world_m, res.preview.p_world_m[0]),
-    )
-
-
-def _log_true_state(log: LogWriter, t_s: float, s: RigidBodyState) -> None:
-    log.write(
-        "/vehicle/true_state",
-        t_s,
-        {
-            "t_s": t_s,
-            # Tuples go out as JSON arrays, as lists would.
-            "p_world_m": s.p_world_m,
-            "v_world_mps": s.v_world_mps,
-            "q_world_body": s.q_world_body,
-            "w_body_radps": s.w_body_radps,
-            "thrust_n": s.thrust_n,
-        },
-    )

@@ -511,7 +511,7 @@ a_h_radps = 30.0
 a_c_radps = 60.0
 k_p_per_s2 = 225.0
 k_d_per_s = 30.0
-rate_hz = 500
+rate_hz = 600
 torque_limit_nm = [0.1, 0.1, 0.03]
 """
 
@@ -523,7 +523,7 @@ def _load(text: str) -> CfoMccConfig:
 
 def test_loader_reads_a_good_table() -> None:
     cfg = _load(GOOD)
-    assert cfg.rate_hz == 500.0 and cfg.hod_form == "binomial"
+    assert cfg.rate_hz == 600.0 and cfg.hod_form == "binomial"
     assert cfg.torque_limit_nm == (0.1, 0.1, 0.03)
     assert _load(GOOD + 'hod_form = "paper"\n').hod_form == "paper"
 
@@ -534,7 +534,7 @@ def test_loader_reads_a_good_table() -> None:
         (lambda s: s.replace("a_c_radps = 60.0\n", ""), "cfo_mcc.a_c_radps is missing"),
         (lambda s: s + "k_i = 1.0\n", "cfo_mcc.k_i = 1.0: unknown key"),
         (lambda s: s.replace("k_p_per_s2 = 225.0", 'k_p_per_s2 = "fast"'), "must be a number"),
-        (lambda s: s.replace("rate_hz = 500", "rate_hz = 0"), "cfo_mcc.rate_hz = 0: must be > 0"),
+        (lambda s: s.replace("rate_hz = 600", "rate_hz = 0"), "cfo_mcc.rate_hz = 0: must be > 0"),
         (
             lambda s: s.replace("[0.1, 0.1, 0.03]", "[0.1, -0.1, 0.03]"),
             "cfo_mcc.torque_limit_nm = [0.1, -0.1, 0.03]",

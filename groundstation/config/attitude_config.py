@@ -14,8 +14,12 @@
 from __future__ import annotations
 
 from groundstation.config.fields import Table
+from groundstation.core import limits as lim
 from groundstation.core.attitude.cfo_mcc import HOD_FORMS, CfoMccConfig
 from groundstation.errors import ControllerConfigError
+
+CFO_MCC_MIN_RATE_HZ = 100.0
+"""Slowest CFO-MCC loop rate allowed, Hz (the observers are discretized at 1 / rate_hz)."""
 
 
 def load_cfo_mcc_config(table: Table) -> CfoMccConfig:
@@ -25,14 +29,25 @@ def load_cfo_mcc_config(table: Table) -> CfoMccConfig:
     sampled loop's stability at ``rate_hz``) come from :class:`CfoMccConfig` and are re-raised
     with the file name, still one line.
     """
-    a_h = table.number("a_h_radps", positive=True)
-    a_c = table.number("a_c_radps", positive=True)
-    k_p = table.number("k_p_per_s2", positive=True)
-    k_d = table.number("k_d_per_s", positive=True)
+    a_h = table.number("a_h_radps", positive=True, bound=lim.BANDWIDTH_RADPS)
+    a_c = table.number("a_c_radps", positive=True, bound=lim.BANDWIDTH_RADPS)
+    k_p = table.number("k_p_per_s2", positive=True, bound=lim.POSITIVE_WEIGHT)
+    k_d = table.number("k_d_per_s", positive=True, bound=lim.POSITIVE_WEIGHT)
     rate = table.number("rate_hz", positive=True)
+    if not lim.divides_physics_rate(rate) or rate < CFO_MCC_MIN_RATE_HZ:
+        raise table.error(
+            "rate_hz",
+            rate,
+            f"must divide the sim physics rate {lim.SIM_PHYSICS_HZ:g} Hz and be >= "
+            f"{CFO_MCC_MIN_RATE_HZ:g} Hz (allowed: {lim.physics_rate_divisors(CFO_MCC_MIN_RATE_HZ)})",
+        )
     limit = table.vec3("torque_limit_nm")
     if not all(c > 0.0 for c in limit):
         raise table.error("torque_limit_nm", list(limit), "every component must be > 0 (N m)")
+    if not all(lim.TORQUE_NM.contains(c) for c in limit):
+        raise table.error(
+            "torque_limit_nm", list(limit), f"every component {lim.TORQUE_NM.allowed}"
+        )
     form = table.string("hod_form", "binomial", choices=HOD_FORMS)
     table.done()
     try:

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from groundstation.config.fields import Table, load_table
+from groundstation.core import limits as lim
 from groundstation.core.params import PAPER_VEHICLE, VehicleParams
 from groundstation.errors import CalibrationError
 
@@ -32,28 +33,59 @@ def read_provenance(t: Table) -> Provenance:
 
 
 def load_vehicle(path: str | Path) -> tuple[VehicleParams, Provenance]:
-    """Read calibration/vehicle.toml; every field is required (no silent physical defaults)."""
+    """Read calibration/vehicle.toml; every field is required (no silent physical defaults).
+
+    Every value has a documented bound (``core/limits.py``), and drag over inertia (or mass) is
+    at most ``MAX_DECAY_RATE_PER_S``, so the 1200 Hz physics step resolves every decay.
+    """
     t = load_table(path, CalibrationError)
     v = t.table("vehicle")
+    mass = v.number("mass_kg", positive=True, bound=lim.MASS_KG)
     j = v.vec3("inertia_kgm2")
     if any(c <= 0.0 for c in j):
         raise v.error("inertia_kgm2", list(j), "every moment of inertia must be > 0")
+    if not all(lim.INERTIA_KGM2.contains(c) for c in j):
+        raise v.error("inertia_kgm2", list(j), f"every moment {lim.INERTIA_KGM2.allowed}")
     kd = v.vec3("drag_translational_nspm")
     kr = v.vec3("drag_rotational_nmsprad")
-    for key, vec in (("drag_translational_nspm", kd), ("drag_rotational_nmsprad", kr)):
+    for key, vec, bound in (
+        ("drag_translational_nspm", kd, lim.DRAG_TRANSLATIONAL_NSPM),
+        ("drag_rotational_nmsprad", kr, lim.DRAG_ROTATIONAL_NMSPRAD),
+    ):
         if any(c < 0.0 for c in vec):
             raise v.error(key, list(vec), "drag coefficients must be >= 0")
+        if not all(bound.contains(c) for c in vec):
+            raise v.error(key, list(vec), f"every coefficient {bound.allowed}")
+    fastest = lim.MAX_DECAY_RATE_PER_S
+    if any(k / mass > fastest for k in kd):
+        raise v.error(
+            "drag_translational_nspm",
+            list(kd),
+            f"drag / mass_kg must be <= {fastest:g} 1/s (the physics step must resolve it)",
+        )
+    if any(k / jj > fastest for k, jj in zip(kr, j, strict=True)):
+        raise v.error(
+            "drag_rotational_nmsprad",
+            list(kr),
+            f"drag / inertia must be <= {fastest:g} 1/s per axis (the physics step must resolve it)",
+        )
     params = VehicleParams(
-        mass_kg=v.number("mass_kg", positive=True),
+        mass_kg=mass,
         inertia_kgm2=j,
         drag_translational_nspm=kd,
         drag_rotational_nmsprad=kr,
         hover_throttle=v.number("hover_throttle", min_value=0.05, max_value=0.95),
-        thrust_time_constant_s=v.number("thrust_time_constant_s", nonnegative=True),
-        torque_time_constant_s=v.number("torque_time_constant_s", nonnegative=True),
-        max_tilt_rad=math.radians(v.number("max_tilt_deg", positive=True, max_value=80.0)),
-        min_thrust_n=v.number("min_thrust_n", nonnegative=True),
-        max_thrust_n=v.number("max_thrust_n", positive=True),
+        thrust_time_constant_s=v.number(
+            "thrust_time_constant_s", nonnegative=True, bound=lim.LAG_S
+        ),
+        torque_time_constant_s=v.number(
+            "torque_time_constant_s", nonnegative=True, bound=lim.LAG_S
+        ),
+        max_tilt_rad=math.radians(
+            v.number("max_tilt_deg", positive=True, max_value=80.0, bound=lim.TILT_DEG)
+        ),
+        min_thrust_n=v.number("min_thrust_n", nonnegative=True, bound=lim.THRUST_N),
+        max_thrust_n=v.number("max_thrust_n", positive=True, bound=lim.THRUST_N),
     )
     v.done()
     if params.max_thrust_n > params.full_throttle_thrust_n:
@@ -66,6 +98,12 @@ def load_vehicle(path: str | Path) -> tuple[VehicleParams, Provenance]:
     if params.max_thrust_n <= params.hover_thrust_n:
         raise v.error(
             "max_thrust_n", params.max_thrust_n, f"must exceed m g = {params.hover_thrust_n:.3f} N"
+        )
+    if params.min_thrust_n >= params.hover_thrust_n:
+        raise v.error(
+            "min_thrust_n",
+            params.min_thrust_n,
+            f"must be below m g = {params.hover_thrust_n:.3f} N (or the vehicle cannot descend)",
         )
     prov = read_provenance(t)
     t.done()

@@ -17,7 +17,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from groundstation.config.fields import Table, load_table
+from groundstation.config.fields import REQUIRED, Table, load_table
+from groundstation.core import limits as lim
 from groundstation.core.controllers.mpc_config import (
     ANCILLARY_LAWS,
     DISTURBANCE_MODELS,
@@ -38,8 +39,12 @@ def _prefix(table: Table) -> str:
 
 
 def _matrix2(table: Table, key: str) -> Matrix2:
-    a, b, c, d = table.vector(key, 4)
+    a, b, c, d = table.vector(key, 4, bound=lim.WEIGHT)
     return ((a, b), (c, d))
+
+
+def _int(table: Table, key: str, default: object, bounds: tuple[int, int]) -> int:
+    return table.integer(key, default, min_value=bounds[0], max_value=bounds[1])
 
 
 def _osqp(table: Table | None) -> OsqpSettings:
@@ -47,15 +52,17 @@ def _osqp(table: Table | None) -> OsqpSettings:
     if table is None:
         return d
     s = OsqpSettings(
-        eps_abs=table.number("eps_abs", d.eps_abs, positive=True),
-        eps_rel=table.number("eps_rel", d.eps_rel, positive=True),
-        max_iter=table.integer("max_iter", d.max_iter, min_value=1),
+        eps_abs=table.number("eps_abs", d.eps_abs, positive=True, bound=lim.SOLVER_EPS),
+        eps_rel=table.number("eps_rel", d.eps_rel, positive=True, bound=lim.SOLVER_EPS),
+        max_iter=_int(table, "max_iter", d.max_iter, lim.SOLVER_MAX_ITER),
         polishing=table.boolean("polishing", d.polishing),
         refine_active_set=table.boolean("refine_active_set", d.refine_active_set),
         warm_starting=table.boolean("warm_starting", d.warm_starting),
-        rho=table.number("rho", d.rho, positive=True),
+        rho=table.number("rho", d.rho, positive=True, bound=lim.SOLVER_RHO),
         adaptive_rho=table.boolean("adaptive_rho", d.adaptive_rho),
-        time_limit_s=table.number("time_limit_s", d.time_limit_s, nonnegative=True),
+        time_limit_s=table.number(
+            "time_limit_s", d.time_limit_s, nonnegative=True, bound=lim.SOLVER_TIME_S
+        ),
     )
     table.done()
     return s
@@ -64,12 +71,12 @@ def _osqp(table: Table | None) -> OsqpSettings:
 def _mpc_from(table: Table) -> MpcConfig:
     d = MpcConfig()
     return MpcConfig(
-        horizon_np=table.integer("horizon_np", min_value=1),
-        control_horizon_nc=table.integer("control_horizon_nc", min_value=1),
+        horizon_np=_int(table, "horizon_np", REQUIRED, lim.HORIZON_STEPS),
+        control_horizon_nc=_int(table, "control_horizon_nc", REQUIRED, lim.HORIZON_STEPS),
         q=_matrix2(table, "q"),
-        r=table.number("r", positive=True),
-        u_max_mps2=table.number("u_max_mps2", positive=True),
-        v_max_mps=table.number("v_max_mps", positive=True),
+        r=table.number("r", positive=True, bound=lim.POSITIVE_WEIGHT),
+        u_max_mps2=table.number("u_max_mps2", positive=True, bound=lim.ACCEL_LIMIT_MPS2),
+        v_max_mps=table.number("v_max_mps", positive=True, bound=lim.SPEED_LIMIT_MPS),
         terminal_cost=table.string("terminal_cost", d.terminal_cost, choices=TERMINAL_COSTS),
         input_reference=table.string(
             "input_reference", d.input_reference, choices=INPUT_REFERENCES
@@ -78,7 +85,11 @@ def _mpc_from(table: Table) -> MpcConfig:
             "disturbance_model", d.disturbance_model, choices=DISTURBANCE_MODELS
         ),
         disturbance_filter_gain=table.number(
-            "disturbance_filter_gain", d.disturbance_filter_gain, positive=True, max_value=1.0
+            "disturbance_filter_gain",
+            d.disturbance_filter_gain,
+            positive=True,
+            max_value=1.0,
+            bound=lim.FILTER_GAIN,
         ),
         osqp=_osqp(table.optional_table("osqp")),
         source=_prefix(table),
@@ -103,16 +114,20 @@ def load_tube_mpc_config(table: Table) -> TubeMpcConfig:
         ),
         ancillary_q=_matrix2(table, "ancillary_q") if table.has("ancillary_q") else None,
         ancillary_r=(
-            table.number("ancillary_r", positive=True) if table.has("ancillary_r") else None
+            table.number("ancillary_r", positive=True, bound=lim.POSITIVE_WEIGHT)
+            if table.has("ancillary_r")
+            else None
         ),
         ancillary=table.string("ancillary", d.ancillary, choices=ANCILLARY_LAWS),
         ancillary_integral_weight=(
-            table.number("ancillary_integral_weight", positive=True)
+            table.number("ancillary_integral_weight", positive=True, bound=lim.POSITIVE_WEIGHT)
             if table.has("ancillary_integral_weight")
             else None
         ),
-        mrpi_epsilon=table.number("mrpi_epsilon", d.mrpi_epsilon, positive=True),
-        mrpi_max_terms=table.integer("mrpi_max_terms", d.mrpi_max_terms, min_value=1),
+        mrpi_epsilon=table.number(
+            "mrpi_epsilon", d.mrpi_epsilon, positive=True, bound=lim.MRPI_EPSILON
+        ),
+        mrpi_max_terms=_int(table, "mrpi_max_terms", d.mrpi_max_terms, lim.MRPI_MAX_TERMS),
         source=_prefix(table),
     )
     table.done()
@@ -123,8 +138,8 @@ def load_disturbance(path: str | Path) -> DisturbanceSet:
     """calibration/disturbance.toml -> DisturbanceSet (the bound of sigma per axis, m/s^2)."""
     root = load_table(path, CalibrationError)
     t = root.table("sigma")
-    lower = t.vec3("lower_mps2")
-    upper = t.vec3("upper_mps2")
+    lower = t.vec3("lower_mps2", bound=lim.SIGMA_BOUND_MPS2)
+    upper = t.vec3("upper_mps2", bound=lim.SIGMA_BOUND_MPS2)
     for i, axis in enumerate("xyz"):
         if lower[i] > upper[i]:
             raise t.error(

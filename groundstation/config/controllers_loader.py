@@ -9,7 +9,8 @@ from pathlib import Path
 
 from groundstation.config.attitude_config import load_cfo_mcc_config
 from groundstation.config.controller_config import load_mpc_config, load_tube_mpc_config
-from groundstation.config.fields import Table, load_table, parse_table
+from groundstation.config.fields import Table, parse_table, read_text
+from groundstation.core import limits as lim
 from groundstation.core.attitude.px4_like import Px4AttitudeConfig
 from groundstation.core.controllers.lqr import LqrConfig
 from groundstation.core.controllers.pid import PidConfig
@@ -18,8 +19,10 @@ from groundstation.core.estimator import EstimatorConfig
 from groundstation.errors import ControllerConfigError
 
 
-def _vec3(t: Table, key: str, default: tuple[float, float, float]) -> tuple[float, float, float]:
-    return t.vec3(key, list(default))
+def _vec3(
+    t: Table, key: str, default: tuple[float, float, float], bound: lim.Bound = lim.GAIN
+) -> tuple[float, float, float]:
+    return t.vec3(key, list(default), bound=bound)
 
 
 def _pid(t: Table) -> PidConfig:
@@ -29,8 +32,12 @@ def _pid(t: Table) -> PidConfig:
         vel_p=_vec3(t, "vel_p", d.vel_p),
         vel_i=_vec3(t, "vel_i", d.vel_i),
         vel_d=_vec3(t, "vel_d", d.vel_d),
-        max_speed_mps=t.number("max_speed_mps", d.max_speed_mps, positive=True),
-        max_accel_mps2=t.number("max_accel_mps2", d.max_accel_mps2, positive=True),
+        max_speed_mps=t.number(
+            "max_speed_mps", d.max_speed_mps, positive=True, bound=lim.SPEED_LIMIT_MPS
+        ),
+        max_accel_mps2=t.number(
+            "max_accel_mps2", d.max_accel_mps2, positive=True, bound=lim.ACCEL_LIMIT_MPS2
+        ),
     )
     t.done()
     _validate(t, c.validate)
@@ -47,16 +54,23 @@ def _lqr(t: Table) -> LqrConfig:
     )
     t.done()
     _validate(t, c.validate)
+    # Signs first (the config's own messages), then the documented bounds.
+    if not all(lim.WEIGHT.contains(v) for v in c.q_diag):
+        raise t.error("q_diag", list(c.q_diag), f"every weight {lim.WEIGHT.allowed}")
+    if not lim.POSITIVE_WEIGHT.contains(c.r):
+        raise t.error("r", c.r, lim.POSITIVE_WEIGHT.allowed)
+    if not lim.ACCEL_LIMIT_MPS2.contains(c.max_accel_mps2):
+        raise t.error("max_accel_mps2", c.max_accel_mps2, lim.ACCEL_LIMIT_MPS2.allowed)
     return c
 
 
 def _estimator(t: Table) -> EstimatorConfig:
     d = EstimatorConfig()
     c = EstimatorConfig(
-        position_std_m=t.number("position_std_m", d.position_std_m, positive=True),
-        accel_psd=t.number("accel_psd", d.accel_psd, positive=True),
+        position_std_m=t.number("position_std_m", d.position_std_m, positive=True, bound=lim.STD_M),
+        accel_psd=t.number("accel_psd", d.accel_psd, positive=True, bound=lim.ACCEL_PSD),
         initial_velocity_std_mps=t.number(
-            "initial_velocity_std_mps", d.initial_velocity_std_mps, positive=True
+            "initial_velocity_std_mps", d.initial_velocity_std_mps, positive=True, bound=lim.STD_MPS
         ),
     )
     t.done()
@@ -65,15 +79,23 @@ def _estimator(t: Table) -> EstimatorConfig:
 
 def _px4_attitude(t: Table) -> Px4AttitudeConfig:
     d = Px4AttitudeConfig()
+    rate_hz = t.number("rate_hz", d.rate_hz, min_value=250.0)
+    if not lim.divides_physics_rate(rate_hz):
+        raise t.error(
+            "rate_hz",
+            rate_hz,
+            f"must divide the sim physics rate {lim.SIM_PHYSICS_HZ:g} Hz "
+            f"(allowed: {lim.physics_rate_divisors(250.0)})",
+        )
     c = Px4AttitudeConfig(
-        rate_hz=t.number("rate_hz", d.rate_hz, min_value=250.0),
+        rate_hz=rate_hz,
         angle_p=_vec3(t, "angle_p", d.angle_p),
         rate_p=_vec3(t, "rate_p", d.rate_p),
         rate_i=_vec3(t, "rate_i", d.rate_i),
         rate_d=_vec3(t, "rate_d", d.rate_d),
         integrator_limit=_vec3(t, "integrator_limit", d.integrator_limit),
-        max_rate_radps=_vec3(t, "max_rate_radps", d.max_rate_radps),
-        max_torque_nm=_vec3(t, "max_torque_nm", d.max_torque_nm),
+        max_rate_radps=_vec3(t, "max_rate_radps", d.max_rate_radps, lim.RATE_LIMIT_RADPS),
+        max_torque_nm=_vec3(t, "max_torque_nm", d.max_torque_nm, lim.TORQUE_NM),
     )
     t.done()
     _validate(t, c.validate)
@@ -110,8 +132,8 @@ def _from_table(t: Table, text: str) -> ControllersConfig:
 
 def load_controllers(path: str | Path) -> ControllersConfig:
     """Read and validate calibration/controllers.toml."""
-    p = Path(path)
-    return _from_table(load_table(p, ControllerConfigError), p.read_text(encoding="utf-8"))
+    text = read_text(path, ControllerConfigError)
+    return _from_table(parse_table(text, str(path), ControllerConfigError), text)
 
 
 def parse_controllers(text: str, source: str) -> ControllersConfig:

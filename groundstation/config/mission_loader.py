@@ -8,6 +8,10 @@ Layout (see missions/*.toml for commented examples)::
     [disturbance.fan]  position_m, direction, force_n, reference_distance_m, spread_deg,
                        gust_fraction, gust_time_constant_s, start_s
     [takeoff] | [point_to_point] | [circle] | [fan]   the trial's own table (matching kind)
+
+Every number has a documented bound (``core/limits.py``; the error names it). Validation costs
+the same whatever the values: the geofence is checked against the reference's exact extent (its
+waypoints, hover point or the bounding box of the circle's arc), never by sampling in time.
 """
 
 from __future__ import annotations
@@ -15,7 +19,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from groundstation.config.fields import Table, load_table, parse_table
+from groundstation.config.fields import Table, parse_table, read_text
+from groundstation.core import limits as lim
 from groundstation.core.disturbance import PAPER_SIGMA, FanConfig, PaperSigmaConfig
 from groundstation.core.missions import (
     CircleTrial,
@@ -27,6 +32,7 @@ from groundstation.core.missions import (
     TakeoffTrial,
     Trial,
     Waypoint,
+    circle_end_angle_rad,
 )
 from groundstation.errors import MissionError
 
@@ -35,9 +41,8 @@ KINDS = ("takeoff", "point_to_point", "circle", "fan")
 
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission file; raises MissionError with one line on any problem."""
-    p = Path(path)
-    t = load_table(p, MissionError)
-    return _mission_from_table(t, p.read_text(encoding="utf-8"))
+    text = read_text(path, MissionError)
+    return _mission_from_table(parse_table(text, str(path), MissionError), text)
 
 
 def parse_mission(text: str, source: str) -> Mission:
@@ -52,11 +57,13 @@ def _mission_from_table(t: Table, text: str) -> Mission:
     rate_hz = m.number("rate_hz", 30.0, min_value=1.0, max_value=500.0)
     yaw_rad = math.radians(m.number("yaw_deg", 0.0, min_value=-180.0, max_value=180.0))
     has_duration = m.has("duration_s")
-    duration_s = m.number("duration_s", 0.0, positive=has_duration)
+    duration_s = (
+        m.number("duration_s", positive=True, bound=lim.DURATION_S) if has_duration else 0.0
+    )
     m.done()
 
     g = t.table("geofence")
-    lo, hi = g.vec3("min_m"), g.vec3("max_m")
+    lo, hi = g.vec3("min_m", bound=lim.POSITION_M), g.vec3("max_m", bound=lim.POSITION_M)
     for i, axis in enumerate("xyz"):
         if lo[i] >= hi[i]:
             raise g.error("max_m", list(hi), f"must exceed min_m on every axis ({axis})")
@@ -70,7 +77,7 @@ def _mission_from_table(t: Table, text: str) -> Mission:
             raise t.error(other, "...", f"a [{other}] table does not belong in a '{kind}' mission")
     end_s = _trial_end_s(trial)
     if not has_duration:
-        duration_s = end_s + 2.0
+        duration_s = min(end_s + 2.0, lim.DURATION_S.hi)
     elif duration_s < end_s:
         raise m.error("duration_s", duration_s, f"must be >= {end_s:.2f} s, the trial's own length")
     t.done()
@@ -99,51 +106,86 @@ def _disturbance(d: Table | None) -> SimDisturbance:
         axes = tuple(bool(a) for a in d.vector("sigma_axes", 3, [1, 1, 1]))
         sigma = PaperSigmaConfig(
             amplitude_mps2=d.number(
-                "sigma_amplitude_mps2", PAPER_SIGMA.amplitude_mps2, nonnegative=True
+                "sigma_amplitude_mps2",
+                PAPER_SIGMA.amplitude_mps2,
+                nonnegative=True,
+                bound=lim.SIGMA_ACCEL_MPS2,
             ),
-            omega_radps=d.number("sigma_omega_radps", PAPER_SIGMA.omega_radps, nonnegative=True),
+            omega_radps=d.number(
+                "sigma_omega_radps",
+                PAPER_SIGMA.omega_radps,
+                nonnegative=True,
+                bound=lim.SIGMA_OMEGA_RADPS,
+            ),
             noise_max_mps2=d.number(
-                "sigma_noise_max_mps2", PAPER_SIGMA.noise_max_mps2, nonnegative=True
+                "sigma_noise_max_mps2",
+                PAPER_SIGMA.noise_max_mps2,
+                nonnegative=True,
+                bound=lim.SIGMA_ACCEL_MPS2,
             ),
             sample_period_s=d.number(
-                "sigma_sample_period_s", PAPER_SIGMA.sample_period_s, positive=True
+                "sigma_sample_period_s",
+                PAPER_SIGMA.sample_period_s,
+                positive=True,
+                bound=lim.SIGMA_PERIOD_S,
             ),
             axes=(axes[0], axes[1], axes[2]),
         )
     fan: FanConfig | None = None
     f = d.optional_table("fan")
     if f is not None:
-        direction = f.vec3("direction")
+        direction = f.vec3("direction", bound=lim.DIRECTION)
         if math.hypot(*direction) < 1e-9:
             raise f.error("direction", list(direction), "must be a non-zero vector")
         fan = FanConfig(
-            position_world_m=f.vec3("position_m"),
+            position_world_m=f.vec3("position_m", bound=lim.POSITION_M),
             direction_world=direction,
-            force_n=f.number("force_n", nonnegative=True),
-            reference_distance_m=f.number("reference_distance_m", positive=True),
-            spread_rad=math.radians(f.number("spread_deg", positive=True, max_value=90.0)),
-            gust_fraction=f.number("gust_fraction", 0.0, nonnegative=True, max_value=1.0),
-            gust_time_constant_s=f.number("gust_time_constant_s", 0.5, positive=True),
-            start_s=f.number("start_s", 0.0, nonnegative=True),
+            force_n=f.number("force_n", nonnegative=True, bound=lim.FAN_FORCE_N),
+            reference_distance_m=f.number(
+                "reference_distance_m", positive=True, bound=lim.FAN_DISTANCE_M
+            ),
+            spread_rad=math.radians(
+                f.number("spread_deg", positive=True, max_value=90.0, bound=lim.FAN_SPREAD_DEG)
+            ),
+            gust_fraction=f.number(
+                "gust_fraction", 0.0, nonnegative=True, max_value=1.0, bound=lim.GUST_FRACTION
+            ),
+            gust_time_constant_s=f.number(
+                "gust_time_constant_s", 0.5, positive=True, bound=lim.GUST_TIME_CONSTANT_S
+            ),
+            start_s=f.number("start_s", 0.0, nonnegative=True, bound=lim.TIME_S),
         )
         f.done()
     d.done()
     return SimDisturbance(paper_sigma=sigma, fan=fan)
 
 
+def _height(s: Table, key: str, p: tuple[float, ...]) -> None:
+    if not lim.HEIGHT_M.contains(p[2]):
+        allowed = "height (z) must be > 0" if p[2] <= 0.0 else f"height (z) {lim.HEIGHT_M.allowed}"
+        raise s.error(key, list(p), allowed)
+
+
 def _trial(t: Table, kind: str) -> Trial:
     s = t.table(kind)
     trial: Trial
     if kind == "takeoff":
-        x, y = s.vector("start_m", 2, [0.0, 0.0])
-        trial = TakeoffTrial(start_m=(x, y), height_m=s.number("height_m", positive=True))
+        x, y = s.vector("start_m", 2, [0.0, 0.0], bound=lim.POSITION_M)
+        height = s.number("height_m", positive=True, bound=lim.HEIGHT_M)
+        trial = TakeoffTrial(start_m=(x, y), height_m=height)
     elif kind == "point_to_point":
+        tables = s.tables("waypoints")
+        if len(tables) > lim.MAX_WAYPOINTS:
+            raise s.error(
+                "waypoints", f"{len(tables)} waypoints", f"at most {lim.MAX_WAYPOINTS} allowed"
+            )
         wps = []
-        for w in s.tables("waypoints"):
-            p = w.vec3("position_m")
-            if p[2] <= 0.0:
-                raise w.error("position_m", list(p), "height (z) must be > 0")
-            wps.append(Waypoint(p_world_m=p, hold_s=w.number("hold_s", positive=True)))
+        for w in tables:
+            p = w.vec3("position_m", bound=lim.POSITION_M)
+            _height(w, "position_m", p)
+            wps.append(
+                Waypoint(p_world_m=p, hold_s=w.number("hold_s", positive=True, bound=lim.HOLD_S))
+            )
             w.done()
         if len(wps) < 2:
             raise s.error(
@@ -153,29 +195,58 @@ def _trial(t: Table, kind: str) -> Trial:
             )
         trial = PointToPointTrial(waypoints=tuple(wps))
     elif kind == "circle":
-        cx, cy = s.vector("center_m", 2)
-        radius = s.number("radius_m", positive=True)
-        if s.has("speed_mps") and s.has("period_s"):
-            raise s.error("period_s", s.number("period_s"), "give speed_mps or period_s, not both")
-        if s.has("period_s"):
-            speed = 2.0 * math.pi * radius / s.number("period_s", positive=True)
-        else:
-            speed = s.number("speed_mps", positive=True, max_value=5.0)
-        trial = CircleTrial(
-            center_m=(cx, cy),
-            radius_m=radius,
-            height_m=s.number("height_m", positive=True),
-            speed_mps=speed,
-            laps=s.number("laps", positive=True),
-            ramp_s=s.number("ramp_s", 3.0, positive=True),
-            start_s=s.number("start_s", 1.0, nonnegative=True),
-        )
+        trial = _circle(s)
     else:
-        p = s.vec3("hover_m")
-        if p[2] <= 0.0:
-            raise s.error("hover_m", list(p), "height (z) must be > 0")
+        p = s.vec3("hover_m", bound=lim.POSITION_M)
+        _height(s, "hover_m", p)
         trial = FanTrial(hover_m=p)
     s.done()
+    return trial
+
+
+def _circle(s: Table) -> CircleTrial:
+    cx, cy = s.vector("center_m", 2, bound=lim.POSITION_M)
+    radius = s.number("radius_m", positive=True, bound=lim.RADIUS_M)
+    if s.has("speed_mps") and s.has("period_s"):
+        raise s.error("period_s", s.number("period_s"), "give speed_mps or period_s, not both")
+    if s.has("period_s"):
+        period = s.number("period_s", positive=True, bound=lim.PERIOD_S)
+        speed = 2.0 * math.pi * radius / period
+        if not lim.SPEED_MPS.contains(speed):
+            raise s.error(
+                "period_s",
+                period,
+                f"gives {speed:.4g} m/s along the circle (2 pi radius_m / period_s), which "
+                f"{lim.SPEED_MPS.allowed}: period_s in [{2.0 * math.pi * radius / lim.SPEED_MPS.hi:.4g}, "
+                f"{2.0 * math.pi * radius / lim.SPEED_MPS.lo:.4g}] s for this radius",
+            )
+    else:
+        speed = s.number("speed_mps", positive=True, max_value=5.0, bound=lim.SPEED_MPS)
+    accel = speed * speed / radius
+    if accel > lim.MAX_REFERENCE_ACCEL_MPS2:
+        raise s.error(
+            "radius_m",
+            radius,
+            f"asks for {accel:.4g} m/s^2 towards the centre (speed^2 / radius_m): must be <= "
+            f"{lim.MAX_REFERENCE_ACCEL_MPS2:g} m/s^2 (about 1 g): a larger radius or a lower speed",
+        )
+    trial = CircleTrial(
+        center_m=(cx, cy),
+        radius_m=radius,
+        height_m=s.number("height_m", positive=True, bound=lim.HEIGHT_M),
+        speed_mps=speed,
+        laps=s.number("laps", positive=True, bound=lim.LAPS),
+        ramp_s=s.number("ramp_s", 3.0, positive=True, bound=lim.RAMP_S),
+        start_s=s.number("start_s", 1.0, nonnegative=True, bound=lim.TIME_S),
+    )
+    end_s = _trial_end_s(trial)
+    if end_s > lim.DURATION_S.hi:
+        raise s.error(
+            "laps",
+            trial.laps,
+            f"the trial would last {end_s:.4g} s (start_s + 2 ramp_s + laps x 2 pi radius_m / "
+            f"speed): must be <= {lim.DURATION_S.hi:g} s",
+        )
     return trial
 
 
@@ -189,16 +260,38 @@ def _trial_end_s(trial: Trial) -> float:
 
 
 def _check_inside_fence(t: Table, mission: Mission) -> None:
-    """Every reference point of the trial must lie inside the geofence (checked on a grid)."""
-    from groundstation.core.missions import Reference
+    """Every point the reference reaches in [0, duration_s] must lie inside the geofence.
 
-    ref = Reference(mission)
-    n = max(2, int(mission.duration_s * 20))
-    for i in range(n + 1):
-        tt = mission.duration_s * i / n
-        p = ref.sample(tt).p_world_m
-        if not mission.geofence.contains(p):
-            raise MissionError(
-                f"{t.source}: geofence = {list(mission.geofence.min_m)}..{list(mission.geofence.max_m)}: "
-                f"the reference leaves it at t = {tt:.2f} s, p = {[round(float(c), 3) for c in p]} m"
+    Exact and of bounded cost: the reference is piecewise constant at its waypoints (takeoff,
+    point-to-point, fan) or runs along an arc of the circle from angle 0 to its end angle, whose
+    extent is reached at the arc's ends or at the axis crossings (multiples of 90 deg) on it.
+    """
+    tr = mission.trial
+    points: list[tuple[str, tuple[float, float, float]]]
+    if isinstance(tr, TakeoffTrial):
+        points = [("the take-off height", (tr.start_m[0], tr.start_m[1], tr.height_m))]
+    elif isinstance(tr, PointToPointTrial):
+        points = [(f"waypoint {i}", w.p_world_m) for i, w in enumerate(tr.waypoints)]
+    elif isinstance(tr, FanTrial):
+        points = [("the hover point", tr.hover_m)]
+    else:
+        end = circle_end_angle_rad(tr)
+        angles = [0.0, end] + [k * 0.5 * math.pi for k in range(1, 5) if k * 0.5 * math.pi < end]
+        points = [
+            (
+                f"the circle at {math.degrees(a) % 360.0:.1f} deg",
+                (
+                    tr.center_m[0] + tr.radius_m * math.cos(a),
+                    tr.center_m[1] + tr.radius_m * math.sin(a),
+                    tr.height_m,
+                ),
+            )
+            for a in angles
+        ]
+    fence = mission.geofence
+    for where, p in points:
+        if not fence.contains(p):
+            raise t.fail(
+                f"geofence = {list(fence.min_m)}..{list(fence.max_m)}: the reference leaves it "
+                f"at {where}, p = {[round(float(c), 3) for c in p]} m"
             )

@@ -10,7 +10,8 @@ Tables (all required except where a default is named; unknown keys are errors):
 * ``[zenoh]``   ``mode`` ("peer" | "client" | "router", default "peer"), ``connect`` and
   ``listen`` (endpoint lists such as ``tcp/127.0.0.1:7447``, default empty),
   ``multicast_scouting`` (default false);
-* ``[gate]``    the :class:`MocapGateParams` fields (velocity gate, staleness, rate, quaternion);
+* ``[gate]``    the :class:`MocapGateParams` fields (velocity gate, staleness, rate, quaternion;
+  ``max_position_m``, the room's half-size, defaults to 1000 m);
 * ``[origin]``  the lab's geodetic origin ``lat_deg``, ``lon_deg``, ``alt_m`` (WGS84, altitude
   above mean sea level), which the PX4 link sends as the EKF's global origin;
 * ``[source]``  provenance (``method``, ``date``, ``log``), as in every calibration file.
@@ -25,6 +26,7 @@ from typing import Literal, cast
 
 from groundstation.config.calibration_loader import Provenance, read_provenance
 from groundstation.config.fields import Table, load_table, parse_table
+from groundstation.core import limits as lim
 from groundstation.core.mocap_frame import MocapFrame, UpAxis
 from groundstation.core.mocap_gate import MocapGateParams
 from groundstation.edges.mocap_codec import PAYLOAD_FORMATS, PayloadFormat
@@ -133,7 +135,7 @@ def _read(t: Table) -> MocapConfig:
     f = t.table("frame")
     up_axis = cast(UpAxis, f.string("up_axis", choices=("z", "y")))
     yaw_offset_deg = f.number("yaw_offset_deg", min_value=-360.0, max_value=360.0)
-    p_world_mocap_m = f.vec3("p_world_mocap_m")
+    p_world_mocap_m = f.vec3("p_world_mocap_m", bound=lim.POSITION_M)
     body_yaw_offset_deg = f.number("body_yaw_offset_deg", min_value=-360.0, max_value=360.0)
     f.done()
 
@@ -160,15 +162,18 @@ def _read(t: Table) -> MocapConfig:
     z.done()
 
     g = t.table("gate")
-    expected_rate_hz = g.number("expected_rate_hz", positive=True)
+    expected_rate_hz = g.number("expected_rate_hz", positive=True, bound=lim.MOCAP_RATE_HZ)
     gate = MocapGateParams(
-        max_speed_mps=g.number("max_speed_mps", positive=True),
-        jump_tolerance_m=g.number("jump_tolerance_m", nonnegative=True),
-        max_staleness_s=g.number("max_staleness_s", positive=True),
+        max_speed_mps=g.number("max_speed_mps", positive=True, bound=lim.GATE_SPEED_MPS),
+        jump_tolerance_m=g.number("jump_tolerance_m", nonnegative=True, bound=lim.GATE_JUMP_M),
+        max_staleness_s=g.number("max_staleness_s", positive=True, bound=lim.GATE_STALENESS_S),
         expected_rate_hz=expected_rate_hz,
-        min_rate_hz=g.number("min_rate_hz", positive=True, max_value=expected_rate_hz),
-        rate_window_s=g.number("rate_window_s", positive=True),
+        min_rate_hz=g.number(
+            "min_rate_hz", positive=True, max_value=expected_rate_hz, bound=lim.MOCAP_RATE_HZ
+        ),
+        rate_window_s=g.number("rate_window_s", positive=True, bound=lim.GATE_WINDOW_S),
         quat_norm_tol=g.number("quat_norm_tol", positive=True, max_value=0.5),
+        max_position_m=g.number("max_position_m", lim.ROOM_EXTENT_M, bound=lim.GATE_POSITION_M),
     )
     g.done()
 

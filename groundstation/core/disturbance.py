@@ -142,8 +142,10 @@ class Fan:
         if cos_a <= 0.0:
             return (0.0, 0.0, 0.0)
         angle = math.acos(min(1.0, cos_a))
-        radial = min(1.0, (c.reference_distance_m / dist) ** 2)
-        profile = math.exp(-0.5 * (angle / c.spread_rad) ** 2)
+        radial = 1.0 if dist <= c.reference_distance_m else (c.reference_distance_m / dist) ** 2
+        # Beyond 40 spreads the Gaussian is 0 in float (and squaring the ratio could overflow).
+        ratio = angle / c.spread_rad
+        profile = math.exp(-0.5 * ratio * ratio) if ratio < 40.0 else 0.0
         mag = c.force_n * radial * profile * max(0.0, 1.0 + self._gust)
         f = mag * self._dir
         return (float(f[0]), float(f[1]), float(f[2]))

@@ -33,6 +33,8 @@ class LinearMove:
     def __init__(
         self, p_from: FloatArray, p_to: FloatArray, speed_mps: float, yaw_rad: float, t0_s: float
     ) -> None:
+        if not (math.isfinite(speed_mps) and speed_mps > 0.0):
+            raise ValueError(f"speed_mps = {speed_mps!r}: must be a finite number > 0")
         self._p0 = np.asarray(p_from, dtype=float).copy()
         self._d = np.asarray(p_to, dtype=float) - self._p0
         dist = float(np.linalg.norm(self._d))

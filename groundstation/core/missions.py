@@ -141,6 +141,14 @@ class Mission:
         return self.kind in ("takeoff", "point_to_point")
 
 
+def circle_end_angle_rad(trial: CircleTrial) -> float:
+    """Angle the circle's reference has turned through when it stops, rad (from angle 0).
+
+    The entry and exit ramps each add half a ramp at cruise rate: 2 pi laps + w ramp_s.
+    """
+    return 2.0 * math.pi * trial.laps + trial.speed_mps / trial.radius_m * trial.ramp_s
+
+
 def _smoothstep_integral(tau: float) -> float:
     """Integral from 0 to tau of s(u) = 3u^2 - 2u^3."""
     return tau**3 - 0.5 * tau**4

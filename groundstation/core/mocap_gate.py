@@ -5,6 +5,8 @@ stamp, both on the *same* clock (the live adapter uses UNIX time, which ROS 2 he
 our ``gs1`` stamps use). The first failing test, in this order, rejects the sample:
 
 1. ``non_finite``      a NaN or inf in the stamp, the position or the quaternion;
+   ``out_of_range``    a position coordinate beyond ``max_position_m`` (the room; 1 km by
+                       default), so every later difference and distance is small and finite;
 2. ``bad_quaternion``  | ||q|| - 1 | > ``quat_norm_tol`` (within it, q is re-normalised);
 3. ``duplicate``       source stamp equal to the last accepted one (a frozen or repeated stream);
 4. ``out_of_order``    source stamp older than the last accepted one;
@@ -27,6 +29,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from enum import StrEnum
 
+from groundstation.core.limits import ROOM_EXTENT_M
 from groundstation.core.rotations import Quat
 from groundstation.core.signals import FloatArray, PoseSample
 
@@ -38,6 +41,7 @@ class RejectReason(StrEnum):
 
     MALFORMED = "malformed"
     NON_FINITE = "non_finite"
+    OUT_OF_RANGE = "out_of_range"
     BAD_QUATERNION = "bad_quaternion"
     DUPLICATE = "duplicate"
     OUT_OF_ORDER = "out_of_order"
@@ -64,6 +68,8 @@ class MocapGateParams:
     """Length of the sliding window the rate is measured over, s."""
     quat_norm_tol: float
     """Largest accepted | ||q|| - 1 |; smaller errors are re-normalised away."""
+    max_position_m: float = ROOM_EXTENT_M
+    """Largest accepted |coordinate| of a position, m (the room the mocap system sees)."""
 
     def __post_init__(self) -> None:
         for name in (
@@ -73,6 +79,7 @@ class MocapGateParams:
             "min_rate_hz",
             "rate_window_s",
             "quat_norm_tol",
+            "max_position_m",
         ):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
@@ -102,6 +109,8 @@ class MocapGateCounters:
     """Payloads that could not be decoded."""
     non_finite: int = 0
     """Rejected: NaN or inf in stamp, position or quaternion."""
+    out_of_range: int = 0
+    """Rejected: a position coordinate beyond max_position_m."""
     bad_quaternion: int = 0
     """Rejected: quaternion norm beyond tolerance."""
     duplicate: int = 0
@@ -242,7 +251,10 @@ class MocapGate:
         p = self._params
         if not all(math.isfinite(v) for v in (ts, ta, x, y, z, qw, qx, qy, qz)):
             return self._reject(RejectReason.NON_FINITE, q_in, age)
-        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        if max(abs(x), abs(y), abs(z)) > p.max_position_m:
+            return self._reject(RejectReason.OUT_OF_RANGE, q_in, age)
+        # hypot, not a sum of squares: finite for any finite components (no overflow).
+        norm = math.hypot(qw, qx, qy, qz)
         if abs(norm - 1.0) > p.quat_norm_tol:
             return self._reject(RejectReason.BAD_QUATERNION, q_in, age)
         if self._last_t_source_s is not None:
@@ -257,7 +269,7 @@ class MocapGate:
         if self._last_t_source_s is not None and self._last_p_m is not None:
             lx, ly, lz = self._last_p_m
             allowed_m = p.max_speed_mps * (ts - self._last_t_source_s) + p.jump_tolerance_m
-            if math.sqrt((x - lx) ** 2 + (y - ly) ** 2 + (z - lz) ** 2) > allowed_m:
+            if math.hypot(x - lx, y - ly, z - lz) > allowed_m:
                 return self._reject(RejectReason.JUMP, q_in, age)
 
         q_unit: Quat = (qw / norm, qx / norm, qy / norm, qz / norm)

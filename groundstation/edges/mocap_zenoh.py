@@ -6,9 +6,15 @@ open (or adopt) a session, :meth:`close` ends it; both are context managers.
 
 Threads: zenoh runs subscriber callbacks on its own threads. :class:`MocapSubscriber` guards its
 state with a lock, so :meth:`MocapSubscriber.latest` and :meth:`MocapSubscriber.status` are safe
-from any thread (an asyncio task can poll the latest-sample slot), and ``on_sample`` runs on
-zenoh's thread; to get samples *into* an asyncio loop wrap the handler with :func:`post_to_loop`,
-which hands each sample over with ``loop.call_soon_threadsafe``.
+from any thread (an asyncio task can poll the latest-sample slot). ``on_sample`` runs on zenoh's
+thread, or, given ``loop=``, on that asyncio loop (each sample handed over with
+``loop.call_soon_threadsafe``; :func:`post_to_loop` does the same for a bare handler).
+
+Nothing raised in a callback is lost: an exception in zenoh's thread (decoding, gating, the
+transform) or in ``on_sample`` (on either thread) is caught, counted per kind in
+:class:`CallbackErrors` (:attr:`MocapSubscriber.callback_errors`), and logged with its traceback
+the first time each kind occurs (later ones at DEBUG). Samples that reach a closed loop are
+counted too (:attr:`MocapSubscriber.dropped_after_close`).
 
 Clocks: ``clock`` stamps arrivals for the driver (monotonic in the live service); ``source_clock``
 (UNIX time by default, which ROS 2 and gs1 stamps use) is read at arrival to compute each sample's
@@ -19,7 +25,6 @@ from another process or host (keep lab hosts NTP/PTP-synchronised, or staleness 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 import logging
 import threading
@@ -81,25 +86,109 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
         ) from None
 
 
-def post_to_loop(loop: asyncio.AbstractEventLoop, handler: SampleHandler) -> SampleHandler:
-    """Wrap ``handler`` so that it runs on ``loop``'s thread (for ``on_sample``).
+class CallbackErrors:
+    """Exceptions caught in callbacks, counted per kind ("<where>: <type>"); thread-safe.
 
-    Samples that arrive after the loop has closed are dropped.
+    The first exception of each kind is logged at ERROR with its traceback, later ones at DEBUG,
+    so a fault repeated at 120 Hz is seen once and counted always.
     """
 
-    def post(sample: MocapSample) -> None:
-        # call_soon_threadsafe raises RuntimeError once the loop is closed (shutdown).
-        with contextlib.suppress(RuntimeError):
-            loop.call_soon_threadsafe(handler, sample)
+    def __init__(self, logger: logging.Logger = _log) -> None:
+        self._logger = logger
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = {}
+        self._dropped = 0
 
-    return post
+    @property
+    def total(self) -> int:
+        """Exceptions caught so far."""
+        with self._lock:
+            return sum(self._counts.values())
+
+    @property
+    def by_kind(self) -> dict[str, int]:
+        """Exceptions caught so far per kind (a copy)."""
+        with self._lock:
+            return dict(self._counts)
+
+    @property
+    def dropped(self) -> int:
+        """Samples dropped because the loop they were posted to had closed."""
+        with self._lock:
+            return self._dropped
+
+    def record(self, where: str, exc: BaseException) -> None:
+        """Count ``exc`` (caught in ``where``) and log it if its kind is new."""
+        kind = f"{where}: {type(exc).__name__}"
+        with self._lock:
+            n = self._counts.get(kind, 0) + 1
+            self._counts[kind] = n
+        if n == 1:
+            self._logger.error(
+                "mocap %s raised (counted; further ones logged at DEBUG)",
+                where,
+                exc_info=(type(exc), exc, exc.__traceback__),
+            )
+        else:
+            self._logger.debug("mocap %s raised again (%d times): %r", where, n, exc)
+
+    def count_dropped(self) -> None:
+        """Count a sample that could not be handed over (loop closed)."""
+        with self._lock:
+            first = self._dropped == 0
+            self._dropped += 1
+        if first:
+            self._logger.info("mocap: loop closed, samples are dropped (counted)")
+
+    def call(self, where: str, handler: SampleHandler, sample: MocapSample) -> None:
+        """Run ``handler(sample)``, recording (never raising) what it raises."""
+        try:
+            handler(sample)
+        except Exception as exc:
+            self.record(where, exc)
+
+
+class LoopPoster:
+    """An ``on_sample`` handler that runs ``handler`` on ``loop``'s thread instead of zenoh's.
+
+    What ``handler`` raises on the loop is recorded in :attr:`errors`; samples that arrive after
+    the loop has closed are counted there as dropped. A :class:`MocapSubscriber` given a poster
+    reports the poster's errors as its own.
+    """
+
+    def __init__(
+        self,
+        loop: asyncio.AbstractEventLoop,
+        handler: SampleHandler,
+        errors: CallbackErrors | None = None,
+    ) -> None:
+        self._loop = loop
+        self._handler = handler
+        self.errors = errors if errors is not None else CallbackErrors()
+        """Where exceptions and dropped samples are counted."""
+
+    def __call__(self, sample: MocapSample) -> None:
+        try:
+            self._loop.call_soon_threadsafe(
+                self.errors.call, "on_sample handler (loop)", self._handler, sample
+            )
+        except RuntimeError:
+            # call_soon_threadsafe raises RuntimeError once the loop is closed (shutdown).
+            self.errors.count_dropped()
+
+
+def post_to_loop(loop: asyncio.AbstractEventLoop, handler: SampleHandler) -> LoopPoster:
+    """Wrap ``handler`` so that it runs on ``loop``'s thread (for ``on_sample``)."""
+    return LoopPoster(loop, handler)
 
 
 class MocapSubscriber:
     """Subscribes to every configured body; decodes, gates, transforms to world and hands over.
 
-    ``on_sample`` (optional) gets each *accepted* sample, on zenoh's thread (see module doc).
-    Rejected and malformed samples are counted per body in :meth:`status`, never raised.
+    ``on_sample`` (optional) gets each *accepted* sample, on zenoh's thread, or on ``loop``
+    if one is given (see module doc). Rejected and malformed samples are counted per body in
+    :meth:`status`; exceptions in the callbacks are counted in :attr:`callback_errors`; neither
+    is ever raised into zenoh.
     """
 
     def __init__(
@@ -111,10 +200,21 @@ class MocapSubscriber:
         source_clock: Callable[[], float] = time.time,
         settings: ZenohSettings | None = None,
         session: zenoh.Session | None = None,
+        loop: asyncio.AbstractEventLoop | None = None,
     ) -> None:
         """``settings`` default to ``config.zenoh``; a given ``session`` is used, not closed."""
         self._config = config
-        self._on_sample = on_sample
+        self._on_sample: SampleHandler | None
+        if isinstance(on_sample, LoopPoster):
+            self._errors = on_sample.errors
+            self._on_sample = on_sample
+        else:
+            self._errors = CallbackErrors()
+            self._on_sample = (
+                LoopPoster(loop, on_sample, self._errors)
+                if loop is not None and on_sample is not None
+                else on_sample
+            )
         self._clock = clock
         self._source_clock = source_clock
         self._settings = settings if settings is not None else config.zenoh
@@ -128,7 +228,6 @@ class MocapSubscriber:
         self._gates = {b: MocapGate(config.gate) for b in config.bodies}
         self._latest: dict[str, MocapSample | None] = dict.fromkeys(config.bodies)
         self._warned: set[tuple[str, RejectReason]] = set()
-        self._callback_errors = 0
         self._subscribers: list[Any] = []
 
     @property
@@ -138,9 +237,18 @@ class MocapSubscriber:
 
     @property
     def callback_errors(self) -> int:
-        """How many times ``on_sample`` raised (logged and swallowed)."""
-        with self._lock:
-            return self._callback_errors
+        """Exceptions caught in the callbacks (zenoh's thread and ``on_sample``), all kinds."""
+        return self._errors.total
+
+    @property
+    def errors(self) -> CallbackErrors:
+        """The callback exceptions per kind, and samples dropped after the loop closed."""
+        return self._errors
+
+    @property
+    def dropped_after_close(self) -> int:
+        """Accepted samples that could not reach the loop because it had closed."""
+        return self._errors.dropped
 
     def start(self) -> None:
         """Open the session (unless one was given) and declare one subscriber per body."""
@@ -196,11 +304,19 @@ class MocapSubscriber:
 
     def _make_callback(self, body: str) -> Callable[[zenoh.Sample], None]:
         def on_zenoh_sample(zsample: zenoh.Sample) -> None:
-            self._handle(body, zsample)
+            # Nothing may escape into zenoh's thread, where it would be printed or lost.
+            try:
+                sample = self._handle(body, zsample)
+            except Exception as exc:
+                self._errors.record(f"{body} sample handling", exc)
+                return
+            if sample is not None and self._on_sample is not None:
+                self._errors.call(f"{body} on_sample handler", self._on_sample, sample)
 
         return on_zenoh_sample
 
-    def _handle(self, body: str, zsample: zenoh.Sample) -> None:
+    def _handle(self, body: str, zsample: zenoh.Sample) -> MocapSample | None:
+        """Decode, gate and transform one sample; the accepted sample, or None (counted)."""
         t_arrival = self._clock()
         t_arrival_source = self._source_clock()
         gate = self._gates[body]
@@ -208,14 +324,14 @@ class MocapSubscriber:
             with self._lock:
                 gate.count_malformed()
             self._warn(body, RejectReason.MALFORMED, f"{zsample.kind} sample on {zsample.key_expr}")
-            return
+            return None
         try:
             d = self._codec.decode(zsample.payload.to_bytes(), check_finite=False)
         except MocapDecodeError as exc:
             with self._lock:
                 gate.count_malformed()
             self._warn(body, RejectReason.MALFORMED, str(exc))
-            return
+            return None
         seq = d.seq if d.seq is not None else _rmw_seq(zsample)
         # Check and store under one lock so that the latest slot follows the gate's order.
         with self._lock:
@@ -235,16 +351,8 @@ class MocapSubscriber:
         if verdict.reason is not None:
             detail = f"t_source_s={d.t_source_s!r} age_s={verdict.age_s:.4f}"
             self._warn(body, verdict.reason, detail)
-            return
-        if self._on_sample is None:
-            return
-        try:
-            self._on_sample(sample)
-        except Exception:
-            # A handler error must neither kill zenoh's callback thread nor go unseen.
-            with self._lock:
-                self._callback_errors += 1
-            _log.exception("mocap on_sample handler raised for body %s", body)
+            return None
+        return sample
 
     def _warn(self, body: str, reason: RejectReason, detail: str) -> None:
         with self._lock:

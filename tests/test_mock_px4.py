@@ -23,31 +23,38 @@ from groundstation.core.rotations import euler_to_quat, quat_to_euler
 from groundstation.core.vehicle import SimulatedVehicle
 from groundstation.edges.mavlink import px4_modes as modes
 from groundstation.edges.mavlink.px4_vehicle_side import (
+    LinkImpairment,
+    Px4VehicleLink,
+    VehicleLinkConfig,
+)
+from groundstation.edges.mavlink.vehicle_codec import (
+    decode,
+    encode,
+)
+from groundstation.edges.mavlink.vehicle_messages import (
     AttitudeQuaternionOut,
     AttitudeTargetIn,
     CommandAckOut,
     CommandIn,
-    EstimatorType,
     HeartbeatOut,
     Inbound,
-    LinkImpairment,
     LocalPositionOut,
-    MavCmd,
-    MavResult,
     Outbound,
     ParamRequestReadIn,
     ParamSetIn,
-    ParamType,
     ParamValueOut,
     PositionTargetIn,
-    Px4VehicleLink,
     Received,
     SetGlobalOriginIn,
-    SystemStatus,
-    VehicleLinkConfig,
     VisionPoseIn,
-    decode,
-    encode,
+)
+from groundstation.edges.mavlink.wire import (
+    EstimatorType,
+    GlobalOrigin,
+    MavCmd,
+    MavResult,
+    ParamType,
+    SystemStatus,
     pack_param_value,
     unpack_param_value,
 )
@@ -95,7 +102,7 @@ class Bench:
         return self.command(MavCmd.DO_SET_MODE, *mode.do_set_mode_params)
 
     def set_origin(self) -> None:
-        self.send(SetGlobalOriginIn(1, 47.397742, 8.545594, 488.0))
+        self.send(SetGlobalOriginIn(1, GlobalOrigin(47.397742, 8.545594, 488.0)))
 
     def run(self, duration_s: float) -> None:
         end = self.t + duration_s
@@ -202,7 +209,7 @@ def test_origin_by_command_int_and_gps_global_origin_echo() -> None:
 
 def test_origin_message_for_another_system_is_ignored() -> None:
     b = make_bench()
-    b.send(SetGlobalOriginIn(7, 47.0, 8.0, 400.0))
+    b.send(SetGlobalOriginIn(7, GlobalOrigin(47.0, 8.0, 400.0)))
     assert b.px4.origin is None
     assert b.px4.counters["origin_wrong_target"] == 1
 
@@ -508,17 +515,6 @@ def test_param_set_and_read_with_bytewise_integers() -> None:
     assert b.send(ParamRequestReadIn(1, 1, "NO_SUCH_PARAM", -1)) == []
 
 
-@given(st.integers(min_value=-(2**31), max_value=2**31 - 1))
-@settings(max_examples=200, deadline=None)
-def test_int32_param_bytewise_packing_round_trips(value: int) -> None:
-    raw = pack_param_value(value, ParamType.INT32)
-    if math.isnan(raw):
-        # Signalling-NaN bit patterns may be quietened by float conversions; PX4's small enum
-        # and bitmask parameters never land there.
-        return
-    assert unpack_param_value(raw, ParamType.INT32) == value
-
-
 # -- codec -----------------------------------------------------------------------------------
 
 
@@ -625,13 +621,13 @@ def test_link_answers_the_first_peer_and_its_target_and_can_be_impaired() -> Non
                 second.recv(512)
             assert len(received) == 2
             stats = link.stats()
-            assert stats.rx_from_others == 1 and stats.rx_bad >= 1
+            assert stats.foreign_address == 1 and stats.bad_data >= 1
             link.set_impairment(LinkImpairment(loss=1.0))
             first.sendto(hb, addr)
             link.send(HeartbeatOut(1, 0, SystemStatus.STANDBY))
             await asyncio.sleep(0.05)
             assert len(received) == 2
-            assert link.stats().tx_dropped == 1 and link.stats().rx_dropped == 1
+            assert link.stats().dropped_out == 1 and link.stats().dropped_in == 1
         finally:
             link.close()
             for s in (target, first, second):

@@ -42,12 +42,12 @@ from groundstation.edges.mavlink.link_config import (
 )
 from groundstation.edges.mavlink.px4_link import Px4Link, yaw_enu_to_ned
 from groundstation.edges.mavlink.px4_modes import AUTO_LAND, OFFBOARD
-from groundstation.edges.mavlink.telemetry import (
+from groundstation.edges.mavlink.wire import (
     GlobalOrigin,
     LandedState,
     ParamType,
-    decode_param_bytes,
-    encode_param_bytes,
+    pack_param_value,
+    param_from_bytes,
 )
 from groundstation.errors import ConfigError, UsageError
 
@@ -113,7 +113,7 @@ class FakeVehicle(asyncio.DatagramProtocol):
                 value, ptype = self.params[name]
                 self.mav.send(
                     self.mav.param_value_encode(
-                        name.encode(), encode_param_bytes(value, ptype), ptype, 1000, 7
+                        name.encode(), pack_param_value(value, ptype), ptype, 1000, 7
                     )
                 )
         elif kind == "TIMESYNC" and m.tc1 == 0:
@@ -434,8 +434,8 @@ def test_telemetry_is_converted_to_enu_flu_and_si() -> None:
             assert snap.battery.remaining_fraction == pytest.approx(0.77)
             assert snap.status_text is not None and snap.status_text.text == "Preflight Fail: EKF"
             assert snap.global_origin is not None
-            assert snap.global_origin.origin.latitude_deg == pytest.approx(47.397742)
-            assert snap.global_origin.origin.altitude_m == pytest.approx(488.0)
+            assert snap.global_origin.origin.lat_deg == pytest.approx(47.397742)
+            assert snap.global_origin.origin.alt_m == pytest.approx(488.0)
             est = snap.estimator_status
             assert est is not None and est.horizontal_position_ok and est.vertical_position_ok
             kinds = {type(s).__name__ for s in seen}
@@ -591,7 +591,7 @@ def test_acks_for_someone_else_are_ignored_and_counted() -> None:
 def test_global_origin_message_and_command() -> None:
     async def body() -> None:
         async with connected() as (link, fake):
-            origin = GlobalOrigin(latitude_deg=47.397742, longitude_deg=8.545594, altitude_m=488.0)
+            origin = GlobalOrigin(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
             assert await link.set_global_origin(origin) is None
             (msg,) = await fake.wait_for("SET_GPS_GLOBAL_ORIGIN")
             assert (msg.latitude, msg.longitude, msg.altitude) == (473977420, 85455940, 488000)
@@ -625,7 +625,7 @@ def test_param_read_decodes_integers_from_the_float_bytes() -> None:
                 assert pv.value == value
                 assert isinstance(pv.value, int) == (ptype == ParamType.INT32)
             # The naive reading of the float field gives a denormal, not 5:
-            assert encode_param_bytes(5, ParamType.INT32) != 5.0
+            assert pack_param_value(5, ParamType.INT32) != 5.0
             req = fake.of_type("PARAM_REQUEST_READ")[0]
             assert req.param_index == -1 and (req.target_system, req.target_component) == (1, 1)
 
@@ -644,14 +644,14 @@ def test_param_read_times_out_narrowly() -> None:
 
 @given(st.integers(-(2**31), 2**31 - 1))
 def test_int32_param_bytes_round_trip(value: int) -> None:
-    assert decode_param_bytes(struct.pack("<i", value), ParamType.INT32) == value
+    assert param_from_bytes(struct.pack("<i", value), ParamType.INT32) == value
 
 
 @given(st.integers(0, 255), st.integers(-128, 127), st.integers(0, 2**16 - 1))
 def test_small_int_param_bytes_round_trip(u8: int, i8: int, u16: int) -> None:
-    assert decode_param_bytes(struct.pack("<B", u8).ljust(4, b"\0"), ParamType.UINT8) == u8
-    assert decode_param_bytes(struct.pack("<b", i8).ljust(4, b"\0"), ParamType.INT8) == i8
-    assert decode_param_bytes(struct.pack("<H", u16).ljust(4, b"\0"), ParamType.UINT16) == u16
+    assert param_from_bytes(struct.pack("<B", u8).ljust(4, b"\0"), ParamType.UINT8) == u8
+    assert param_from_bytes(struct.pack("<b", i8).ljust(4, b"\0"), ParamType.INT8) == i8
+    assert param_from_bytes(struct.pack("<H", u16).ljust(4, b"\0"), ParamType.UINT16) == u16
 
 
 # --------------------------------------------------------------------------- external vision
@@ -1020,7 +1020,7 @@ def test_arbitrary_datagrams_never_raise(datagrams: list[bytes]) -> None:
     observed: list[str] = []
     link = Px4Link(fast_config(), on_message=lambda d, n, f, t: observed.append(n))
     for d in datagrams:
-        link._on_datagram(d, ("127.0.0.1", 14580))
+        link._endpoint.receive(d, ("127.0.0.1", 14580))
     c = link.counters()
     assert c.datagrams_in == len(datagrams)
     assert link.vehicle is None or link.vehicle.address == ("127.0.0.1", 14580)

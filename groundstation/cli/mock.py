@@ -209,7 +209,7 @@ def _status_line(status: dict[str, Any]) -> str:
     return (
         f"t={status['t_s']:7.1f}s {status['mode']:<12} armed={int(status['armed'])} "
         f"ev={int(status['ev_fused'])} p=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) "
-        f"rx={link['rx_messages']} tx={link['tx_messages']} mocap={status['mocap_published']} "
+        f"rx={link['messages_in']} tx={link['messages_out']} mocap={status['mocap_published']} "
         f"jitter_p99={timing['jitter_p99_ms']:.2f}ms"
     )
 

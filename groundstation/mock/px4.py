@@ -36,7 +36,6 @@ setpoints hold the last attitude setpoint.
 from __future__ import annotations
 
 import math
-import struct
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -52,7 +51,7 @@ from groundstation.core.vehicle import (
 )
 from groundstation.edges.mavlink import px4_modes as modes
 from groundstation.edges.mavlink.px4_modes import Px4AutoSubMode, Px4MainMode, Px4Mode
-from groundstation.edges.mavlink.px4_vehicle_side import (
+from groundstation.edges.mavlink.vehicle_messages import (
     AltitudeOut,
     AttitudeOut,
     AttitudeQuaternionOut,
@@ -62,22 +61,17 @@ from groundstation.edges.mavlink.px4_vehicle_side import (
     CommandAckOut,
     CommandIn,
     EstimatorStatusOut,
-    EstimatorType,
     ExtendedSysStateOut,
     GlobalPositionOut,
     GpsGlobalOriginOut,
     HeartbeatIn,
     HeartbeatOut,
     HomePositionOut,
-    LandedState,
     LocalPositionOut,
-    MavCmd,
-    MavResult,
     Outbound,
     ParamRequestListIn,
     ParamRequestReadIn,
     ParamSetIn,
-    ParamType,
     ParamValueOut,
     PingIn,
     PingOut,
@@ -85,22 +79,32 @@ from groundstation.edges.mavlink.px4_vehicle_side import (
     Received,
     SetGlobalOriginIn,
     SetModeIn,
-    Severity,
     StatusTextOut,
     SysStatusOut,
-    SystemStatus,
     TimesyncIn,
     TimesyncOut,
     UnhandledIn,
     VisionPoseIn,
+)
+from groundstation.edges.mavlink.wire import (
+    ARM_DISARM_FORCE_MAGIC,
+    EstimatorType,
+    GlobalOrigin,
+    LandedState,
+    MavCmd,
+    MavResult,
+    ParamType,
+    Severity,
+    SystemStatus,
     message_name,
+    unpack_param_value,
 )
 
 EARTH_RADIUS_M = 6_371_000.0
 """Mean Earth radius for the flat-earth local <-> global conversion, m."""
 
-FORCE_MAGIC = 21196
-"""MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (PX4)."""
+FORCE_MAGIC = ARM_DISARM_FORCE_MAGIC
+"""MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming."""
 
 AUTO_TAKEOFF = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
 AUTO_RTL = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.RTL)
@@ -398,18 +402,6 @@ class Px4PositionControl:
 
 
 @dataclass(frozen=True)
-class GlobalOrigin:
-    """The EKF's global origin (local (0, 0, 0))."""
-
-    lat_deg: float
-    """Latitude, deg."""
-    lon_deg: float
-    """Longitude, deg."""
-    alt_m: float
-    """Altitude AMSL, m."""
-
-
-@dataclass(frozen=True)
 class Home:
     """Home position (set on arming)."""
 
@@ -437,14 +429,6 @@ class _Stream:
 def _int_param(value: float) -> int:
     """A command parameter as an integer; NaN (MAVSDK's "unused") counts as 0."""
     return round(value) if math.isfinite(value) else 0
-
-
-def _reinterpret(raw: float, param_type: ParamType) -> float | int:
-    """PX4 copies PARAM_SET's 4 bytes into the parameter, whatever type the sender declared."""
-    if param_type is ParamType.INT32:
-        value: int = struct.unpack("<i", struct.pack("<f", raw))[0]
-        return value
-    return float(raw)
 
 
 class MockPx4:
@@ -622,7 +606,7 @@ class MockPx4:
             if msg.target_system != self._c.system_id:
                 self._count("origin_wrong_target")
                 return []
-            return self._set_origin(t_s, msg.lat_deg, msg.lon_deg, msg.alt_m)
+            return self._set_origin(t_s, msg.origin)
         elif isinstance(msg, ParamRequestListIn):
             if self._addressed(msg.target_system, msg.target_component):
                 return [self._param_value(name) for name in self._param_names]
@@ -733,15 +717,15 @@ class MockPx4:
         self._ev_last_t = t_s
         self._ev_error_m = err
 
-    def _set_origin(self, t_s: float, lat: float, lon: float, alt: float) -> list[Outbound]:
-        self._origin = GlobalOrigin(lat, lon, alt)
-        self._event(t_s, f"global origin set: {lat:.7f} {lon:.7f} {alt:.2f}")
+    def _set_origin(self, t_s: float, origin: GlobalOrigin) -> list[Outbound]:
+        self._origin = origin
+        o = origin
+        self._event(t_s, f"global origin set: {o.lat_deg:.7f} {o.lon_deg:.7f} {o.alt_m:.2f}")
         return [self._origin_message(t_s)]
 
     def _origin_message(self, t_s: float) -> GpsGlobalOriginOut:
         assert self._origin is not None
-        o = self._origin
-        return GpsGlobalOriginOut(t_s - self._t_boot, o.lat_deg, o.lon_deg, o.alt_m)
+        return GpsGlobalOriginOut(t_s - self._t_boot, self._origin)
 
     def _local_offset_up(self) -> float:
         return self._c.origin_z_jump_m if self._origin is not None else 0.0
@@ -776,7 +760,8 @@ class MockPx4:
             return []
         if msg.param_type != entry.param_type:
             self._count("param_set_type_mismatch")
-        entry.value = _reinterpret(msg.raw, entry.param_type)
+        # PX4 copies PARAM_SET's 4 bytes into the parameter, whatever type the sender declared.
+        entry.value = unpack_param_value(msg.raw, entry.param_type)
         self._event(t_s, f"param {entry.name} = {entry.value}")
         return [self._param_value(entry.name)]
 
@@ -824,7 +809,9 @@ class MockPx4:
         elif c == MavCmd.DO_SET_GLOBAL_ORIGIN:
             lat, lon, alt = p[4], p[5], p[6]
             if math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180:
-                extra = self._set_origin(t_s, lat, lon, alt if math.isfinite(alt) else 0.0)
+                extra = self._set_origin(
+                    t_s, GlobalOrigin(lat, lon, alt if math.isfinite(alt) else 0.0)
+                )
                 result = MavResult.ACCEPTED
             else:
                 result = MavResult.DENIED

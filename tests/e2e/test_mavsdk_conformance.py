@@ -200,7 +200,8 @@ async def _conformance_flight() -> None:
         assert any("Disarmed by landing" in text for _, text in service.px4.events)
         # Nothing MAVSDK sent was undecodable or crashed a handler.
         stats = service.link.stats()
-        assert stats.rx_bad == 0 and stats.rx_handler_errors == 0
+        assert stats.bad_data == 0 and stats.truncated_datagrams == 0
+        assert stats.callback_errors == 0
     finally:
         if vision is not None:
             vision.cancel()

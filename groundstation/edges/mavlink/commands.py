@@ -19,26 +19,20 @@ from __future__ import annotations
 import asyncio
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from enum import IntEnum
 
+from groundstation.edges.mavlink.wire import MavResult, result_from_code
 from groundstation.errors import GroundstationError
 
-
-class MavResult(IntEnum):
-    """MAV_RESULT (COMMAND_ACK.result)."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-    CANCELLED = 6
-    COMMAND_LONG_ONLY = 7
-    COMMAND_INT_ONLY = 8
-    COMMAND_UNSUPPORTED_MAV_FRAME = 9
-    UNKNOWN = 255
-    """Not a MAV_RESULT this code knows; the number is in ``CommandAck.result_code``."""
+__all__ = [
+    "CommandAck",
+    "CommandTimeoutError",
+    "CommandTracker",
+    "LinkError",
+    "MavResult",
+    "NotConnectedError",
+    "ParamTimeoutError",
+    "retry_while_temporarily_rejected",
+]
 
 
 class LinkError(GroundstationError):
@@ -90,14 +84,6 @@ class CommandAck:
     def accepted(self) -> bool:
         """result is ACCEPTED."""
         return self.result is MavResult.ACCEPTED
-
-
-def result_from_code(code: int) -> MavResult:
-    """MAV_RESULT number -> enum (UNKNOWN outside it)."""
-    try:
-        return MavResult(code)
-    except ValueError:
-        return MavResult.UNKNOWN
 
 
 class CommandTracker:

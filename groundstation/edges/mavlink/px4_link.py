@@ -4,23 +4,20 @@ What it does:
 
 - binds UDP (``udpin://0.0.0.0:14540`` by default, PX4's offboard-API link: the vehicle sends to
   14540 from its port 14580) and learns the vehicle's address from its first autopilot
-  HEARTBEAT, or sends to a fixed address (``udpout://host:port``);
+  HEARTBEAT, or sends to a fixed address (``udpout://host:port``) (``vehicle_filter.py``);
 - sends a GCS HEARTBEAT at 1 Hz once it knows where to, and TIMESYNC requests (1 Hz) to
-  estimate the clock offset; answers the vehicle's TIMESYNC requests (PX4 uses that offset to
-  place our ODOMETRY stamps on its clock);
-- parses HEARTBEAT (mode, armed), ATTITUDE_QUATERNION, LOCAL_POSITION_NED, EXTENDED_SYS_STATE,
-  SYS_STATUS, BATTERY_STATUS, ESTIMATOR_STATUS, GPS_GLOBAL_ORIGIN, STATUSTEXT and PARAM_VALUE
-  into frozen dataclasses in ENU/FLU (``telemetry.py``);
+  estimate the clock offset (``timesync.py``); answers the vehicle's TIMESYNC requests (PX4 uses
+  that offset to place our ODOMETRY stamps on its clock);
+- parses HEARTBEAT, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, EXTENDED_SYS_STATE, SYS_STATUS,
+  BATTERY_STATUS, ESTIMATOR_STATUS, GPS_GLOBAL_ORIGIN, STATUSTEXT and PARAM_VALUE into frozen
+  dataclasses in ENU/FLU (``telemetry.py``);
 - runs commands with COMMAND_ACK matching and retries (``commands.py``): arm, disarm, mode,
   offboard, land, global origin, message requests; reads parameters;
-- streams external vision (ODOMETRY, estimator_type VISION, NED/FRD, rate-limited, never stale)
-  and setpoints (SET_ATTITUDE_TARGET, SET_POSITION_TARGET_LOCAL_NED) as non-blocking sends.
+- streams external vision and setpoints as non-blocking sends (``streams.py``).
 
 Anything malformed, unknown, from another address or system, or addressed to someone else is
 counted (:class:`LinkCounters`), logged and dropped. Every message in and out can be observed
 with ``on_message(direction, msg_name, fields, t_s)``.
-
-Configuration (URL forms, ids, timings, vision settings) is ``link_config.py``.
 
 Time: ``clock`` (monotonic seconds) stamps arrivals, drives link-up, staleness and deadlines, and
 is the time base of the TIMESYNC answers and ODOMETRY ``time_usec``; poses handed to
@@ -36,18 +33,14 @@ import logging
 import math
 import socket
 import time
-from collections import deque
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import replace
 from typing import Any
 
-import numpy as np
 import numpy.typing as npt
-from pymavlink.dialects.v20 import development as mavlink2
 
-from groundstation.core.rotations import quat_conj, quat_rotate, wrap_pi
 from groundstation.core.signals import AttitudeSetpoint, PoseSample
-from groundstation.edges.mavlink import frames
+from groundstation.edges.mavlink import streams
 from groundstation.edges.mavlink.commands import (
     CommandAck,
     CommandTimeoutError,
@@ -56,36 +49,37 @@ from groundstation.edges.mavlink.commands import (
     ParamTimeoutError,
     retry_while_temporarily_rejected,
 )
-from groundstation.edges.mavlink.link_config import (
-    Px4LinkConfig,
-    parse_link_url,
-)
+from groundstation.edges.mavlink.counters import LinkCounters
+from groundstation.edges.mavlink.link_config import Px4LinkConfig, parse_link_url
 from groundstation.edges.mavlink.px4_modes import AUTO_LAND, OFFBOARD, Px4Mode
+from groundstation.edges.mavlink.streams import (
+    VisionSkip,
+    thrust_to_normalized,
+    yaw_enu_to_ned,
+)
 from groundstation.edges.mavlink.telemetry import (
-    AttitudeTelemetry,
-    BatteryTelemetry,
-    EstimatorStatus,
-    ExtendedSysState,
-    GlobalOrigin,
-    GlobalOriginTelemetry,
-    HeartbeatState,
-    LocalPositionTelemetry,
     ParamValue,
     StatusText,
     Telemetry,
     TelemetrySnapshot,
+    TelemetryStore,
     VehicleInfo,
-    attitude_from_mavlink,
-    battery_from_battery_status,
-    battery_from_sys_status,
-    estimator_status_from_mavlink,
-    extended_sys_state_from_mavlink,
-    global_origin_from_mavlink,
-    heartbeat_from_mavlink,
-    local_position_from_mavlink,
-    param_value_from_mavlink,
-    statustext_from_mavlink,
 )
+from groundstation.edges.mavlink.timesync import TimesyncEstimate, TimesyncTracker
+from groundstation.edges.mavlink.udp import Address, MavlinkUdpEndpoint, RateLimitedLog
+from groundstation.edges.mavlink.vehicle_filter import VehicleFilter
+from groundstation.edges.mavlink.wire import ARM_DISARM_FORCE_MAGIC, GlobalOrigin, MavCmd
+from groundstation.edges.mavlink.wire import dialect as mavlink2
+
+__all__ = [
+    "LinkCounters",
+    "MessageObserver",
+    "Px4Link",
+    "TelemetryObserver",
+    "TimesyncEstimate",
+    "thrust_to_normalized",
+    "yaw_enu_to_ned",
+]
 
 log = logging.getLogger(__name__)
 
@@ -95,179 +89,11 @@ MessageObserver = Callable[[str, str, dict[str, Any], float], None]
 message's fields plus ``_sysid`` / ``_compid`` of the sender; ``BAD_DATA`` reports garbage."""
 TelemetryObserver = Callable[[Telemetry], None]
 
-
-ARM_FORCE_MAGIC = 21196.0
-"""MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming past PX4's checks."""
-
-_ATTITUDE_TYPE_MASK = (
-    mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-    | mavlink2.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-)
-"""SET_ATTITUDE_TARGET: attitude and thrust used, body rates ignored (= 7)."""
-_POS_IGNORE = (
-    mavlink2.POSITION_TARGET_TYPEMASK_X_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_Y_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_Z_IGNORE
-)
-_VEL_IGNORE = (
-    mavlink2.POSITION_TARGET_TYPEMASK_VX_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_VY_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_VZ_IGNORE
-)
-_ACC_IGNORE = (
-    mavlink2.POSITION_TARGET_TYPEMASK_AX_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_AY_IGNORE
-    | mavlink2.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-)
-_YAW_RATE_IGNORE = mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
-
-_NOT_AUTOPILOT_TYPES = frozenset(
-    {
-        mavlink2.MAV_TYPE_GCS,
-        mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
-        mavlink2.MAV_TYPE_GIMBAL,
-        mavlink2.MAV_TYPE_CAMERA,
-        mavlink2.MAV_TYPE_ADSB,
-    }
-)
-_EV_MIN_INTERVAL_FRACTION = 0.95
-"""Two forwarded poses are at least 0.95 / rate_hz apart in source time (5 % for stamp jitter)."""
-_LOG_EVERY = 100
-"""A repeating bad-input kind is logged on its 1st, 101st, 201st, ... occurrence."""
-
-
-# --------------------------------------------------------------------------- configuration
-
-
-@dataclass
-class _Counts:
-    datagrams_in: int = 0
-    messages_in: int = 0
-    messages_out: int = 0
-    bad_data: int = 0
-    truncated_datagrams: int = 0
-    unknown_messages: int = 0
-    foreign_address: int = 0
-    other_system: int = 0
-    other_vehicle: int = 0
-    other_component: int = 0
-    wrongly_targeted: int = 0
-    before_discovery: int = 0
-    peer_changes: int = 0
-    socket_errors: int = 0
-    callback_errors: int = 0
-    unmatched_acks: int = 0
-    commands_sent: int = 0
-    command_retransmissions: int = 0
-    command_timeouts: int = 0
-    timesync_answered: int = 0
-    timesync_samples: int = 0
-    ev_sent: int = 0
-    ev_stale: int = 0
-    ev_rate_limited: int = 0
-    ev_invalid: int = 0
-    setpoints_sent: int = 0
-    setpoints_stale: int = 0
-    not_connected_drops: int = 0
-
-
-@dataclass(frozen=True)
-class LinkCounters:
-    """What the link has seen and done since start (a snapshot; counts only grow)."""
-
-    datagrams_in: int
-    """UDP datagrams received (any source)."""
-    messages_in: int
-    """Valid MAVLink messages decoded (any source)."""
-    messages_out: int
-    """MAVLink messages sent."""
-    bad_data: int
-    """Garbage bytes / bad CRC / bad length runs (pymavlink's BAD_DATA)."""
-    truncated_datagrams: int
-    """Datagrams that ended inside a MAVLink frame."""
-    unknown_messages: int
-    """Well-formed frames with a message id unknown to the dialect."""
-    foreign_address: int
-    """Messages from another UDP address than the vehicle's (dropped)."""
-    other_system: int
-    """Messages from a system id that is not the vehicle's (a second GCS, ...; dropped)."""
-    other_vehicle: int
-    """HEARTBEATs of a second autopilot (another sysid; dropped)."""
-    other_component: int
-    """Messages from the vehicle's sysid but another component (dropped)."""
-    wrongly_targeted: int
-    """Messages whose target_system/component is neither us nor broadcast (dropped)."""
-    before_discovery: int
-    """Messages that arrived before any vehicle was found and were not a vehicle HEARTBEAT."""
-    peer_changes: int
-    """Times the vehicle's address was re-learned after the link had timed out (udpin)."""
-    socket_errors: int
-    """Errors the socket reported (ICMP port unreachable, ...)."""
-    callback_errors: int
-    """Exceptions raised by on_message / on_telemetry (logged, swallowed)."""
-    unmatched_acks: int
-    """COMMAND_ACKs for no command in flight."""
-    commands_sent: int
-    """COMMAND_LONG/INT transmissions, retransmissions included."""
-    command_retransmissions: int
-    """Retransmissions (confirmation > 0)."""
-    command_timeouts: int
-    """Commands that got no ACK after all transmissions."""
-    timesync_answered: int
-    """TIMESYNC requests of the vehicle answered."""
-    timesync_samples: int
-    """Answers to our TIMESYNC requests used for the offset estimate."""
-    ev_sent: int
-    """ODOMETRY (vision) messages sent."""
-    ev_stale: int
-    """Poses not sent: already sent, older than the last sent, or older than max_age_s."""
-    ev_rate_limited: int
-    """Poses not sent because the last one was too recent (rate limit)."""
-    ev_invalid: int
-    """Poses not sent because they were not finite or the quaternion was not unit."""
-    setpoints_sent: int
-    """SET_ATTITUDE_TARGET and SET_POSITION_TARGET_LOCAL_NED messages sent."""
-    setpoints_stale: int
-    """Attitude setpoints not sent because they were older than setpoint_max_age_s."""
-    not_connected_drops: int
-    """Streamed messages (EV, setpoints) dropped because no vehicle was known yet."""
-
-
-@dataclass(frozen=True)
-class TimesyncEstimate:
-    """Clock offset between the vehicle and us, from our TIMESYNC round trips."""
-
-    offset_s: float
-    """Vehicle clock minus link clock, s (filtered)."""
-    rtt_s: float
-    """Round-trip time of the latest accepted exchange, s."""
-    samples: int
-    """Exchanges used."""
-
-
-class _Writer:
-    """The file-like object pymavlink's encoder writes frames to: one frame, one datagram."""
-
-    def __init__(self, link: Px4Link):
-        self._link = link
-
-    def write(self, buf: bytes) -> None:
-        self._link._write_datagram(buf)
-
-
-class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, link: Px4Link):
-        self._link = link
-
-    def datagram_received(self, data: bytes, addr: tuple[str | Any, int]) -> None:
-        self._link._on_datagram(data, (str(addr[0]), int(addr[1])))
-
-    def error_received(self, exc: Exception) -> None:
-        self._link._on_socket_error(exc)
-
-
-# --------------------------------------------------------------------------- the link
+_VISION_SKIP_COUNTER = {
+    VisionSkip.STALE: "ev_stale",
+    VisionSkip.RATE_LIMITED: "ev_rate_limited",
+    VisionSkip.INVALID: "ev_invalid",
+}
 
 
 class Px4Link:
@@ -286,74 +112,59 @@ class Px4Link:
         on_telemetry: TelemetryObserver | None = None,
     ):
         self.config = config if config is not None else Px4LinkConfig()
-        self._endpoint = parse_link_url(self.config.url)
+        cfg = self.config
+        self._url = parse_link_url(cfg.url)
         self._clock = clock
         self._on_message = on_message
         self._on_telemetry = on_telemetry
         self._t0 = clock()
-        self._counts = _Counts()
-        self._log_counts: dict[str, int] = {}
-        self._transport: asyncio.DatagramTransport | None = None
+        self._counts = LinkCounters()
+        self._log_bad = RateLimitedLog(log)
+        self._endpoint = MavlinkUdpEndpoint(
+            system_id=cfg.system_id,
+            component_id=cfg.component_id,
+            on_messages=self._on_messages,
+            on_bad=self._on_bad_data,
+            clock=clock,
+            log_bad=self._log_bad,
+            counts=self._counts,
+        )
+        self._mav = self._endpoint.mav
         self._tasks: list[asyncio.Task[None]] = []
-        self._peer: tuple[str, int] | None = None
-        self._vehicle: VehicleInfo | None = None
         self._vehicle_found: asyncio.Event | None = None
+        self._filter = VehicleFilter(
+            our_ids=(cfg.system_id, cfg.component_id),
+            vehicle_system_id=cfg.vehicle_system_id,
+            udpin=self._url.mode == "udpin",
+            peer=None,
+            counts=self._counts,
+            log_bad=self._log_bad,
+            link_up=self.link_up,
+            on_discovered=self._on_discovered,
+        )
         self._last_vehicle_heartbeat_t: float | None = None
         self._commands = CommandTracker(clock)
         self._param_waiters: dict[str, list[asyncio.Future[ParamValue]]] = {}
-        self._timesync_pending: deque[int] = deque(maxlen=16)
-        self._timesync: TimesyncEstimate | None = None
-        self._ev_last_t_s: float | None = None
-        self._heartbeat: HeartbeatState | None = None
-        self._attitude: AttitudeTelemetry | None = None
-        self._local_position: LocalPositionTelemetry | None = None
-        self._ext_state: ExtendedSysState | None = None
-        self._battery: BatteryTelemetry | None = None
-        self._estimator: EstimatorStatus | None = None
-        self._origin: GlobalOriginTelemetry | None = None
-        self._status_text: StatusText | None = None
-        self._status_texts: deque[StatusText] = deque(maxlen=50)
-        self._encoder = mavlink2.MAVLink(
-            _Writer(self), srcSystem=self.config.system_id, srcComponent=self.config.component_id
-        )
-        self._parser = mavlink2.MAVLink(None, srcSystem=self.config.system_id)
-        self._parser.robust_parsing = True
-        self._handlers: dict[int, Callable[[Any, float], None]] = {
-            mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._handle_heartbeat,
-            mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._handle_attitude,
-            mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._handle_local_position,
-            mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._handle_ext_state,
-            mavlink2.MAVLINK_MSG_ID_SYS_STATUS: self._handle_sys_status,
-            mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS: self._handle_battery_status,
-            mavlink2.MAVLINK_MSG_ID_ESTIMATOR_STATUS: self._handle_estimator_status,
-            mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: self._handle_global_origin,
-            mavlink2.MAVLINK_MSG_ID_STATUSTEXT: self._handle_statustext,
-            mavlink2.MAVLINK_MSG_ID_COMMAND_ACK: self._handle_command_ack,
-            mavlink2.MAVLINK_MSG_ID_PARAM_VALUE: self._handle_param_value,
-            mavlink2.MAVLINK_MSG_ID_TIMESYNC: self._handle_timesync,
-        }
+        self._timesync = TimesyncTracker(cfg.timesync_max_rtt_s)
+        self._vision = streams.VisionForwarder(cfg.vision)
+        self._telemetry = TelemetryStore()
 
     # ----------------------------------------------------------------- life
 
     async def start(self) -> None:
         """Open the socket and start the heartbeat and timesync tasks."""
-        if self._transport is not None:
+        if self._endpoint.is_open:
             return
         loop = asyncio.get_running_loop()
         self._vehicle_found = asyncio.Event()
-        ep = self._endpoint
-        if ep.mode == "udpin":
-            transport, _ = await loop.create_datagram_endpoint(
-                lambda: _Protocol(self), local_addr=(ep.host, ep.port)
-            )
+        url = self._url
+        if url.mode == "udpin":
+            await self._endpoint.open(url.host, url.port)
         else:
-            infos = await loop.getaddrinfo(ep.host, ep.port, type=socket.SOCK_DGRAM)
+            infos = await loop.getaddrinfo(url.host, url.port, type=socket.SOCK_DGRAM)
             family, _, _, _, sockaddr = infos[0]
-            self._peer = (str(sockaddr[0]), int(sockaddr[1]))
-            transport, _ = await loop.create_datagram_endpoint(
-                lambda: _Protocol(self), local_addr=("0.0.0.0", 0), family=family
-            )
-        self._transport = transport
+            self._filter.peer = (str(sockaddr[0]), int(sockaddr[1]))
+            await self._endpoint.open("0.0.0.0", 0, family=family)
         self._tasks.append(asyncio.create_task(self._heartbeat_loop(), name="px4-heartbeat"))
         if self.config.timesync_rate_hz > 0.0:
             self._tasks.append(asyncio.create_task(self._timesync_loop(), name="px4-timesync"))
@@ -366,9 +177,7 @@ class Px4Link:
             with contextlib.suppress(asyncio.CancelledError):
                 await task
         self._tasks.clear()
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
+        self._endpoint.close()
         for waiters in self._param_waiters.values():
             for fut in waiters:
                 if not fut.done():
@@ -387,25 +196,24 @@ class Px4Link:
     @property
     def local_address(self) -> tuple[str, int]:
         """The (host, port) our socket is bound to (after start())."""
-        if self._transport is None:
+        if not self._endpoint.is_open:
             raise NotConnectedError("px4 link: not started")
-        host, port = self._transport.get_extra_info("sockname")[:2]
-        return (str(host), int(port))
+        return self._endpoint.local_address
 
     @property
     def vehicle(self) -> VehicleInfo | None:
         """The discovered vehicle, or None."""
-        return self._vehicle
+        return self._filter.vehicle
 
     async def wait_for_vehicle(self, timeout_s: float) -> VehicleInfo:
         """Wait until a vehicle HEARTBEAT has been seen; TimeoutError after ``timeout_s``."""
-        if self._vehicle is not None:
-            return self._vehicle
+        if self._filter.vehicle is not None:
+            return self._filter.vehicle
         if self._vehicle_found is None:
             raise NotConnectedError("px4 link: not started")
         await asyncio.wait_for(self._vehicle_found.wait(), timeout_s)
-        assert self._vehicle is not None
-        return self._vehicle
+        assert self._filter.vehicle is not None
+        return self._filter.vehicle
 
     def link_up(self) -> bool:
         """A vehicle HEARTBEAT arrived within ``link_timeout_s``."""
@@ -419,28 +227,19 @@ class Px4Link:
 
     def telemetry(self) -> TelemetrySnapshot:
         """The latest sample of every telemetry kind."""
-        return TelemetrySnapshot(
-            heartbeat=self._heartbeat,
-            attitude=self._attitude,
-            local_position=self._local_position,
-            extended_sys_state=self._ext_state,
-            battery=self._battery,
-            estimator_status=self._estimator,
-            global_origin=self._origin,
-            status_text=self._status_text,
-        )
+        return self._telemetry.snapshot()
 
     def status_texts(self) -> tuple[StatusText, ...]:
         """The last (up to 50) STATUSTEXTs, oldest first."""
-        return tuple(self._status_texts)
+        return self._telemetry.status_texts()
 
     def counters(self) -> LinkCounters:
-        """A snapshot of the counters."""
-        return LinkCounters(**asdict(self._counts))
+        """A copy of the counters."""
+        return replace(self._counts)
 
     def timesync(self) -> TimesyncEstimate | None:
         """The clock-offset estimate, or None before the first accepted round trip."""
-        return self._timesync
+        return self._timesync.estimate
 
     # ----------------------------------------------------------------- commands
 
@@ -458,7 +257,7 @@ class Px4Link:
         def transmit(confirmation: int) -> None:
             self._counts.commands_sent += 1
             self._send(
-                self._encoder.command_long_encode(
+                self._mav.command_long_encode(
                     vehicle.system_id, vehicle.component_id, command, confirmation, *params
                 )
             )
@@ -481,7 +280,7 @@ class Px4Link:
         def transmit(confirmation: int) -> None:
             self._counts.commands_sent += 1
             self._send(
-                self._encoder.command_int_encode(
+                self._mav.command_int_encode(
                     vehicle.system_id, vehicle.component_id, frame, command, 0, 0, *params, x, y, z
                 )
             )
@@ -491,15 +290,15 @@ class Px4Link:
     async def arm(self, *, force: bool = False) -> CommandAck:
         """MAV_CMD_COMPONENT_ARM_DISARM, param1 = 1 (force: param2 = 21196)."""
         return await self.command_long(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-            (1.0, ARM_FORCE_MAGIC if force else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            MavCmd.COMPONENT_ARM_DISARM,
+            (1.0, float(ARM_DISARM_FORCE_MAGIC) if force else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         )
 
     async def disarm(self, *, force: bool = False) -> CommandAck:
         """MAV_CMD_COMPONENT_ARM_DISARM, param1 = 0 (force disarms in the air too: cuts motors)."""
         return await self.command_long(
-            mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-            (0.0, ARM_FORCE_MAGIC if force else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+            MavCmd.COMPONENT_ARM_DISARM,
+            (0.0, float(ARM_DISARM_FORCE_MAGIC) if force else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         )
 
     async def arm_until(self, deadline_s: float, *, retry_interval_s: float = 0.5) -> CommandAck:
@@ -512,9 +311,7 @@ class Px4Link:
     async def set_mode(self, mode: Px4Mode) -> CommandAck:
         """MAV_CMD_DO_SET_MODE with param1 = 1 (custom), param2 = main mode, param3 = sub mode."""
         p1, p2, p3 = mode.do_set_mode_params
-        return await self.command_long(
-            mavlink2.MAV_CMD_DO_SET_MODE, (p1, p2, p3, 0.0, 0.0, 0.0, 0.0)
-        )
+        return await self.command_long(MavCmd.DO_SET_MODE, (p1, p2, p3, 0.0, 0.0, 0.0, 0.0))
 
     async def set_offboard(self) -> CommandAck:
         """Switch to OFFBOARD (param2 = 6). PX4 refuses it while armed unless setpoints stream."""
@@ -523,9 +320,7 @@ class Px4Link:
     async def land(self) -> CommandAck:
         """MAV_CMD_NAV_LAND at the current position (lat/lon/alt/yaw NaN = here)."""
         nan = math.nan
-        return await self.command_long(
-            mavlink2.MAV_CMD_NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan)
-        )
+        return await self.command_long(MavCmd.NAV_LAND, (0.0, 0.0, 0.0, nan, nan, nan, nan))
 
     async def set_mode_land(self) -> CommandAck:
         """Switch to AUTO.LAND (the alternative to :meth:`land`)."""
@@ -534,7 +329,7 @@ class Px4Link:
     async def request_message(self, message_id: int) -> CommandAck:
         """MAV_CMD_REQUEST_MESSAGE (e.g. GPS_GLOBAL_ORIGIN = 49, AUTOPILOT_VERSION = 148)."""
         return await self.command_long(
-            mavlink2.MAV_CMD_REQUEST_MESSAGE, (float(message_id), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            MavCmd.REQUEST_MESSAGE, (float(message_id), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         )
 
     async def set_global_origin(
@@ -545,25 +340,20 @@ class Px4Link:
         answer UNSUPPORTED). Returns that ACK, or None. The vehicle's GPS_GLOBAL_ORIGIN (see
         ``telemetry().global_origin``, or :meth:`request_message` (49)) confirms the origin."""
         vehicle = self._require_vehicle()
-        lat_e7 = round(origin.latitude_deg * 1e7)
-        lon_e7 = round(origin.longitude_deg * 1e7)
+        lat_e7, lon_e7, alt_mm = origin.to_wire()
         self._send(
-            self._encoder.set_gps_global_origin_encode(
-                vehicle.system_id,
-                lat_e7,
-                lon_e7,
-                round(origin.altitude_m * 1e3),
-                self._time_usec(self._clock()),
+            self._mav.set_gps_global_origin_encode(
+                vehicle.system_id, lat_e7, lon_e7, alt_mm, streams.time_usec(self._clock())
             )
         )
         if not use_command:
             return None
         return await self.command_int(
-            mavlink2.MAV_CMD_DO_SET_GLOBAL_ORIGIN,
+            MavCmd.DO_SET_GLOBAL_ORIGIN,
             frame=mavlink2.MAV_FRAME_GLOBAL,
             x=lat_e7,
             y=lon_e7,
-            z=float(origin.altitude_m),
+            z=float(origin.alt_m),
         )
 
     async def read_param(self, name: str) -> ParamValue:
@@ -579,7 +369,7 @@ class Px4Link:
             fut: asyncio.Future[ParamValue] = loop.create_future()
             self._param_waiters.setdefault(name, []).append(fut)
             self._send(
-                self._encoder.param_request_read_encode(
+                self._mav.param_request_read_encode(
                     vehicle.system_id, vehicle.component_id, name.encode("ascii"), -1
                 )
             )
@@ -607,55 +397,13 @@ class Px4Link:
         limit allows, or when it is not finite / not a unit quaternion. ``v_world_mps`` (ENU),
         if given, is sent in body FRD (child_frame_id BODY_FRD); otherwise velocity is NaN.
         """
-        vc = self.config.vision
-        vehicle = self._vehicle
-        if vehicle is None or self._transport is None:
-            self._counts.not_connected_drops += 1
+        if self._connected_vehicle() is None:
             return False
-        now = self._clock()
-        last = self._ev_last_t_s
-        if (last is not None and pose.t_s <= last) or now - pose.t_s > vc.max_age_s:
-            self._counts.ev_stale += 1
+        msg = self._vision.message(self._mav, pose, v_world_mps, self._clock())
+        if isinstance(msg, VisionSkip):
+            name = _VISION_SKIP_COUNTER[msg]
+            setattr(self._counts, name, getattr(self._counts, name) + 1)
             return False
-        if last is not None and pose.t_s - last < _EV_MIN_INTERVAL_FRACTION / vc.rate_hz:
-            self._counts.ev_rate_limited += 1
-            return False
-        p = np.asarray(pose.p_world_m, dtype=float).reshape(3)
-        q = np.asarray(pose.q_world_body, dtype=float).reshape(4)
-        v = None if v_world_mps is None else np.asarray(v_world_mps, dtype=float).reshape(3)
-        if (
-            not (np.all(np.isfinite(p)) and np.all(np.isfinite(q)))
-            or abs(float(np.linalg.norm(q)) - 1.0) > 1e-3
-            or (v is not None and not np.all(np.isfinite(v)))
-        ):
-            self._counts.ev_invalid += 1
-            return False
-        q_ned_frd = frames.q_enu_flu_to_ned_frd(_quat(q / np.linalg.norm(q)))
-        p_ned = frames.enu_to_ned(_vec3(p))
-        if v is None:
-            v_frd: tuple[float, float, float] = (math.nan, math.nan, math.nan)
-        else:
-            v_frd = quat_rotate(quat_conj(q_ned_frd), frames.enu_to_ned(_vec3(v)))
-        frame_id = (
-            mavlink2.MAV_FRAME_LOCAL_NED if vc.pose_frame == "ned" else mavlink2.MAV_FRAME_LOCAL_FRD
-        )
-        msg = self._encoder.odometry_encode(
-            self._time_usec(pose.t_s),
-            frame_id,
-            mavlink2.MAV_FRAME_BODY_FRD,
-            *p_ned,
-            list(q_ned_frd),
-            *v_frd,
-            math.nan,
-            math.nan,
-            math.nan,
-            _covariance(vc.position_std_m, vc.angle_std_rad),
-            _covariance(vc.velocity_std_mps, None),
-            0,
-            mavlink2.MAV_ESTIMATOR_TYPE_VISION,
-            vc.quality,
-        )
-        self._ev_last_t_s = pose.t_s
         self._counts.ev_sent += 1
         self._send(msg)
         return True
@@ -672,28 +420,15 @@ class Px4Link:
         Raises ValueError for a non-finite or non-unit quaternion or a thrust outside [0, 1]:
         a bad setpoint is the caller's fault and is never put on the wire.
         """
-        q = np.asarray(q_world_body, dtype=float).reshape(4)
-        if not np.all(np.isfinite(q)) or abs(float(np.linalg.norm(q)) - 1.0) > 1e-3:
-            raise ValueError(f"attitude setpoint quaternion {q.tolist()}: must be finite and unit")
-        if not (math.isfinite(thrust_normalized) and 0.0 <= thrust_normalized <= 1.0):
-            raise ValueError(f"normalized thrust {thrust_normalized!r}: must be in [0, 1]")
-        vehicle = self._vehicle
-        if vehicle is None or self._transport is None:
-            self._counts.not_connected_drops += 1
+        q_ned_frd = streams.checked_attitude(q_world_body, thrust_normalized)
+        vehicle = self._connected_vehicle()
+        if vehicle is None:
             return False
-        q_ned_frd = frames.q_enu_flu_to_ned_frd(_quat(q / np.linalg.norm(q)))
+        stamp = self._time_boot_ms() if time_boot_ms is None else time_boot_ms
         self._counts.setpoints_sent += 1
         self._send(
-            self._encoder.set_attitude_target_encode(
-                self._time_boot_ms() if time_boot_ms is None else time_boot_ms & 0xFFFFFFFF,
-                vehicle.system_id,
-                vehicle.component_id,
-                _ATTITUDE_TYPE_MASK,
-                list(q_ned_frd),
-                0.0,
-                0.0,
-                0.0,
-                float(thrust_normalized),
+            streams.attitude_target(
+                self._mav, _ids(vehicle), stamp, q_ned_frd, float(thrust_normalized)
             )
         )
         return True
@@ -728,52 +463,39 @@ class Px4Link:
         acceleration feed-forward (ENU); what is None is flagged ignored; yaw rate always ignored.
         Raises ValueError for non-finite input. True if sent.
         """
-        p = np.asarray(p_world_m, dtype=float).reshape(3)
-        v = None if v_world_mps is None else np.asarray(v_world_mps, dtype=float).reshape(3)
-        a = None if a_world_mps2 is None else np.asarray(a_world_mps2, dtype=float).reshape(3)
-        for name, arr in (("position", p), ("velocity", v), ("acceleration", a)):
-            if arr is not None and not np.all(np.isfinite(arr)):
-                raise ValueError(f"position target {name} {arr.tolist()}: must be finite")
-        if not math.isfinite(yaw_rad):
-            raise ValueError(f"position target yaw {yaw_rad!r}: must be finite")
-        vehicle = self._vehicle
-        if vehicle is None or self._transport is None:
-            self._counts.not_connected_drops += 1
-            return False
-        mask = _YAW_RATE_IGNORE
-        v_ned = (0.0, 0.0, 0.0)
-        a_ned = (0.0, 0.0, 0.0)
-        if v is None:
-            mask |= _VEL_IGNORE
-        else:
-            v_ned = frames.enu_to_ned(_vec3(v))
-        if a is None:
-            mask |= _ACC_IGNORE
-        else:
-            a_ned = frames.enu_to_ned(_vec3(a))
-        self._counts.setpoints_sent += 1
-        self._send(
-            self._encoder.set_position_target_local_ned_encode(
-                self._time_boot_ms(),
-                vehicle.system_id,
-                vehicle.component_id,
-                mavlink2.MAV_FRAME_LOCAL_NED,
-                mask,
-                *frames.enu_to_ned(_vec3(p)),
-                *v_ned,
-                *a_ned,
-                yaw_enu_to_ned(yaw_rad),
-                0.0,
-            )
+        vehicle = self._vehicle_or_none()
+        msg = streams.position_target(
+            self._mav,
+            (0, 0) if vehicle is None else _ids(vehicle),
+            self._time_boot_ms(),
+            p_world_m,
+            yaw_rad,
+            v_world_mps,
+            a_world_mps2,
         )
+        if self._connected_vehicle() is None:
+            return False
+        self._counts.setpoints_sent += 1
+        self._send(msg)
         return True
 
     # ----------------------------------------------------------------- internals: sending
 
+    def _vehicle_or_none(self) -> VehicleInfo | None:
+        return self._filter.vehicle if self._endpoint.is_open else None
+
+    def _connected_vehicle(self) -> VehicleInfo | None:
+        """The vehicle, or None (counted as a streamed message dropped) before discovery."""
+        vehicle = self._vehicle_or_none()
+        if vehicle is None:
+            self._counts.not_connected_drops += 1
+        return vehicle
+
     def _require_vehicle(self) -> VehicleInfo:
-        if self._vehicle is None or self._transport is None:
+        vehicle = self._vehicle_or_none()
+        if vehicle is None:
             raise NotConnectedError("px4 link: no vehicle discovered yet (no autopilot HEARTBEAT)")
-        return self._vehicle
+        return vehicle
 
     async def _run_command(self, command: int, transmit: Callable[[int], None]) -> CommandAck:
         def on_retry(confirmation: int) -> None:
@@ -794,28 +516,19 @@ class Px4Link:
             raise
 
     def _send(self, msg: Any) -> None:
-        if self._transport is None or self._peer is None:
+        peer = self._filter.peer
+        if not self._endpoint.is_open or peer is None:
             self._counts.not_connected_drops += 1
             return
-        self._encoder.send(msg)
-        self._counts.messages_out += 1
+        self._endpoint.transmit(self._endpoint.pack(msg), (peer,))
         if self._on_message is not None:
             fields = _fields(msg)
             fields["_sysid"] = self.config.system_id
             fields["_compid"] = self.config.component_id
             self._notify_message("out", msg.get_type(), fields)
 
-    def _write_datagram(self, buf: bytes) -> None:
-        if self._transport is not None and self._peer is not None:
-            self._transport.sendto(buf, self._peer)
-
     def _time_boot_ms(self) -> int:
         return int((self._clock() - self._t0) * 1e3) & 0xFFFFFFFF
-
-    @staticmethod
-    def _time_usec(t_s: float) -> int:
-        # 0 would read as "no timestamp"; stamps are on the link clock (see module docstring).
-        return max(1, round(t_s * 1e6))
 
     def _now_ns(self) -> int:
         # tc1 == 0 marks a TIMESYNC request, so our stamp must never be 0.
@@ -826,9 +539,9 @@ class Px4Link:
         loop = asyncio.get_running_loop()
         next_t = loop.time()
         while True:
-            if self._peer is not None:
+            if self._filter.peer is not None:
                 self._send(
-                    self._encoder.heartbeat_encode(
+                    self._mav.heartbeat_encode(
                         mavlink2.MAV_TYPE_GCS,
                         mavlink2.MAV_AUTOPILOT_INVALID,
                         0,
@@ -843,221 +556,58 @@ class Px4Link:
         period = 1.0 / self.config.timesync_rate_hz
         while True:
             await asyncio.sleep(period)
-            if self._vehicle is not None:
-                ts1 = self._now_ns()
-                self._timesync_pending.append(ts1)
-                self._send(self._encoder.timesync_encode(0, ts1))
+            if self._filter.vehicle is not None:
+                self._send(self._mav.timesync_encode(0, self._timesync.request(self._now_ns())))
 
     # ----------------------------------------------------------------- internals: receiving
 
-    def _on_socket_error(self, exc: Exception) -> None:
-        self._counts.socket_errors += 1
-        self._log_bad("socket_error", "MAVLink socket error: %s", exc)
+    def _on_bad_data(self, reason: str, data: bytes, source: Address) -> None:
+        if self._on_message is not None:
+            self._notify_message("in", "BAD_DATA", {"reason": reason, "data": data.hex()})
 
-    def _on_datagram(self, data: bytes, addr: tuple[str, int]) -> None:
-        t_s = self._clock()
-        self._counts.datagrams_in += 1
-        try:
-            msgs = self._parser.parse_buffer(data) or []
-        except mavlink2.MAVError as exc:
-            # Robust parsing reports bad frames as BAD_DATA; anything still raised is counted.
-            msgs = []
-            self._counts.bad_data += 1
-            self._log_bad("bad_data", "MAVLink parse error from %s: %s", addr, exc)
-        if self._parser.buf_len() > 0:
-            # A datagram carries whole frames: a tail is a truncated frame, never the start of the
-            # next datagram's, so the parser starts clean each time.
-            self._counts.truncated_datagrams += 1
-            self._log_bad("truncated", "MAVLink datagram from %s ends inside a frame", addr)
-            if self._on_message is not None:
-                tail = bytes(self._parser.buf[self._parser.buf_index :])
-                self._notify_message("in", "BAD_DATA", {"reason": "truncated", "data": tail.hex()})
-            self._reset_parser()
+    def _on_messages(self, msgs: list[Any], addr: Address, t_s: float) -> None:
         for msg in msgs:
             self._on_message_in(msg, addr, t_s)
 
-    def _reset_parser(self) -> None:
-        self._parser.buf = bytearray()
-        self._parser.buf_index = 0
-        self._parser.expected_length = mavlink2.HEADER_LEN_V1 + 2
-        self._parser.have_prefix_error = False
-
-    def _on_message_in(self, msg: Any, addr: tuple[str, int], t_s: float) -> None:
-        if isinstance(msg, mavlink2.MAVLink_bad_data):
-            self._counts.bad_data += 1
-            self._log_bad("bad_data", "bad MAVLink data from %s: %s", addr, msg.reason)
-            if self._on_message is not None:
-                self._notify_message(
-                    "in", "BAD_DATA", {"reason": str(msg.reason), "data": bytes(msg.data).hex()}
-                )
-            return
-        if isinstance(msg, mavlink2.MAVLink_unknown):
-            self._counts.unknown_messages += 1
-            self._log_bad("unknown", "unknown MAVLink message id %d from %s", msg.get_msgId(), addr)
-            return
-        self._counts.messages_in += 1
-        sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+    def _on_message_in(self, msg: Any, addr: Address, t_s: float) -> None:
         if self._on_message is not None:
             fields = _fields(msg)
-            fields["_sysid"] = sysid
-            fields["_compid"] = compid
+            fields["_sysid"] = msg.get_srcSystem()
+            fields["_compid"] = msg.get_srcComponent()
             self._notify_message("in", msg.get_type(), fields)
-        msg_id = msg.get_msgId()
-        is_heartbeat = msg_id == mavlink2.MAVLINK_MSG_ID_HEARTBEAT
-        vehicle = self._vehicle
-        if vehicle is None:
-            if is_heartbeat and self._is_vehicle_heartbeat(msg, sysid) and self._may_discover(addr):
-                self._discover(msg, addr, t_s)
-            else:
-                self._counts.before_discovery += 1
-                return
-            vehicle = self._vehicle
-            assert vehicle is not None
-        if addr != vehicle.address:
-            if (
-                is_heartbeat
-                and self._endpoint.mode == "udpin"
-                and sysid == vehicle.system_id
-                and compid == vehicle.component_id
-                and not self.link_up()
-            ):
-                self._counts.peer_changes += 1
-                log.warning("vehicle %d now sends from %s (was %s)", sysid, addr, vehicle.address)
-                self._discover(msg, addr, t_s)
-                vehicle = self._vehicle
-                assert vehicle is not None
-            else:
-                self._counts.foreign_address += 1
-                self._log_bad("foreign", "MAVLink %s from foreign address %s", msg.get_type(), addr)
-                return
-        if sysid != vehicle.system_id:
-            if is_heartbeat and _is_autopilot_heartbeat(msg):
-                self._counts.other_vehicle += 1
-                self._log_bad("other_vehicle", "a second vehicle (sysid %d) at %s", sysid, addr)
-            else:
-                self._counts.other_system += 1
-                self._log_bad("other_system", "MAVLink %s from sysid %d", msg.get_type(), sysid)
+        if not self._filter.accept(msg, addr, t_s):
             return
-        if compid != vehicle.component_id:
-            self._counts.other_component += 1
+        kind = msg.get_type()
+        if kind == "COMMAND_ACK":
+            self._handle_command_ack(msg)
+        elif kind == "TIMESYNC":
+            self._handle_timesync(msg)
+        sample = self._telemetry.update(msg, t_s)
+        if sample is None:
             return
-        if not self._targets_us(msg):
-            self._counts.wrongly_targeted += 1
-            self._log_bad(
-                "wrongly_targeted",
-                "MAVLink %s targeted at %s/%s, not us",
-                msg.get_type(),
-                getattr(msg, "target_system", None),
-                getattr(msg, "target_component", None),
-            )
-            return
-        handler = self._handlers.get(msg_id)
-        if handler is not None:
-            handler(msg, t_s)
+        if kind == "HEARTBEAT":
+            self._last_vehicle_heartbeat_t = t_s
+        elif isinstance(sample, ParamValue):
+            for fut in self._param_waiters.pop(sample.name, []):
+                if not fut.done():
+                    fut.set_result(sample)
+        self._publish(sample)
 
-    def _is_vehicle_heartbeat(self, msg: Any, sysid: int) -> bool:
-        want = self.config.vehicle_system_id
-        return _is_autopilot_heartbeat(msg) and (want is None or sysid == want)
-
-    def _may_discover(self, addr: tuple[str, int]) -> bool:
-        return self._endpoint.mode == "udpin" or addr == self._peer
-
-    def _discover(self, msg: Any, addr: tuple[str, int], t_s: float) -> None:
-        self._vehicle = VehicleInfo(
-            system_id=msg.get_srcSystem(),
-            component_id=msg.get_srcComponent(),
-            autopilot=int(msg.autopilot),
-            vehicle_type=int(msg.type),
-            address=addr,
-            t_s=t_s,
-        )
-        self._peer = addr
-        log.info(
-            "vehicle sysid %d compid %d at %s", *(msg.get_srcSystem(), msg.get_srcComponent()), addr
-        )
+    def _on_discovered(self, vehicle: VehicleInfo) -> None:
         if self._vehicle_found is not None:
             self._vehicle_found.set()
 
-    def _targets_us(self, msg: Any) -> bool:
-        ts = getattr(msg, "target_system", 0)
-        tc = getattr(msg, "target_component", 0)
-        return ts in (0, self.config.system_id) and tc in (0, self.config.component_id)
-
     def _publish(self, sample: Telemetry) -> None:
-        if self._on_telemetry is None:
-            return
-        try:
-            self._on_telemetry(sample)
-        except Exception as exc:  # a failing observer must not take the link down
-            self._counts.callback_errors += 1
-            self._log_bad("callback", "on_telemetry raised %r", exc)
+        if self._on_telemetry is not None:
+            self._endpoint.guarded("on_telemetry", self._on_telemetry, sample)
 
     def _notify_message(self, direction: str, name: str, fields: dict[str, Any]) -> None:
         assert self._on_message is not None
-        try:
-            self._on_message(direction, name, fields, self._clock())
-        except Exception as exc:  # a failing observer (log writer) must not take the link down
-            self._counts.callback_errors += 1
-            self._log_bad("callback", "on_message raised %r", exc)
+        self._endpoint.guarded(
+            "on_message", self._on_message, direction, name, fields, self._clock()
+        )
 
-    def _log_bad(self, kind: str, fmt: str, *args: object) -> None:
-        n = self._log_counts.get(kind, 0)
-        self._log_counts[kind] = n + 1
-        if n % _LOG_EVERY == 0:
-            log.warning(fmt + " (occurrence %d)", *args, n + 1)
-
-    # ----------------------------------------------------------------- handlers
-
-    def _handle_heartbeat(self, msg: Any, t_s: float) -> None:
-        hb = heartbeat_from_mavlink(msg, t_s)
-        previous = self._heartbeat
-        self._heartbeat = hb
-        self._last_vehicle_heartbeat_t = t_s
-        if previous is not None and (previous.mode != hb.mode or previous.armed != hb.armed):
-            log.info(
-                "vehicle %s -> %s, %s",
-                previous.mode.name,
-                hb.mode.name,
-                "armed" if hb.armed else "disarmed",
-            )
-        self._publish(hb)
-
-    def _handle_attitude(self, msg: Any, t_s: float) -> None:
-        self._attitude = attitude_from_mavlink(msg, t_s)
-        self._publish(self._attitude)
-
-    def _handle_local_position(self, msg: Any, t_s: float) -> None:
-        self._local_position = local_position_from_mavlink(msg, t_s)
-        self._publish(self._local_position)
-
-    def _handle_ext_state(self, msg: Any, t_s: float) -> None:
-        self._ext_state = extended_sys_state_from_mavlink(msg, t_s)
-        self._publish(self._ext_state)
-
-    def _handle_sys_status(self, msg: Any, t_s: float) -> None:
-        self._battery = battery_from_sys_status(msg, t_s)
-        self._publish(self._battery)
-
-    def _handle_battery_status(self, msg: Any, t_s: float) -> None:
-        self._battery = battery_from_battery_status(msg, t_s)
-        self._publish(self._battery)
-
-    def _handle_estimator_status(self, msg: Any, t_s: float) -> None:
-        self._estimator = estimator_status_from_mavlink(msg, t_s)
-        self._publish(self._estimator)
-
-    def _handle_global_origin(self, msg: Any, t_s: float) -> None:
-        self._origin = global_origin_from_mavlink(msg, t_s)
-        self._publish(self._origin)
-
-    def _handle_statustext(self, msg: Any, t_s: float) -> None:
-        st = statustext_from_mavlink(msg, t_s)
-        self._status_text = st
-        self._status_texts.append(st)
-        log.info("PX4: [%d] %s", st.severity, st.text)
-        self._publish(st)
-
-    def _handle_command_ack(self, msg: Any, t_s: float) -> None:
+    def _handle_command_ack(self, msg: Any) -> None:
         matched = self._commands.on_ack(
             int(msg.command),
             int(msg.result),
@@ -1068,83 +618,21 @@ class Px4Link:
             self._counts.unmatched_acks += 1
             self._log_bad("unmatched_ack", "COMMAND_ACK for command %d not in flight", msg.command)
 
-    def _handle_param_value(self, msg: Any, t_s: float) -> None:
-        pv = param_value_from_mavlink(msg, t_s)
-        for fut in self._param_waiters.pop(pv.name, []):
-            if not fut.done():
-                fut.set_result(pv)
-        self._publish(pv)
-
-    def _handle_timesync(self, msg: Any, t_s: float) -> None:
+    def _handle_timesync(self, msg: Any) -> None:
         now_ns = self._now_ns()
         tc1, ts1 = int(msg.tc1), int(msg.ts1)
         if tc1 == 0:
             self._counts.timesync_answered += 1
-            self._send(self._encoder.timesync_encode(now_ns, ts1))
-            return
-        if ts1 not in self._timesync_pending:
-            return  # an answer to somebody else's request
-        self._timesync_pending.remove(ts1)
-        rtt_ns = now_ns - ts1
-        if rtt_ns < 0 or rtt_ns > self.config.timesync_max_rtt_s * 1e9:
-            return
-        offset_s = (tc1 - (ts1 + now_ns) / 2.0) * 1e-9
-        prev = self._timesync
-        if prev is None:
-            filtered = offset_s
-            n = 1
-        else:
-            # Light smoothing: the offset drifts slowly, single round trips jitter.
-            filtered = prev.offset_s + 0.2 * (offset_s - prev.offset_s)
-            n = prev.samples + 1
-        self._timesync = TimesyncEstimate(offset_s=filtered, rtt_s=rtt_ns * 1e-9, samples=n)
-        self._counts.timesync_samples += 1
+            self._send(self._mav.timesync_encode(now_ns, ts1))
+        elif self._timesync.on_answer(tc1, ts1, now_ns):
+            self._counts.timesync_samples += 1
 
 
-# --------------------------------------------------------------------------- helpers
-
-
-def yaw_enu_to_ned(yaw_enu_rad: float) -> float:
-    """Heading about ENU z (0 = east, counter-clockwise) -> about NED z (0 = north, clockwise)."""
-    return wrap_pi(math.pi / 2.0 - yaw_enu_rad)
-
-
-def thrust_to_normalized(
-    thrust_n: float, thrust_n_to_normalized: Callable[[float], float]
-) -> float:
-    """Collective thrust (N) -> PX4's normalized thrust via the calibration, checked to [0, 1]."""
-    u = float(thrust_n_to_normalized(float(thrust_n)))
-    if not (math.isfinite(u) and 0.0 <= u <= 1.0):
-        raise ValueError(f"thrust {thrust_n!r} N maps to {u!r}: not a normalized thrust in [0, 1]")
-    return u
-
-
-def _is_autopilot_heartbeat(msg: Any) -> bool:
-    """A HEARTBEAT of a flight controller (not of a GCS, companion, gimbal, camera, ...)."""
-    return msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID and msg.type not in _NOT_AUTOPILOT_TYPES
-
-
-def _covariance(std_a: float | None, std_b: float | None) -> list[float]:
-    """A 6x6 upper-triangle covariance (21 floats) with diagonal std_a^2 on the first three states
-    and std_b^2 on the last three (PX4 reads the diagonal only); NaN first element = unknown."""
-    if std_a is None and std_b is None:
-        return [math.nan] * 21
-    cov = [0.0] * 21
-    for i, idx in enumerate((0, 6, 11, 15, 18, 20)):
-        std = std_a if i < 3 else std_b
-        cov[idx] = math.nan if std is None else std * std
-    return cov
+def _ids(vehicle: VehicleInfo) -> tuple[int, int]:
+    return (vehicle.system_id, vehicle.component_id)
 
 
 def _fields(msg: Any) -> dict[str, Any]:
     d = msg.to_dict()
     d.pop("mavpackettype", None)
     return dict(d)
-
-
-def _quat(q: npt.NDArray[np.float64]) -> frames.Quat:
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
-
-
-def _vec3(v: npt.NDArray[np.float64]) -> frames.Vec3:
-    return (float(v[0]), float(v[1]), float(v[2]))

@@ -6,7 +6,9 @@ in bits 24-31 (bits 0-15 unused), so OFFBOARD is ``6 << 16`` and AUTO.LAND is
 into MAV_CMD_DO_SET_MODE as param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED (1), param2 = main mode,
 param3 = sub mode.
 
-Pure: no pymavlink, no I/O; the mock vehicle may use it to encode what the link decodes.
+The PX4 mode numbers are not in pymavlink's dialect (PX4 defines them in
+``src/modules/commander/px4_custom_mode.h``); the base-mode flags are (``wire.py``). Both ends use
+this module: the link decodes what the mock encodes.
 """
 
 from __future__ import annotations
@@ -14,15 +16,17 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
+from groundstation.edges.mavlink.wire import (
+    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED as MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+)
+from groundstation.edges.mavlink.wire import (
+    MAV_MODE_FLAG_SAFETY_ARMED as MAV_MODE_FLAG_SAFETY_ARMED,
+)
+
 MAIN_MODE_SHIFT = 16
 """Bit position of PX4's main mode inside custom_mode."""
 SUB_MODE_SHIFT = 24
 """Bit position of PX4's sub mode inside custom_mode."""
-
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-"""HEARTBEAT.base_mode bit: custom_mode is valid (PX4 always sets it); DO_SET_MODE param1."""
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-"""HEARTBEAT.base_mode bit: the vehicle is armed."""
 
 
 class Px4MainMode(IntEnum):

@@ -7,49 +7,30 @@ clock; PX4's own stamps are kept alongside (``time_boot_s``) where the message h
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
+from collections import deque
 from dataclasses import dataclass
-from enum import IntEnum
 from typing import Any
 
 import numpy as np
 
 from groundstation.core.signals import FloatArray
 from groundstation.edges.mavlink import frames
-from groundstation.edges.mavlink.px4_modes import (
+from groundstation.edges.mavlink.px4_modes import Px4Mode, decode_custom_mode
+from groundstation.edges.mavlink.wire import (
     MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
     MAV_MODE_FLAG_SAFETY_ARMED,
-    Px4Mode,
-    decode_custom_mode,
+    param_from_bytes,
 )
+from groundstation.edges.mavlink.wire import GlobalOrigin as GlobalOrigin
+from groundstation.edges.mavlink.wire import LandedState as LandedState
+from groundstation.edges.mavlink.wire import ParamType as ParamType
+
+log = logging.getLogger(__name__)
 
 _UINT16_INVALID = 0xFFFF
-
-
-class LandedState(IntEnum):
-    """MAV_LANDED_STATE (EXTENDED_SYS_STATE.landed_state)."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-class ParamType(IntEnum):
-    """MAV_PARAM_TYPE."""
-
-    UINT8 = 1
-    INT8 = 2
-    UINT16 = 3
-    INT16 = 4
-    UINT32 = 5
-    INT32 = 6
-    UINT64 = 7
-    INT64 = 8
-    REAL32 = 9
-    REAL64 = 10
 
 
 @dataclass(frozen=True)
@@ -193,18 +174,6 @@ class StatusText:
     """MAV_SEVERITY (0 emergency .. 7 debug)."""
     text: str
     """The text (one chunk; PX4's texts fit in one)."""
-
-
-@dataclass(frozen=True)
-class GlobalOrigin:
-    """The geodetic position of the local frame's origin (from ``calibration/``, or echoed)."""
-
-    latitude_deg: float
-    """WGS84 latitude, deg."""
-    longitude_deg: float
-    """WGS84 longitude, deg."""
-    altitude_m: float
-    """Altitude (AMSL), m."""
 
 
 @dataclass(frozen=True)
@@ -378,50 +347,8 @@ def statustext_from_mavlink(msg: Any, t_s: float) -> StatusText:
 def global_origin_from_mavlink(msg: Any, t_s: float) -> GlobalOriginTelemetry:
     """GPS_GLOBAL_ORIGIN (degE7, degE7, mm) -> deg, deg, m."""
     return GlobalOriginTelemetry(
-        t_s=t_s,
-        origin=GlobalOrigin(
-            latitude_deg=int(msg.latitude) * 1e-7,
-            longitude_deg=int(msg.longitude) * 1e-7,
-            altitude_m=int(msg.altitude) * 1e-3,
-        ),
+        t_s=t_s, origin=GlobalOrigin.from_wire(msg.latitude, msg.longitude, msg.altitude)
     )
-
-
-_INT_FORMATS: dict[int, str] = {
-    ParamType.UINT8: "<B",
-    ParamType.INT8: "<b",
-    ParamType.UINT16: "<H",
-    ParamType.INT16: "<h",
-    ParamType.UINT32: "<I",
-    ParamType.INT32: "<i",
-}
-
-
-def decode_param_bytes(raw4: bytes, param_type: int) -> int | float:
-    """The 4 bytes of PARAM_VALUE.param_value (little-endian) -> the value.
-
-    PX4 sends integer parameters byte-wise (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE): the
-    int's bytes sit in the float field, low bytes first. REAL32 (and anything unknown) is read as
-    the float it is. 64-bit types cannot fit and are read as float.
-    """
-    fmt = _INT_FORMATS.get(param_type)
-    if fmt is None:
-        return float(struct.unpack("<f", raw4)[0])
-    size = struct.calcsize(fmt)
-    return int(struct.unpack(fmt, raw4[:size])[0])
-
-
-def encode_param_bytes(value: int | float, param_type: int) -> float:
-    """The inverse of :func:`decode_param_bytes`: the float whose bytes carry ``value``.
-
-    For the mock vehicle and tests. Note that the float may be a NaN pattern for some ints, so
-    callers should put it on the wire without arithmetic (pymavlink packs it with struct).
-    """
-    fmt = _INT_FORMATS.get(param_type)
-    if fmt is None:
-        return float(value)
-    raw = struct.pack(fmt, int(value)).ljust(4, b"\x00")
-    return float(struct.unpack("<f", raw)[0])
 
 
 def _raw_payload(msg: Any) -> bytes:
@@ -457,8 +384,72 @@ def param_value_from_mavlink(msg: Any, t_s: float) -> ParamValue:
     return ParamValue(
         t_s=t_s,
         name=str(name).rstrip("\x00"),
-        value=decode_param_bytes(raw4, param_type),
+        value=param_from_bytes(raw4, param_type),
         param_type=param_type,
         index=int(msg.param_index),
         count=int(msg.param_count),
     )
+
+
+class TelemetryStore:
+    """The latest sample of every telemetry kind, fed with the vehicle's messages."""
+
+    def __init__(self) -> None:
+        self._latest: dict[str, Telemetry] = {}
+        self._status_texts: deque[StatusText] = deque(maxlen=50)
+        self._converters: dict[str, Any] = {
+            "HEARTBEAT": (heartbeat_from_mavlink, "heartbeat"),
+            "ATTITUDE_QUATERNION": (attitude_from_mavlink, "attitude"),
+            "LOCAL_POSITION_NED": (local_position_from_mavlink, "local_position"),
+            "EXTENDED_SYS_STATE": (extended_sys_state_from_mavlink, "extended_sys_state"),
+            "SYS_STATUS": (battery_from_sys_status, "battery"),
+            "BATTERY_STATUS": (battery_from_battery_status, "battery"),
+            "ESTIMATOR_STATUS": (estimator_status_from_mavlink, "estimator_status"),
+            "GPS_GLOBAL_ORIGIN": (global_origin_from_mavlink, "global_origin"),
+            "STATUSTEXT": (statustext_from_mavlink, "status_text"),
+            "PARAM_VALUE": (param_value_from_mavlink, None),
+        }
+
+    def update(self, msg: Any, t_s: float) -> Telemetry | None:
+        """Convert and keep one message; the sample, or None for a message of no kind here."""
+        entry = self._converters.get(msg.get_type())
+        if entry is None:
+            return None
+        convert, slot = entry
+        sample: Telemetry = convert(msg, t_s)
+        if isinstance(sample, HeartbeatState):
+            self._log_mode_change(sample)
+        elif isinstance(sample, StatusText):
+            self._status_texts.append(sample)
+            log.info("PX4: [%d] %s", sample.severity, sample.text)
+        if slot is not None:
+            self._latest[slot] = sample
+        return sample
+
+    def _log_mode_change(self, hb: HeartbeatState) -> None:
+        previous = self._latest.get("heartbeat")
+        if isinstance(previous, HeartbeatState) and (
+            previous.mode != hb.mode or previous.armed != hb.armed
+        ):
+            state = "armed" if hb.armed else "disarmed"
+            log.info("vehicle %s -> %s, %s", previous.mode.name, hb.mode.name, state)
+
+    def snapshot(self) -> TelemetrySnapshot:
+        """The latest sample of every kind."""
+        return TelemetrySnapshot(**{k: self._latest.get(k) for k in _SNAPSHOT_SLOTS})  # type: ignore[arg-type]
+
+    def status_texts(self) -> tuple[StatusText, ...]:
+        """The last (up to 50) STATUSTEXTs, oldest first."""
+        return tuple(self._status_texts)
+
+
+_SNAPSHOT_SLOTS = (
+    "heartbeat",
+    "attitude",
+    "local_position",
+    "extended_sys_state",
+    "battery",
+    "estimator_status",
+    "global_origin",
+    "status_text",
+)

@@ -175,6 +175,23 @@ def test_counterfactual_other_controller_differs_and_is_not_a_flight(
         trial_metrics(out, mission_of_log(out))
 
 
+def test_counterfactual_logs_the_tick_record_channels(log: Path, tmp_path: Path) -> None:
+    res = counterfactual(log, "tube-mpc", tmp_path / "cf.mcap")
+    src, out = read_records(log), read_records(res.out_path)
+    # The flown estimates and references go out again message for message.
+    assert out.topic("/estimate") == src.topic("/estimate")
+    assert out.topic("/reference") == src.topic("/reference")
+    per_tick = ("/control/setpoint", "/control/diagnostics", "/control/nominal", "/control/tube")
+    for topic in per_tick:
+        assert len(out.topic(topic)) == res.ticks, topic
+    assert "tube_box_excess" in out.topic("/control/diagnostics")[-1]
+    # The Foxglove views, as the fast sim logs them: every third 30 Hz tick, the reference once.
+    for topic in ("/tf", "/scene", "/control/error"):
+        assert len(out.topic(topic)) == res.ticks // 3, topic
+    assert len(out.topic("/scene/reference")) == 1
+    assert out.topic("/tf")[0]["transforms"][0]["child_frame_id"] == "quad"
+
+
 def parse(argv: list[str]) -> argparse.Namespace:
     parser = argparse.ArgumentParser()
     cmd_replay.register(parser.add_subparsers(dest="command"))

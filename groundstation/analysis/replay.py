@@ -9,11 +9,13 @@ run on virtual time.
 
 :func:`counterfactual` re-runs a controller (``registry.make_controller``) on the logged
 estimates and references, tick by tick in log order, and logs what it would have commanded to
-a new MCAP: ``/estimate`` and ``/reference`` copied, ``/control/setpoint``,
-``/control/diagnostics`` (and ``/control/nominal``, ``/control/tube`` where the controller
-has them) recomputed, ``/events`` copied, ``run.driver = "replay"``. It is open loop: the
-vehicle did not fly these commands, so the log has no mocap channel (``analyze`` refuses it
-rather than report the original flight's errors under the new controller's name).
+a new MCAP through the tick record every driver logs (``core/tick_record.py``): the logged
+``/estimate`` and ``/reference``, the recomputed ``/control/setpoint``, ``/control/diagnostics``
+(and ``/control/nominal``, ``/control/tube`` where the controller has them) and the Foxglove
+views (``/tf`` from the logged estimate, ``/scene``, ``/scene/reference``, ``/control/error``);
+``/events`` copied, ``run.driver = "replay"``. It is open loop: the vehicle did not fly these
+commands, so the log has no mocap channel (``analyze`` refuses it rather than report the
+original flight's errors under the new controller's name).
 
 Mission of a log with ``selection`` events (the mission or controller changed on the ground
 between trials; the metadata names only the first): both the player's scene and the
@@ -47,7 +49,8 @@ from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import VehicleParams
-from groundstation.core.signals import Estimate
+from groundstation.core.signals import Estimate, ReferenceSample
+from groundstation.core.tick_record import TickLog, TickRecord
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.errors import LogError
 
@@ -461,6 +464,7 @@ def counterfactual(
     events = {float(m["t_s"]): m for m in raw.topic("/events")}
     pending_events = sorted(events.items())
     out_path = Path(out)
+    tick_log = TickLog(mission, _body_of(raw))
     with LogWriter(out_path, meta) as w:
         for r in refs:
             t = float(r["t_s"])
@@ -476,72 +480,33 @@ def counterfactual(
                 v_world_mps=np.array(e["v_world_mps"], dtype=float),
                 q_world_body=np.array(e["q_world_body"], dtype=float),
             )
-            preview = reference.preview(float(r["mission_t_s"]), ctrl.period_s, steps)
+            mission_t = float(r["mission_t_s"])
+            preview = reference.preview(mission_t, ctrl.period_s, steps)
             w0 = time.perf_counter()
             res = ctrl.step(t, est, preview)
             sp = map_acceleration(t, res.a_world_mps2, float(preview.yaw_rad[0]), prm)
             lat = time.perf_counter() - w0
             ticks += 1
-            d = res.diagnostics
-            fallbacks += int(d.status != "ok")
+            fallbacks += int(res.diagnostics.status != "ok")
             old = logged.get(_tick(t))
             if old is not None:
                 diffs.append(
                     float(np.linalg.norm(res.a_world_mps2 - np.array(old["a_world_mps2"])))
                 )
-            w.write("/estimate", t, e)
-            w.write("/reference", t, r)
-            w.write(
-                "/control/setpoint",
-                t,
-                {
-                    "t_s": t,
-                    "a_world_mps2": res.a_world_mps2.tolist(),
-                    "q_world_body": [float(c) for c in sp.q_world_body],
-                    "thrust_n": sp.thrust_n,
-                    "thrust_normalized": prm.thrust_n_to_normalized(sp.thrust_n),
-                },
+            rec = TickRecord(
+                t_s=t,
+                mission_t_s=mission_t,
+                estimate=est,
+                reference=_logged_reference(r),
+                output=res,
+                setpoint=sp,
+                thrust_normalized=prm.thrust_n_to_normalized(sp.thrust_n),
+                step_latency_s=lat,
+                controller=ctrl.name,
+                phase=r.get("phase"),
             )
-            w.write(
-                "/control/diagnostics",
-                t,
-                {
-                    "t_s": t,
-                    "controller": ctrl.name,
-                    "status": d.status,
-                    "cost": d.cost,
-                    "iterations": d.iterations,
-                    "solve_time_s": d.solve_time_s,
-                    "fallback_count": d.fallback_count,
-                    "step_latency_s": lat,
-                    **{k: float(v) for k, v in d.extra.items()},
-                },
-            )
-            if d.nominal_p_world_m is not None:
-                w.write(
-                    "/control/nominal",
-                    t,
-                    {
-                        "t_s": t,
-                        "p_world_m": d.nominal_p_world_m.tolist(),
-                        "v_world_mps": d.nominal_v_world_mps.tolist()
-                        if d.nominal_v_world_mps is not None
-                        else [],
-                    },
-                )
-            if d.tube_halfwidth_m is not None:
-                center = (
-                    d.nominal_p_world_m[0] if d.nominal_p_world_m is not None else est.p_world_m
-                )
-                w.write(
-                    "/control/tube",
-                    t,
-                    {
-                        "t_s": t,
-                        "halfwidth_m": d.tube_halfwidth_m.tolist(),
-                        "center_world_m": center.tolist(),
-                    },
-                )
+            for topic, t_s, msg in tick_log.messages(rec):
+                w.write(topic, t_s, msg)
         for et, em in pending_events:
             w.write("/events", et, em)
     a = np.array(diffs) if diffs else np.zeros(1)
@@ -554,6 +519,27 @@ def counterfactual(
         accel_diff_max_mps2=float(np.max(a)),
         fallbacks=fallbacks,
     )
+
+
+def _logged_reference(r: dict[str, Any]) -> ReferenceSample:
+    """The reference a logged tick flew (its /reference message), logged again as it was."""
+    return ReferenceSample(
+        t_s=float(r["mission_t_s"]),
+        p_world_m=np.array(r["p_world_m"], dtype=float),
+        v_world_mps=np.array(r["v_world_mps"], dtype=float),
+        a_world_mps2=np.array(r["a_world_mps2"], dtype=float),
+        yaw_rad=float(r["yaw_rad"]),
+    )
+
+
+def _body_of(raw: RawLog) -> str:
+    """The rigid body a log's mocap poses (or, failing those, its /tf) name; "body" if none."""
+    for topic in raw.topics:
+        if topic.startswith("/mocap/") and topic.endswith("/pose"):
+            return topic[len("/mocap/") : -len("/pose")]
+    for m in raw.topic("/tf"):
+        return str(m["transforms"][0]["child_frame_id"])
+    return "body"
 
 
 def _jsonable(o: Any) -> Any:

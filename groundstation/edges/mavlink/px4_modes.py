@@ -175,5 +175,11 @@ AUTO_LAND = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.LAND)
 """AUTO.LAND."""
 AUTO_LOITER = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.LOITER)
 """AUTO.LOITER (PX4's "Hold")."""
+AUTO_TAKEOFF = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.TAKEOFF)
+"""AUTO.TAKEOFF."""
+AUTO_RTL = Px4Mode(Px4MainMode.AUTO, Px4AutoSubMode.RTL)
+"""AUTO.RTL."""
+TERMINATION = Px4Mode(Px4MainMode.TERMINATION)
+"""TERMINATION (motors cut)."""
 POSCTL = Px4Mode(Px4MainMode.POSCTL, Px4PosctlSubMode.POSCTL)
 """POSCTL."""

@@ -1,0 +1,168 @@
+"""PX4's multicopter position control as the mock flies it (the ``px4`` baseline, hold, take-off,
+land): P on position, PI on velocity, tilt-limited thrust vector, after PX4's
+``src/modules/mc_pos_control/PositionControl/PositionControl.cpp`` and ``ControlMath.cpp``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from groundstation.core.params import GRAVITY_MPS2
+from groundstation.core.rotations import Quat, Vec3, matrix_to_quat
+from groundstation.core.vehicle import RigidBodyState, VehicleCommand
+
+
+@dataclass(frozen=True)
+class PositionGains:
+    """PX4 multicopter position-control gains and limits (from the MPC_* parameters)."""
+
+    xy_p: float
+    """MPC_XY_P, 1/s."""
+    z_p: float
+    """MPC_Z_P, 1/s."""
+    xy_vel_p: float
+    """MPC_XY_VEL_P_ACC, 1/s."""
+    xy_vel_i: float
+    """MPC_XY_VEL_I_ACC, 1/s^2."""
+    z_vel_p: float
+    """MPC_Z_VEL_P_ACC, 1/s."""
+    z_vel_i: float
+    """MPC_Z_VEL_I_ACC, 1/s^2."""
+    xy_vel_max_mps: float
+    """MPC_XY_VEL_MAX, m/s."""
+    z_vel_max_up_mps: float
+    """MPC_Z_VEL_MAX_UP, m/s."""
+    z_vel_max_dn_mps: float
+    """MPC_Z_VEL_MAX_DN, m/s."""
+    tilt_max_rad: float
+    """MPC_TILTMAX_AIR, rad."""
+    thr_hover: float
+    """MPC_THR_HOVER, normalized."""
+    thr_min: float
+    """MPC_THR_MIN, normalized."""
+    thr_max: float
+    """MPC_THR_MAX, normalized."""
+
+
+def body_z_to_attitude(z_b: Vec3, yaw_rad: float) -> Quat:
+    """Attitude whose body z is ``z_b`` (unit, world ENU) and whose heading is ``yaw_rad``.
+
+    PX4's bodyzToAttitude in ENU/FLU: x_b = y_c x z_b with y_c the heading's left axis.
+    """
+    z = np.asarray(z_b, dtype=float)
+    y_c = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
+    x = np.cross(y_c, z)
+    n = float(np.linalg.norm(x))
+    x = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0]) if n < 1e-06 else x / n
+    y = np.cross(z, x)
+    q = matrix_to_quat(np.column_stack([x, y, z]))
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+
+class Px4PositionControl:
+    """PX4's cascade: P on position -> velocity setpoint -> PI on velocity -> acceleration ->
+    tilt-limited thrust vector -> (attitude, normalized thrust), per axis as PX4 does.
+
+    Setpoint components may be NaN: a NaN position axis is velocity-controlled (or, if the
+    velocity is NaN too, acceleration-only), as in PX4's PositionControl.
+    """
+
+    def __init__(self) -> None:
+        self._integral = [0.0, 0.0, 0.0]
+
+    def reset(self) -> None:
+        """Zero the velocity integrators."""
+        self._integral = [0.0, 0.0, 0.0]
+
+    def update(
+        self,
+        dt_s: float,
+        state: RigidBodyState,
+        p_sp_world_m: Vec3,
+        v_ff_world_mps: Vec3,
+        a_ff_world_mps2: Vec3,
+        yaw_sp_rad: float,
+        gains: PositionGains,
+    ) -> VehicleCommand:
+        """One step: the attitude setpoint and normalized thrust for the vehicle."""
+        g = gains
+        pos_p = (g.xy_p, g.xy_p, g.z_p)
+        vel_p = (g.xy_vel_p, g.xy_vel_p, g.z_vel_p)
+        vel_i = (g.xy_vel_i, g.xy_vel_i, g.z_vel_i)
+        vel_sp = [math.nan, math.nan, math.nan]
+        for i in range(3):
+            if math.isfinite(p_sp_world_m[i]):
+                ff = v_ff_world_mps[i] if math.isfinite(v_ff_world_mps[i]) else 0.0
+                vel_sp[i] = pos_p[i] * (p_sp_world_m[i] - state.p_world_m[i]) + ff
+            elif math.isfinite(v_ff_world_mps[i]):
+                vel_sp[i] = v_ff_world_mps[i]
+        if math.isfinite(vel_sp[0]) and math.isfinite(vel_sp[1]):
+            h = math.hypot(vel_sp[0], vel_sp[1])
+            if h > g.xy_vel_max_mps:
+                vel_sp[0] *= g.xy_vel_max_mps / h
+                vel_sp[1] *= g.xy_vel_max_mps / h
+        if math.isfinite(vel_sp[2]):
+            vel_sp[2] = min(g.z_vel_max_up_mps, max(-g.z_vel_max_dn_mps, vel_sp[2]))
+        acc = [0.0, 0.0, 0.0]
+        err = [0.0, 0.0, 0.0]
+        for i in range(3):
+            ff = a_ff_world_mps2[i] if math.isfinite(a_ff_world_mps2[i]) else 0.0
+            if math.isfinite(vel_sp[i]):
+                err[i] = vel_sp[i] - state.v_world_mps[i]
+                acc[i] = vel_p[i] * err[i] + vel_i[i] * self._integral[i] + ff
+            else:
+                acc[i] = ff
+        ax, ay, az = acc[0], acc[1], acc[2] + GRAVITY_MPS2
+        az = max(az, 0.1 * GRAVITY_MPS2)
+        h = math.hypot(ax, ay)
+        h_max = az * math.tan(g.tilt_max_rad)
+        tilt_limited = h > h_max
+        if tilt_limited:
+            ax *= h_max / h
+            ay *= h_max / h
+        norm = math.sqrt(ax * ax + ay * ay + az * az)
+        thrust_raw = g.thr_hover * norm / GRAVITY_MPS2
+        thrust = min(g.thr_max, max(g.thr_min, thrust_raw))
+        # Conditional integration (PX4's anti-windup): no integrating into a saturation.
+        for i in range(3):
+            if not math.isfinite(vel_sp[i]):
+                continue
+            if i < 2 and tilt_limited and err[i] * acc[i] > 0.0:
+                continue
+            if i == 2 and (
+                (thrust_raw > g.thr_max and err[i] > 0.0)
+                or (thrust_raw < g.thr_min and err[i] < 0.0)
+            ):
+                continue
+            self._integral[i] += err[i] * dt_s
+            lim = GRAVITY_MPS2 / max(vel_i[i], 1e-6)
+            self._integral[i] = min(lim, max(-lim, self._integral[i]))
+        q = body_z_to_attitude((ax / norm, ay / norm, az / norm), yaw_sp_rad)
+        return VehicleCommand(q_world_body_sp=q, thrust_normalized=thrust)
+
+
+def gains_from_params(param: Callable[[str], float | int]) -> PositionGains:
+    """The gains from PX4's MPC_* parameters (``param(name)`` reads one)."""
+
+    def f(name: str) -> float:
+        return float(param(name))
+
+    return PositionGains(
+        xy_p=f("MPC_XY_P"),
+        z_p=f("MPC_Z_P"),
+        xy_vel_p=f("MPC_XY_VEL_P_ACC"),
+        xy_vel_i=f("MPC_XY_VEL_I_ACC"),
+        z_vel_p=f("MPC_Z_VEL_P_ACC"),
+        z_vel_i=f("MPC_Z_VEL_I_ACC"),
+        xy_vel_max_mps=f("MPC_XY_VEL_MAX"),
+        z_vel_max_up_mps=f("MPC_Z_VEL_MAX_UP"),
+        z_vel_max_dn_mps=f("MPC_Z_VEL_MAX_DN"),
+        tilt_max_rad=math.radians(f("MPC_TILTMAX_AIR")),
+        thr_hover=f("MPC_THR_HOVER"),
+        thr_min=f("MPC_THR_MIN"),
+        thr_max=f("MPC_THR_MAX"),
+    )

@@ -690,9 +690,9 @@ def test_bad_fault_specs_are_usage_errors(spec: str) -> None:
 
 
 def test_fan_fault_pushes_along_its_axis() -> None:
-    from groundstation.mock.service import MockFaults, _RuntimeDisturbance, apply_fault_changes
+    from groundstation.mock.faults import MockFaults, RuntimeDisturbance, apply_fault_changes
 
-    d = _RuntimeDisturbance(PAPER_VEHICLE.mass_kg, seed=0)
+    d = RuntimeDisturbance(PAPER_VEHICLE.mass_kg, seed=0)
     d.configure(apply_fault_changes(MockFaults(), {"fan": True, "wind": "0,0.1,0"}))
     ax, ay, _ = d.accel_world_mps2(1.0, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
     assert ax > 0.1  # the default fan blows east across the origin

@@ -26,10 +26,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import logging
 import math
-import socket
 import time
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -43,7 +41,6 @@ from groundstation.core.attitude.base import AttitudeController
 from groundstation.core.attitude.cfo_mcc import CfoMccAttitude
 from groundstation.core.attitude.px4_like import Px4LikeAttitude
 from groundstation.core.controllers.suite import ControllersConfig
-from groundstation.core.disturbance import Fan, FanConfig
 from groundstation.core.params import PAPER_VEHICLE, VehicleParams
 from groundstation.core.rotations import Quat, Vec3, euler_to_quat, quat_mul
 from groundstation.core.vehicle import RigidBodyState, SimulatedVehicle
@@ -55,6 +52,13 @@ from groundstation.edges.mavlink.px4_vehicle_side import (
     VehicleLinkConfig,
 )
 from groundstation.errors import UsageError
+from groundstation.mock.control import ControlChannel
+from groundstation.mock.control import control_request as control_request
+from groundstation.mock.faults import FAULT_NAMES as FAULT_NAMES
+from groundstation.mock.faults import MockFaults as MockFaults
+from groundstation.mock.faults import RuntimeDisturbance
+from groundstation.mock.faults import apply_fault_changes as apply_fault_changes
+from groundstation.mock.faults import parse_fault_spec as parse_fault_spec
 from groundstation.mock.px4 import MockPx4, MockPx4Config
 
 _log = logging.getLogger(__name__)
@@ -84,51 +88,6 @@ class MockMocapConfig:
     exposure time)."""
     body: str | None = None
     """Rigid body to publish (default: the first body of the mocap calibration)."""
-
-
-DEFAULT_FAN = FanConfig(
-    position_world_m=(-1.5, 0.0, 1.0),
-    direction_world=(1.0, 0.0, 0.0),
-    force_n=0.5,
-    reference_distance_m=1.0,
-    spread_rad=0.35,
-    gust_fraction=0.2,
-    gust_time_constant_s=0.5,
-    start_s=0.0,
-)
-"""A desk fan 1.5 m west of the origin at 1 m height blowing east (``--fault fan``)."""
-
-
-@dataclass(frozen=True)
-class MockFaults:
-    """Faults the mock can play; all off by default."""
-
-    mocap_dropout: bool = False
-    """No poses are published."""
-    mocap_freeze: bool = False
-    """The last pose is published again and again, with fresh stamps and sequence numbers."""
-    mocap_nan: bool = False
-    """Poses are published with NaN positions (bad input the ground station must reject)."""
-    mocap_garbage: bool = False
-    """Malformed payloads are published instead of poses."""
-    link_down: bool = False
-    """MAVLink: nothing in, nothing out."""
-    packet_loss: float = 0.0
-    """MAVLink: probability of losing each datagram, each direction, 0..1."""
-    link_delay_s: float = 0.0
-    """MAVLink: extra latency of every datagram, each direction, s."""
-    wind_force_n: Vec3 = (0.0, 0.0, 0.0)
-    """A constant force on the vehicle, world ENU, N."""
-    fan: FanConfig | None = None
-    """A fan blowing on the flight area."""
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.packet_loss <= 1.0:
-            raise UsageError(f"fault packet_loss = {self.packet_loss}: must be in [0, 1]")
-        if not (math.isfinite(self.link_delay_s) and 0.0 <= self.link_delay_s <= 10.0):
-            raise UsageError(f"fault link_delay_s = {self.link_delay_s}: must be in [0, 10] s")
-        if len(self.wind_force_n) != 3 or not all(math.isfinite(c) for c in self.wind_force_n):
-            raise UsageError(f"fault wind_force_n = {self.wind_force_n}: must be 3 finite numbers")
 
 
 @dataclass(frozen=True)
@@ -214,145 +173,6 @@ class MocapSink(Protocol):
 
 
 # --------------------------------------------------------------------------------------------
-# Faults: parsing (CLI / control channel) and the run-time disturbance
-# --------------------------------------------------------------------------------------------
-
-_FAULT_ALIASES = {
-    "mocap-dropout": "mocap_dropout",
-    "mocap-freeze": "mocap_freeze",
-    "mocap-nan": "mocap_nan",
-    "mocap-garbage": "mocap_garbage",
-    "link-loss": "link_down",
-    "link-down": "link_down",
-    "packet-loss": "packet_loss",
-    "delay": "link_delay_s",
-    "link-delay": "link_delay_s",
-    "wind": "wind_force_n",
-    "fan": "fan",
-}
-FAULT_NAMES = tuple(sorted(_FAULT_ALIASES))
-"""Names ``--fault`` accepts."""
-
-
-def _float(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | str):
-        raise UsageError(f"fault {name} = {value!r}: must be a number")
-    try:
-        f = float(value)
-    except ValueError:
-        raise UsageError(f"fault {name} = {value!r}: must be a number") from None
-    if not math.isfinite(f):
-        raise UsageError(f"fault {name} = {value!r}: must be finite")
-    return f
-
-
-def _vec3(name: str, value: Any) -> Vec3:
-    parts = value.split(",") if isinstance(value, str) else value
-    if not isinstance(parts, list | tuple) or len(parts) != 3:
-        raise UsageError(f"fault {name} = {value!r}: must be three numbers x,y,z")
-    x, y, z = (_float(name, c) for c in parts)
-    return (x, y, z)
-
-
-def _fan(value: Any) -> FanConfig | None:
-    if value is None or value is False:
-        return None
-    if value is True:
-        return DEFAULT_FAN
-    if isinstance(value, int | float | str) and not isinstance(value, bool):
-        return replace(DEFAULT_FAN, force_n=_float("fan", value))
-    if isinstance(value, Mapping):
-        allowed = {f.name for f in fields(FanConfig)}
-        unknown = set(value) - allowed
-        if unknown:
-            raise UsageError(
-                f"fault fan: unknown keys {sorted(unknown)} (allowed {sorted(allowed)})"
-            )
-        kw: dict[str, Any] = {}
-        for k, v in value.items():
-            kw[k] = (
-                _vec3(f"fan.{k}", v)
-                if k in ("position_world_m", "direction_world")
-                else (_float(f"fan.{k}", v))
-            )
-        return replace(DEFAULT_FAN, **kw)
-    raise UsageError(f"fault fan = {value!r}: must be true/false, a force in N or a table")
-
-
-def apply_fault_changes(faults: MockFaults, changes: Mapping[str, Any]) -> MockFaults:
-    """``faults`` with ``changes`` applied; keys are field names or CLI names ("link-loss").
-
-    Booleans take true/false (or 1/0); ``packet_loss``/``link_delay_s`` numbers;
-    ``wind_force_n`` three numbers; ``fan`` true/false, a force in N, or FanConfig fields.
-    """
-    kw: dict[str, Any] = {}
-    for raw_key, value in changes.items():
-        key = _FAULT_ALIASES.get(raw_key, raw_key)
-        if key in ("mocap_dropout", "mocap_freeze", "mocap_nan", "mocap_garbage", "link_down"):
-            if value in (True, 1, "1", "true", "on"):
-                kw[key] = True
-            elif value in (False, 0, "0", "false", "off"):
-                kw[key] = False
-            else:
-                raise UsageError(f"fault {raw_key} = {value!r}: must be true or false")
-        elif key in ("packet_loss", "link_delay_s"):
-            kw[key] = _float(raw_key, value)
-        elif key == "wind_force_n":
-            kw[key] = _vec3(raw_key, value)
-        elif key == "fan":
-            kw[key] = _fan(value)
-        else:
-            allowed = ", ".join(f.name for f in fields(MockFaults))
-            raise UsageError(f"fault {raw_key!r}: unknown (allowed: {allowed})")
-    return replace(faults, **kw)
-
-
-def parse_fault_spec(spec: str) -> tuple[dict[str, Any], float | None]:
-    """One ``--fault`` argument -> (changes, duration_s or None).
-
-    ``NAME`` switches a fault on (``fan`` = the default fan); ``NAME=VALUE`` sets a value
-    (``packet-loss=0.2``, ``delay=0.05``, ``wind=0.2,0,0``, ``fan=0.8``); a trailing ``@S``
-    limits it to S seconds from start (``mocap-dropout@2``, ``link-loss@1.5``).
-    """
-    duration: float | None = None
-    body = spec.strip()
-    if "@" in body:
-        body, _, dur = body.rpartition("@")
-        duration = _float(f"{body} duration", dur)
-        if duration <= 0.0:
-            raise UsageError(f"--fault {spec!r}: the duration after @ must be > 0")
-    name, sep, value = body.partition("=")
-    if name not in _FAULT_ALIASES and name not in {f.name for f in fields(MockFaults)}:
-        raise UsageError(f"--fault {spec!r}: unknown fault (allowed: {', '.join(FAULT_NAMES)})")
-    return {name: value if sep else True}, duration
-
-
-class _RuntimeDisturbance:
-    """Wind and fan as the faults currently say (the vehicle reads it every attitude step)."""
-
-    def __init__(self, mass_kg: float, seed: int) -> None:
-        self._mass_kg = mass_kg
-        self._seed = seed
-        self._wind: Vec3 = (0.0, 0.0, 0.0)
-        self._fan: Fan | None = None
-        self._fan_config: FanConfig | None = None
-
-    def configure(self, faults: MockFaults) -> None:
-        self._wind = faults.wind_force_n
-        if faults.fan != self._fan_config:
-            self._fan_config = faults.fan
-            self._fan = None if faults.fan is None else Fan(faults.fan, self._mass_kg, self._seed)
-
-    def accel_world_mps2(self, t_s: float, p_world_m: Vec3, v_world_mps: Vec3) -> Vec3:
-        m = self._mass_kg
-        ax, ay, az = self._wind[0] / m, self._wind[1] / m, self._wind[2] / m
-        if self._fan is not None:
-            fx, fy, fz = self._fan.accel_world_mps2(t_s, p_world_m, v_world_mps)
-            ax, ay, az = ax + fx, ay + fy, az + fz
-        return (ax, ay, az)
-
-
-# --------------------------------------------------------------------------------------------
 # The service
 # --------------------------------------------------------------------------------------------
 
@@ -412,7 +232,7 @@ class MockVehicleService:
         self._clock = clock
         self._unix = unix_clock
         self._rng = np.random.default_rng(config.seed + 424_242)
-        self._disturbance = _RuntimeDisturbance(config.params.mass_kg, config.seed)
+        self._disturbance = RuntimeDisturbance(config.params.mass_kg, config.seed)
         q0 = euler_to_quat(0.0, 0.0, config.initial_yaw_rad)
         initial = RigidBodyState(
             t_s=0.0,
@@ -449,7 +269,7 @@ class MockVehicleService:
         self._mocap_published = 0
         self._physics_timing = _Timing(1.0 / config.loop_hz)
         self._mocap_timing = _Timing(1.0 / config.mocap.rate_hz)
-        self._control: _ControlChannel | None = None
+        self._control: ControlChannel | None = None
         self._started = False
         self.set_faults(config.faults)
 
@@ -489,7 +309,7 @@ class MockVehicleService:
             if self._mocap_sink is not None:
                 await loop.run_in_executor(None, self._mocap_sink.start)
             if self._config.control_port is not None:
-                self._control = _ControlChannel(self)
+                self._control = ControlChannel(self)
                 await self._control.open(self._config.control_port)
         except BaseException:
             self._link.close()
@@ -680,87 +500,6 @@ class MockVehicleService:
             "mocap_timing": self._mocap_timing.summary(),
             "events": [[et, text] for et, text in self._px4.events[-20:]],
         }
-
-
-# --------------------------------------------------------------------------------------------
-# Control channel: JSON over UDP on 127.0.0.1
-# --------------------------------------------------------------------------------------------
-
-
-class _ControlChannel(asyncio.DatagramProtocol):
-    """Requests (one JSON object per datagram), answered to the sender:
-
-    * ``{"cmd": "status"}`` -> ``{"ok": true, "status": {...}}``
-    * ``{"cmd": "faults", "set": {"link-loss": true, ...}, "for_s": 2.0}`` -> the faults now
-    * ``{"cmd": "battery", "remaining": 0.15}`` (null returns to the model)
-    * ``{"cmd": "param", "name": "COM_OF_LOSS_T", "value": 0.5}`` (as from the PX4 shell)
-
-    Errors answer ``{"ok": false, "error": "..."}``; the channel never raises into the loop.
-    """
-
-    def __init__(self, service: MockVehicleService) -> None:
-        self._service = service
-        self._transport: asyncio.DatagramTransport | None = None
-        self.port: int | None = None
-
-    async def open(self, port: int) -> None:
-        loop = asyncio.get_running_loop()
-        await loop.create_datagram_endpoint(lambda: self, local_addr=("127.0.0.1", port))
-        assert self._transport is not None
-        self.port = int(self._transport.get_extra_info("sockname")[1])
-
-    def close(self) -> None:
-        if self._transport is not None:
-            self._transport.close()
-            self._transport = None
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self._transport = transport  # type: ignore[assignment]
-
-    def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
-        try:
-            request = json.loads(data.decode("utf-8"))
-            if not isinstance(request, dict):
-                raise UsageError("request must be a JSON object")
-            reply = self._answer(request)
-        except (UsageError, ValueError, KeyError, TypeError) as exc:
-            reply = {"ok": False, "error": str(exc)}
-        if self._transport is not None:
-            self._transport.sendto(json.dumps(reply, default=str).encode("utf-8"), addr)
-
-    def _answer(self, request: dict[str, Any]) -> dict[str, Any]:
-        service = self._service
-        cmd = request.get("cmd")
-        if cmd == "status":
-            return {"ok": True, "status": service.status()}
-        if cmd == "faults":
-            changes = request.get("set", {})
-            if not isinstance(changes, dict):
-                raise UsageError("faults: 'set' must be an object")
-            duration = request.get("for_s")
-            after = service.apply_faults(changes, None if duration is None else float(duration))
-            return {"ok": True, "faults": asdict(after)}
-        if cmd == "battery":
-            remaining = request.get("remaining")
-            service.px4.set_battery_remaining(None if remaining is None else float(remaining))
-            return {"ok": True}
-        if cmd == "param":
-            service.px4.set_param(str(request["name"]), request["value"])
-            return {"ok": True, "value": service.px4.param(str(request["name"]))}
-        raise UsageError(f"unknown cmd {cmd!r} (allowed: status, faults, battery, param)")
-
-
-def control_request(
-    port: int, request: Mapping[str, Any], *, host: str = "127.0.0.1", timeout_s: float = 2.0
-) -> dict[str, Any]:
-    """Send one request to a running mock's control channel and return its JSON answer
-    (blocking; raises TimeoutError if no answer comes)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.settimeout(timeout_s)
-        sock.sendto(json.dumps(dict(request)).encode("utf-8"), (host, port))
-        data, _ = sock.recvfrom(65536)
-    reply: dict[str, Any] = json.loads(data.decode("utf-8"))
-    return reply
 
 
 async def run_mock(

@@ -273,7 +273,7 @@ def test_transitions(
     m, action = step(CFG, memory, inputs)
     assert m.state == state
     assert action.stream == stream
-    assert action.request == px4_request
+    assert (action.request or "") == px4_request
     if refusal_part:
         assert refusal_part in action.refusal
     else:
@@ -428,7 +428,7 @@ def test_pending_px4_requests_are_repeated_and_paced(
     memory: FsmState, inputs: FsmInputs, state: str, stream: str, px4_request: str
 ) -> None:
     m, action = step(CFG, memory, inputs)
-    assert (m.state, action.stream, action.request) == (state, stream, px4_request)
+    assert (m.state, action.stream, action.request or "") == (state, stream, px4_request)
 
 
 def test_entering_a_state_forgets_the_previous_states_pending_request() -> None:
@@ -436,7 +436,7 @@ def test_entering_a_state_forgets_the_previous_states_pending_request() -> None:
     m, a = step(CFG, at("trial", request_s=-100.0), replace(AIR, now_s=10.0, command="abort"))
     assert m.state == "px4_land" and a.request == "px4_land" and m.request_s is None
     m2, a2 = step(CFG, m, replace(AIR, now_s=10.0 + CFG.handover_retry_s - 0.05))
-    assert a2.request == ""
+    assert a2.request is None
     _, a3 = step(CFG, m2, replace(AIR, now_s=10.0 + CFG.handover_retry_s))
     assert a3.request == "px4_land"
 

@@ -33,7 +33,9 @@ from groundstation.core.pipeline import TickResult
 from groundstation.core.signals import PoseSample
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.edges.mcap_log import read_log
-from groundstation.live.service import LiveService, LiveSettings, LiveStats
+from groundstation.live.service import LiveService
+from groundstation.live.settings import LiveSettings
+from groundstation.live.stats import LiveStats
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -294,7 +296,7 @@ def test_a_selection_is_refused_while_flying_with_the_reason(
         # The state machine as it is mid-flight, and the command, in one loop callback: the next
         # tick sees both (without a vehicle the state machine then aborts, which is fine here).
         def put() -> None:
-            svc._fsm.memory = FsmState(state=state, since_s=svc._clock())
+            svc.tick.fsm.memory = FsmState(state=state, since_s=svc._clock())
             svc._commands.append(OperatorCommand(kind, arg, 1))
 
         return put
@@ -310,7 +312,7 @@ def test_a_selection_is_refused_while_flying_with_the_reason(
         assert "on the ground, disarmed" in refused
         svc_state = svc.s
         assert svc_state.mission.name == "circle" and svc_state.controller == "lqr"
-        run.on_loop(lambda: setattr(svc._fsm, "memory", FsmState()))
+        run.on_loop(lambda: setattr(svc.tick.fsm, "memory", FsmState()))
     assert run.stop() == 0
     assert events(run.log_path, "selection") == []
     refusals = events(run.log_path, "refused")
@@ -320,7 +322,7 @@ def test_a_selection_is_refused_while_flying_with_the_reason(
 def test_the_build_runs_off_the_loop_and_arming_waits_for_it(
     start: Callable[..., Running], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import groundstation.live.service as live
+    import groundstation.live.selection as live
 
     real_build = live.build_selection
     threads: list[str] = []
@@ -375,7 +377,7 @@ def test_switching_away_from_tube_mpc_leaves_no_tube_on_the_dashboard(
         pipeline.on_pose(PoseSample(t_s=t, p_world_m=p, q_world_body=np.array([1.0, 0, 0, 0])))
         res = pipeline.tick(t, 0.0)
         assert res is not None
-        svc._last_tick = res
+        svc.tick.last_control = res
         done.append(res)
 
     run.on_loop(last_flight_tick)

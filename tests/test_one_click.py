@@ -6,8 +6,8 @@ from __future__ import annotations
 from types import SimpleNamespace
 from typing import Any
 
-from groundstation.cli.demo import OneClickStart
 from groundstation.core.live_view import OperatorCommand
+from groundstation.live.operator import OneClickStart
 
 
 def snap(state: str, result: str = "") -> Any:

@@ -25,7 +25,7 @@ from groundstation.config.calibration_dir import load_calibration, resolve_calib
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.core.controllers.registry import CONTROLLERS
-from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand
+from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.edges.dashboard.process import DashboardProcess
 from groundstation.edges.dashboard.server import DashboardConfig
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
@@ -37,7 +37,9 @@ from groundstation.edges.realtime import (
     to_normal_priority,
 )
 from groundstation.errors import CalibrationError, UsageError
-from groundstation.live.service import LIVE_CONTROLLERS, LiveService, LiveSettings
+from groundstation.live.operator import OneClickStart
+from groundstation.live.service import LiveService
+from groundstation.live.settings import LIVE_CONTROLLERS, LiveSettings
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -103,63 +105,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="fly the mission in the fast simulator instead and print metrics",
     )
     p.set_defaults(func=run)
-
-
-class OneClickStart:
-    """Makes "Start trial" on the ground mean the whole flight: arm, then take off once armed
-    (the state machine starts the trial at the start point and lands after it). Every step is
-    still a request the state machine may refuse, with its reason shown.
-
-    The pending take-off is dropped when its arm is refused (a refusal newer than the click:
-    the snapshot's last result may still show the previous click's refusal), when the operator
-    arms, disarms, lands or aborts by hand, or when the vehicle has not left the ground states
-    within ``PENDING_TAKEOFF_S`` of the click, so that a later manual arm never takes off.
-    """
-
-    PENDING_TAKEOFF_S = 20.0
-    """How long a click's take-off waits for its arm to get under way, s."""
-
-    def __init__(
-        self, submit: Callable[[OperatorCommand], None], clock: Callable[[], float] = time.monotonic
-    ) -> None:
-        self._submit = submit
-        self._clock = clock
-        self._state = "idle"
-        self._last_result = ""
-        self._pending_takeoff: OperatorCommand | None = None
-        self._pending_since = 0.0
-        self._result_at_click = ""
-
-    def submit(self, cmd: OperatorCommand) -> None:
-        """Called on the dashboard's threads: only posts commands."""
-        if cmd.kind == "start_trial" and self._state in ("idle", "landed"):
-            self._result_at_click = self._last_result
-            self._pending_since = self._clock()
-            self._pending_takeoff = OperatorCommand("takeoff", client_id=cmd.client_id)
-            self._submit(OperatorCommand("arm", client_id=cmd.client_id))
-            return
-        if cmd.kind in ("abort", "land", "arm", "disarm"):
-            self._pending_takeoff = None
-        self._submit(cmd)
-
-    def update(self, snap: LiveSnapshot) -> None:
-        """A view on the service's loop: sends the take-off once armed."""
-        self._state = snap.flight_state
-        result = snap.last_command_result
-        self._last_result = result
-        if self._pending_takeoff is None:
-            return
-        if snap.flight_state == "armed":
-            self._submit(self._pending_takeoff)
-            self._pending_takeoff = None
-        else:
-            refused = result.startswith("arm: refused") and result != self._result_at_click
-            stale = (
-                snap.flight_state in ("idle", "landed")
-                and self._clock() - self._pending_since > self.PENDING_TAKEOFF_S
-            )
-            if refused or stale:
-                self._pending_takeoff = None
 
 
 def _realtime_priority(args: argparse.Namespace) -> int | None:
@@ -274,7 +219,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     try:
-        bound_gil_wait()  # the dashboard's threads share this process's GIL with the loop
+        bound_gil_wait()  # zenoh's threads share this process's GIL with the loop
         return asyncio.run(service.run())
     finally:
         dashboard.stop()

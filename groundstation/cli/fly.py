@@ -21,13 +21,9 @@ from groundstation.core.live_view import LiveSnapshot
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.edges.realtime import bound_gil_wait, enable_realtime
 from groundstation.errors import CalibrationError, UsageError
-from groundstation.live.service import (
-    LIVE_CONTROLLERS,
-    TICK_SOURCES,
-    LiveService,
-    LiveSettings,
-    timing_summary,
-)
+from groundstation.live.service import LiveService
+from groundstation.live.settings import LIVE_CONTROLLERS, TICK_SOURCES, LiveSettings, TickSource
+from groundstation.live.stats import timing_summary
 
 _log = logging.getLogger(__name__)
 
@@ -129,7 +125,7 @@ def settings_from_args(args: argparse.Namespace) -> LiveSettings:
         link=Px4LinkConfig(url=args.vehicle),
         log_path=log,
         auto=not args.operator,
-        tick_source=getattr(args, "tick_source", "mocap"),
+        tick_source=TickSource(getattr(args, "tick_source", "mocap")),
         tag_setpoints=bool(getattr(args, "tag_setpoints", False)),
     )
 
@@ -177,7 +173,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     try:
-        bound_gil_wait()  # the dashboard's threads share this process's GIL with the loop
+        bound_gil_wait()  # zenoh's threads share this process's GIL with the loop
         code = asyncio.run(service.run())
     finally:
         if dashboard is not None:

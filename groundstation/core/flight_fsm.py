@@ -30,18 +30,46 @@ not leave the vehicle with us for ever). A disarm that PX4 did not carry out is 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from enum import StrEnum
 
-STATES = (
-    "idle",
-    "preflight",
-    "armed",
-    "takeoff",
-    "trial",
-    "landing",
-    "landed",
-    "px4_land",
-    "abort",
-)
+
+class FlightState(StrEnum):
+    """The machine's states (see the module docstring for the transitions)."""
+
+    IDLE = "idle"
+    PREFLIGHT = "preflight"
+    ARMED = "armed"
+    TAKEOFF = "takeoff"
+    TRIAL = "trial"
+    LANDING = "landing"
+    LANDED = "landed"
+    HOLD = "hold"
+    PX4_LAND = "px4_land"
+    ABORT = "abort"
+
+
+class Stream(StrEnum):
+    """What the service streams to PX4 in a state (``Action.stream``)."""
+
+    NONE = "none"
+    GROUND = "ground"
+    HOLD = "hold"
+    TAKEOFF = "takeoff"
+    TRIAL = "trial"
+    LANDING = "landing"
+
+
+class Px4Request(StrEnum):
+    """A request the service sends PX4 (``Action.request``)."""
+
+    OFFBOARD = "offboard"
+    ARM = "arm"
+    DISARM = "disarm"
+    PX4_LAND = "px4_land"
+
+
+STATES = tuple(FlightState)
+"""Every state."""
 
 
 @dataclass(frozen=True)
@@ -109,10 +137,10 @@ class FsmInputs:
 class Action:
     """What the service must do now."""
 
-    stream: str
-    """"none", "ground", "hold", "takeoff", "trial", "landing"."""
-    request: str = ""
-    """PX4 request to issue now: "", "offboard", "arm", "disarm", "px4_land"."""
+    stream: Stream
+    """What to stream to PX4 now."""
+    request: Px4Request | None = None
+    """PX4 request to issue now (None: none)."""
     start_trial: bool = False
     """Start the mission clock now."""
     event: str = ""
@@ -125,8 +153,8 @@ class Action:
 class FsmState:
     """The machine's memory."""
 
-    state: str = "idle"
-    """One of STATES."""
+    state: FlightState = FlightState.IDLE
+    """The current state."""
     since_s: float = 0.0
     """When the state was entered, s."""
     streaming_since_s: float | None = None
@@ -143,17 +171,17 @@ class FsmState:
     """When mocap went stale in the air, s."""
     ground_since_s: float | None = None
     """When the touchdown detector first said on ground, s."""
-    resume_state: str = ""
-    """Where a mocap hold returns to."""
+    resume_state: FlightState = FlightState.TAKEOFF
+    """Where a mocap hold returns to (set on entering ``hold``)."""
     request_s: float | None = None
     """When the pending PX4 request (land hand-over, disarm) was last issued, s."""
     disarm_wanted: bool = False
     """We asked for a disarm and PX4 still reports armed."""
 
 
-AIRBORNE = ("takeoff", "trial", "landing")
+AIRBORNE = (FlightState.TAKEOFF, FlightState.TRIAL, FlightState.LANDING)
 
-GROUND_STATES = ("idle", "landed")
+GROUND_STATES = (FlightState.IDLE, FlightState.LANDED)
 """States on the ground with nothing in progress: no preflight, no trial, no hand-over."""
 
 
@@ -166,7 +194,7 @@ def reconfigure_refusal(state: str, px4_armed: bool) -> str:
     """
     if state == "trial":
         return "trial running: change it on the ground, disarmed"
-    if state in (*AIRBORNE, "hold", "px4_land", "abort"):
+    if state in (*AIRBORNE, FlightState.HOLD, FlightState.PX4_LAND, FlightState.ABORT):
         return f"flying ({state}): change it on the ground, disarmed"
     if state not in GROUND_STATES:
         return f"flight state {state}: change it on the ground, disarmed (idle or landed)"
@@ -183,7 +211,7 @@ class FlightStateMachine:
         self.memory = FsmState()
 
     @property
-    def state(self) -> str:
+    def state(self) -> FlightState:
         """The current state name."""
         return self.memory.state
 
@@ -193,7 +221,7 @@ class FlightStateMachine:
         return action
 
 
-def _enter(m: FsmState, state: str, now: float, **kw: object) -> FsmState:
+def _enter(m: FsmState, state: FlightState, now: float, **kw: object) -> FsmState:
     # A new state starts with no pending PX4 request of its own.
     return replace(m, state=state, since_s=now, request_s=None, **kw)  # type: ignore[arg-type]
 
@@ -201,7 +229,7 @@ def _enter(m: FsmState, state: str, now: float, **kw: object) -> FsmState:
 def step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
     """The transition function: (memory, inputs) -> (memory', action)."""
     m2, action = _step(c, m, i)
-    if action.request == "disarm":
+    if action.request == Px4Request.DISARM:
         return replace(m2, disarm_wanted=True, request_s=i.now_s), action
     if m2.disarm_wanted and not i.armed:
         return replace(m2, disarm_wanted=False), action
@@ -212,201 +240,222 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
     now, cmd, s = i.now_s, i.command, m.state
 
     # Faults and aborts first: they apply in every state that flies.
-    if s in AIRBORNE or s == "hold":
+    if s in AIRBORNE or s == FlightState.HOLD:
         if not i.link_up:
-            return _enter(m, "abort", now), Action(
-                "none", event="fault: link lost: PX4 offboard-loss failsafe takes over"
+            return _enter(m, FlightState.ABORT, now), Action(
+                Stream.NONE, event="fault: link lost: PX4 offboard-loss failsafe takes over"
             )
         if not i.armed:
             # Disarmed under us (kill switch, another GCS, PX4): nothing left to command.
-            return _enter(m, "landed", now), Action(
-                "none", event="fault: PX4 disarmed during the flight: stopped streaming"
+            return _enter(m, FlightState.LANDED, now), Action(
+                Stream.NONE, event="fault: PX4 disarmed during the flight: stopped streaming"
             )
         if cmd in ("abort", "stop"):
-            return _enter(m, "px4_land", now), Action(
-                _stream_of(s, m), "px4_land", event=f"{cmd}: handing over to PX4 land"
+            return _enter(m, FlightState.PX4_LAND, now), Action(
+                _stream_of(s, m), Px4Request.PX4_LAND, event=f"{cmd}: handing over to PX4 land"
             )
         if not i.geofence_ok:
-            return _enter(m, "px4_land", now), Action(
-                _stream_of(s, m), "px4_land", event="fault: geofence breach: PX4 land"
+            return _enter(m, FlightState.PX4_LAND, now), Action(
+                _stream_of(s, m), Px4Request.PX4_LAND, event="fault: geofence breach: PX4 land"
             )
         if i.solver_fallbacks_in_row >= c.max_solver_fallbacks:
-            return _enter(m, "px4_land", now), Action(
-                _stream_of(s, m), "px4_land", event="fault: controller failing: PX4 land"
+            return _enter(m, FlightState.PX4_LAND, now), Action(
+                _stream_of(s, m), Px4Request.PX4_LAND, event="fault: controller failing: PX4 land"
             )
     if s in AIRBORNE and not i.mocap_fresh:
-        return _enter(m, "hold", now, mocap_lost_s=now, resume_state=s), Action(
-            "hold", event="fault: mocap stale: holding attitude and hover thrust"
+        return _enter(m, FlightState.HOLD, now, mocap_lost_s=now, resume_state=s), Action(
+            Stream.HOLD, event="fault: mocap stale: holding attitude and hover thrust"
         )
     if s == "hold":
         if not i.offboard:
-            return _enter(m, "abort", now), Action(
-                "none", event="PX4 left OFFBOARD during a mocap hold: stopped streaming"
+            return _enter(m, FlightState.ABORT, now), Action(
+                Stream.NONE, event="PX4 left OFFBOARD during a mocap hold: stopped streaming"
             )
         if i.mocap_fresh:
             return _enter(m, m.resume_state, now, mocap_lost_s=None), Action(
-                m.resume_state, event="mocap back: resuming"
+                _stream_of(m.resume_state, m), event="mocap back: resuming"
             )
         if m.mocap_lost_s is not None and now - m.mocap_lost_s >= c.mocap_hold_s:
-            return _enter(m, "px4_land", now), Action(
-                "hold", "px4_land", event="fault: mocap lost: PX4 land"
+            return _enter(m, FlightState.PX4_LAND, now), Action(
+                Stream.HOLD, Px4Request.PX4_LAND, event="fault: mocap lost: PX4 land"
             )
-        return m, Action("hold")
+        return m, Action(Stream.HOLD)
 
     if s in ("idle", "landed") and m.disarm_wanted and i.armed and cmd != "arm":
         # Waiting for a disarm we asked for: on the ground in OFFBOARD keep PX4 fed (idle
         # thrust) until the HEARTBEAT says disarmed; ask again if PX4 did not carry it out.
-        stream = "ground" if i.offboard and i.on_ground else "none"
+        stream = Stream.GROUND if i.offboard and i.on_ground else Stream.NONE
         last = m.request_s if m.request_s is not None else m.since_s
         if i.link_up and now - last >= c.handover_retry_s:
-            return m, Action(stream, "disarm", event="still armed on the ground: disarming again")
+            return m, Action(
+                stream, Px4Request.DISARM, event="still armed on the ground: disarming again"
+            )
         return m, Action(stream)
 
     if s == "idle" or s == "landed":
         if cmd == "arm":
             if not i.link_up:
-                return m, Action("none", refusal="arm: refused: no link to PX4")
+                return m, Action(Stream.NONE, refusal="arm: refused: no link to PX4")
             if not i.preflight_ok:
-                return m, Action("none", refusal=f"arm: refused: preflight: {i.preflight_reason}")
+                return m, Action(
+                    Stream.NONE, refusal=f"arm: refused: preflight: {i.preflight_reason}"
+                )
             return _enter(
                 m,
-                "preflight",
+                FlightState.PREFLIGHT,
                 now,
                 streaming_since_s=now,
                 offboard_requested=False,
                 arm_requested_s=None,
                 preflight_bad_s=None,
-            ), Action("ground", event="preflight: streaming setpoints before OFFBOARD")
+            ), Action(Stream.GROUND, event="preflight: streaming setpoints before OFFBOARD")
         if cmd in ("takeoff", "start_trial"):
-            return m, Action("none", refusal=f"{cmd}: refused: arm first")
+            return m, Action(Stream.NONE, refusal=f"{cmd}: refused: arm first")
         if cmd in ("land", "abort", "stop"):
-            return m, Action("none")
-        return m, Action("none")
+            return m, Action(Stream.NONE)
+        return m, Action(Stream.NONE)
 
     if s == "preflight":
         if cmd in ("abort", "stop", "land"):
-            return _enter(m, "idle", now), Action(
-                "ground" if i.armed and i.offboard else "none",
-                "disarm" if i.armed else "",
+            return _enter(m, FlightState.IDLE, now), Action(
+                Stream.GROUND if i.armed and i.offboard else Stream.NONE,
+                Px4Request.DISARM if i.armed else None,
                 event=f"{cmd}: preflight cancelled",
             )
         if not i.link_up:
-            return _enter(m, "idle", now), Action("none", event="preflight: link lost")
+            return _enter(m, FlightState.IDLE, now), Action(
+                Stream.NONE, event="preflight: link lost"
+            )
         if not i.preflight_ok:
             bad = m.preflight_bad_s if m.preflight_bad_s is not None else now
             if now - bad < c.preflight_grace_s:
-                return replace(m, preflight_bad_s=bad), Action("ground")
-            return _enter(m, "idle", now), Action(
-                "ground" if i.armed and i.offboard else "none",
-                "disarm" if i.armed else "",
+                return replace(m, preflight_bad_s=bad), Action(Stream.GROUND)
+            return _enter(m, FlightState.IDLE, now), Action(
+                Stream.GROUND if i.armed and i.offboard else Stream.NONE,
+                Px4Request.DISARM if i.armed else None,
                 refusal=f"arm: refused: preflight: {i.preflight_reason}",
             )
         if m.preflight_bad_s is not None:
             m = replace(m, preflight_bad_s=None)
         streamed = now - (m.streaming_since_s if m.streaming_since_s is not None else now)
         if not m.offboard_requested and streamed >= c.stream_before_offboard_s:
-            return replace(m, offboard_requested=True), Action("ground", "offboard")
+            return replace(m, offboard_requested=True), Action(Stream.GROUND, Px4Request.OFFBOARD)
         if m.offboard_requested and i.offboard and m.arm_requested_s is None:
             # Asked even if a (possibly stale) HEARTBEAT says armed: only an ACK to *this*
             # request proves the vehicle armed for this flight.
-            return replace(m, arm_requested_s=now), Action("ground", "arm")
+            return replace(m, arm_requested_s=now), Action(Stream.GROUND, Px4Request.ARM)
         if i.arm_result.startswith("rejected"):
-            return _enter(m, "idle", now), Action("none", refusal=f"arm: refused: {i.arm_result}")
-        if m.arm_requested_s is not None and i.arm_result == "accepted" and i.armed and i.offboard:
-            return _enter(m, "armed", now), Action("ground", event="armed in OFFBOARD")
-        if m.arm_requested_s is not None and now - m.arm_requested_s > c.arm_deadline_s + 2.0:
-            return _enter(m, "idle", now), Action(
-                "none", refusal="arm: refused: PX4 did not arm in time"
+            return _enter(m, FlightState.IDLE, now), Action(
+                Stream.NONE, refusal=f"arm: refused: {i.arm_result}"
             )
-        return m, Action("ground")
+        if m.arm_requested_s is not None and i.arm_result == "accepted" and i.armed and i.offboard:
+            return _enter(m, FlightState.ARMED, now), Action(
+                Stream.GROUND, event="armed in OFFBOARD"
+            )
+        if m.arm_requested_s is not None and now - m.arm_requested_s > c.arm_deadline_s + 2.0:
+            return _enter(m, FlightState.IDLE, now), Action(
+                Stream.NONE, refusal="arm: refused: PX4 did not arm in time"
+            )
+        return m, Action(Stream.GROUND)
 
     if s == "armed":
         if cmd in ("abort", "stop", "land"):
-            return _enter(m, "landed", now), Action(
-                "ground", "disarm", event=f"{cmd}: disarming on the ground"
+            return _enter(m, FlightState.LANDED, now), Action(
+                Stream.GROUND, Px4Request.DISARM, event=f"{cmd}: disarming on the ground"
             )
         if not i.armed:
-            return _enter(m, "idle", now), Action("none", event="PX4 disarmed")
+            return _enter(m, FlightState.IDLE, now), Action(Stream.NONE, event="PX4 disarmed")
         if not i.offboard:
-            return _enter(m, "idle", now), Action(
-                "none", "disarm", event="PX4 left OFFBOARD on the ground"
+            return _enter(m, FlightState.IDLE, now), Action(
+                Stream.NONE, Px4Request.DISARM, event="PX4 left OFFBOARD on the ground"
             )
         if cmd == "takeoff" or cmd == "start_trial":
-            return _enter(m, "takeoff", now, near_since_s=None), Action("takeoff", event="take-off")
+            return _enter(m, FlightState.TAKEOFF, now, near_since_s=None), Action(
+                Stream.TAKEOFF, event="take-off"
+            )
         if cmd == "arm":
-            return m, Action("ground", refusal="arm: refused: already armed")
-        return m, Action("ground")
+            return m, Action(Stream.GROUND, refusal="arm: refused: already armed")
+        return m, Action(Stream.GROUND)
 
     if not i.offboard and s in AIRBORNE:
         # Someone (RC, QGC, PX4 failsafe) took the vehicle: we stop commanding.
-        return _enter(m, "abort", now), Action("none", event="PX4 left OFFBOARD: stopped streaming")
+        return _enter(m, FlightState.ABORT, now), Action(
+            Stream.NONE, event="PX4 left OFFBOARD: stopped streaming"
+        )
 
     if s == "takeoff":
         if cmd == "land":
-            return _enter(m, "landing", now, ground_since_s=None), Action(
-                "landing", event="land requested"
+            return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
+                Stream.LANDING, event="land requested"
             )
         near = m.near_since_s if i.near_start else None
         if i.near_start and near is None:
             near = now
         if near is not None and now - near >= c.takeoff_hold_s:
-            return _enter(m, "trial", now), Action("trial", start_trial=True, event="trial start")
+            return _enter(m, FlightState.TRIAL, now), Action(
+                Stream.TRIAL, start_trial=True, event="trial start"
+            )
         if cmd in ("arm", "takeoff"):
             return replace(m, near_since_s=near), Action(
-                "takeoff", refusal=f"{cmd}: refused: already flying"
+                Stream.TAKEOFF, refusal=f"{cmd}: refused: already flying"
             )
-        return replace(m, near_since_s=near), Action("takeoff")
+        return replace(m, near_since_s=near), Action(Stream.TAKEOFF)
 
     if s == "trial":
         if cmd == "land" or i.trial_done:
-            return _enter(m, "landing", now, ground_since_s=None), Action(
-                "landing", event="trial end" if i.trial_done else "land requested: trial cut short"
+            return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
+                Stream.LANDING,
+                event="trial end" if i.trial_done else "land requested: trial cut short",
             )
         if cmd in ("arm", "takeoff", "start_trial"):
-            return m, Action("trial", refusal=f"{cmd}: refused: trial running")
-        return m, Action("trial")
+            return m, Action(Stream.TRIAL, refusal=f"{cmd}: refused: trial running")
+        return m, Action(Stream.TRIAL)
 
     if s == "landing":
         g = m.ground_since_s if i.on_ground else None
         if i.on_ground and g is None:
             g = now
         if g is not None and now - g >= c.touchdown_hold_s:
-            return _enter(m, "landed", now), Action(
-                "ground", "disarm", event="touchdown: disarming"
+            return _enter(m, FlightState.LANDED, now), Action(
+                Stream.GROUND, Px4Request.DISARM, event="touchdown: disarming"
             )
-        return replace(m, ground_since_s=g), Action("landing")
+        return replace(m, ground_since_s=g), Action(Stream.LANDING)
 
     if s == "px4_land":
         # Stream until PX4 confirms AUTO.LAND, so offboard never starves before the hand-over.
         if not i.armed:
-            return _enter(m, "landed", now), Action("none", event="PX4 landed and disarmed")
-        if i.px4_landing:
-            return m, Action("none")
-        if not i.link_up:
-            return _enter(m, "abort", now), Action(
-                "none", event="fault: link lost before PX4 took over: its failsafe lands"
+            return _enter(m, FlightState.LANDED, now), Action(
+                Stream.NONE, event="PX4 landed and disarmed"
             )
-        stream = "hold" if not i.mocap_fresh else "landing"
+        if i.px4_landing:
+            return m, Action(Stream.NONE)
+        if not i.link_up:
+            return _enter(m, FlightState.ABORT, now), Action(
+                Stream.NONE, event="fault: link lost before PX4 took over: its failsafe lands"
+            )
+        stream = Stream.HOLD if not i.mocap_fresh else Stream.LANDING
         last = m.request_s if m.request_s is not None else m.since_s
         if now - last >= c.handover_retry_s:
             return replace(m, request_s=now), Action(
-                stream, "px4_land", event="PX4 has not reported AUTO.LAND: asking again"
+                stream, Px4Request.PX4_LAND, event="PX4 has not reported AUTO.LAND: asking again"
             )
         return m, Action(stream)
 
     if s == "abort":
         if i.link_up and i.armed and not i.px4_landing:
             if m.request_s is None or now - m.request_s >= c.handover_retry_s:
-                return replace(m, request_s=now), Action("none", "px4_land")
-            return m, Action("none")
+                return replace(m, request_s=now), Action(Stream.NONE, Px4Request.PX4_LAND)
+            return m, Action(Stream.NONE)
         if not i.armed:
-            return _enter(m, "landed", now), Action("none", event="disarmed after abort")
-        return m, Action("none")
+            return _enter(m, FlightState.LANDED, now), Action(
+                Stream.NONE, event="disarmed after abort"
+            )
+        return m, Action(Stream.NONE)
 
     raise ValueError(f"unknown state {s!r}")
 
 
-def _stream_of(s: str, m: FsmState) -> str:
-    if s == "hold":
-        return "hold"
-    return s if s in AIRBORNE else "none"
+def _stream_of(s: FlightState, m: FsmState) -> Stream:
+    if s == FlightState.HOLD:
+        return Stream.HOLD
+    return Stream(s) if s in AIRBORNE else Stream.NONE

@@ -54,14 +54,19 @@ class ControlPipeline:
         return self.estimator.update(pose)
 
     def tick(
-        self, t_s: float, reference_t_s: float, reference: ReferenceSource | None = None
+        self,
+        t_s: float,
+        reference_t_s: float,
+        reference: ReferenceSource | None = None,
+        estimate: Estimate | None = None,
     ) -> TickResult | None:
         """One control step at driver time ``t_s`` on ``reference`` (the mission's by default)
-        sampled at its own time ``reference_t_s`` (mission time for the trial).
+        sampled at its own time ``reference_t_s`` (mission time for the trial), from
+        ``estimate`` (the estimator's prediction to ``t_s`` by default).
 
         None until the estimator has a pose: the caller must then not send a setpoint.
         """
-        est = self.estimator.estimate(t_s)
+        est = estimate if estimate is not None else self.estimator.estimate(t_s)
         if est is None:
             return None
         ref = reference if reference is not None else self.reference

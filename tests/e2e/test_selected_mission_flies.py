@@ -27,7 +27,6 @@ import pytest
 
 from groundstation.analysis.arrays import load_log
 from groundstation.analysis.segment import trial_metrics
-from groundstation.cli.demo import OneClickStart
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission, parse_mission
 from groundstation.config.mocap_config import load_mocap_config
@@ -35,7 +34,9 @@ from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorComm
 from groundstation.core.missions import Reference
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.edges.mcap_log import read_log
-from groundstation.live.service import LiveService, LiveSettings
+from groundstation.live.operator import OneClickStart
+from groundstation.live.service import LiveService
+from groundstation.live.settings import LiveSettings
 
 if TYPE_CHECKING:
     from conftest import Lab

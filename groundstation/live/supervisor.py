@@ -1,0 +1,137 @@
+"""The supervisor task: PX4's global origin, its parameter read-back, and the link and mocap
+counters to the log (growth of a bad-input counter is also a ``bad_input`` event)."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from dataclasses import asdict
+from typing import Any
+
+from groundstation.core.mocap_gate import MocapSample
+from groundstation.edges.mavlink.px4_link import Px4Link
+from groundstation.edges.mavlink.telemetry import GlobalOrigin
+from groundstation.edges.mcap_log import LogWriter
+from groundstation.edges.mocap_zenoh import MocapSubscriber
+from groundstation.live.events import Event
+from groundstation.live.preflight import PX4_PARAMS, PreflightFacts, check_px4_params
+from groundstation.live.settings import LiveSettings
+from groundstation.live.stats import BAD_LINK_COUNTERS, BAD_MOCAP_COUNTERS, GrowthWatch
+
+POLL_S = 0.2
+"""How often the supervisor looks at the link, s."""
+
+
+class Supervisor:
+    """Origin, parameters and counters of one run."""
+
+    def __init__(
+        self,
+        settings: LiveSettings,
+        link: Px4Link,
+        mocap: MocapSubscriber,
+        log: LogWriter,
+        *,
+        clock: Callable[[], float],
+        on_event: Callable[[Event], None],
+    ) -> None:
+        self.s = settings
+        self._link = link
+        self._mocap = mocap
+        self._log = log
+        self._clock = clock
+        self._on_event = on_event
+        self._watch = GrowthWatch()
+        self.origin_sent = False
+        """PX4 acknowledged the global origin."""
+        self.params_done = False
+        """The PX4 parameters have been read (or failed to be)."""
+        self.params: dict[str, float] = {}
+        """The values read, by name."""
+
+    async def run(self) -> None:
+        """Until cancelled."""
+        link = self._link
+        next_counters = self._clock() + self.s.counters_interval_s
+        while True:
+            if link.vehicle is not None and not self.origin_sent:
+                await self._set_origin()
+            if link.vehicle is not None and not self.params_done:
+                await self._read_params()
+            now = self._clock()
+            if now >= next_counters:
+                self.log_counters(now)
+                next_counters = now + self.s.counters_interval_s
+            await asyncio.sleep(POLL_S)
+
+    async def _set_origin(self) -> None:
+        o = self.s.mocap.origin
+        try:
+            await self._link.set_global_origin(GlobalOrigin(o.lat_deg, o.lon_deg, o.alt_m))
+        except (TimeoutError, ConnectionError) as exc:
+            self._on_event(Event("origin_failed", f"global origin: {exc}", 3))
+            return
+        self.origin_sent = True
+        self._on_event(
+            Event("origin", f"global origin set: {o.lat_deg:.6f}, {o.lon_deg:.6f}, {o.alt_m:.1f} m")
+        )
+
+    async def _read_params(self) -> None:
+        warnings = []
+        for name in PX4_PARAMS:
+            if name in self.params:
+                continue
+            try:
+                pv = await self._link.read_param(name)
+                self.params[name] = float(pv.value)
+            except (TimeoutError, ConnectionError) as exc:
+                warnings.append(f"{name}: not read ({exc})")
+        self.params_done = True
+        warnings.extend(check_px4_params(self.params))
+        for w in warnings:
+            self._on_event(Event("param_warning", w, 3))
+        self._on_event(Event("params", ", ".join(f"{k}={v:g}" for k, v in self.params.items())))
+
+    def preflight_facts(self, now: float, pose: MocapSample | None) -> PreflightFacts:
+        """What arming depends on at ``now``, with ``pose`` the newest pose."""
+        link, s = self._link, self.s
+        st = self._mocap.status(s.mocap.bodies[0])
+        tel = link.telemetry()
+        lp, bat = tel.local_position, tel.battery
+        return PreflightFacts(
+            link_up=link.link_up(),
+            mocap_fresh=pose is not None and now - pose.t_arrival_s < s.mocap_stale_s,
+            mocap_window_full=st.window_full,
+            mocap_rate_ok=st.rate_ok,
+            mocap_rate_hz=st.rate_hz,
+            mocap_min_rate_hz=s.mocap.gate.min_rate_hz,
+            origin_sent=self.origin_sent,
+            params_done=self.params_done,
+            local_position_t_s=lp.t_s if lp is not None else None,
+            local_position_xy_m=lp.p_world_m[:2] if lp is not None else None,
+            mocap_xy_m=pose.p_world_m[:2] if pose is not None else None,
+            battery_fraction=bat.remaining_fraction if bat is not None else None,
+        )
+
+    def log_counters(self, now: float) -> None:
+        """Link and mocap-gate counters as telemetry records; growth of a bad-input counter is
+        also an event, so bad input is both counted and logged."""
+        link = asdict(self._link.counters())
+        self._log.write(
+            "/vehicle/telemetry",
+            now,
+            {"t_s": now, "name": "LINK_COUNTERS", "direction": "local", "fields": link},
+        )
+        grown = self._watch.grown("link", link, BAD_LINK_COUNTERS)
+        for body in self.s.mocap.bodies:
+            st = self._mocap.status(body)
+            gate: dict[str, Any] = asdict(st.counters)
+            gate.update(body=body, rate_hz=st.rate_hz, callback_errors=self._mocap.callback_errors)
+            self._log.write(
+                "/vehicle/telemetry",
+                now,
+                {"t_s": now, "name": "MOCAP_GATE", "direction": "local", "fields": gate},
+            )
+            grown += self._watch.grown(f"mocap {body}", gate, BAD_MOCAP_COUNTERS)
+        if grown:
+            self._on_event(Event("bad_input", "counted and dropped: " + ", ".join(grown), 3))

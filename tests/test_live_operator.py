@@ -1,0 +1,105 @@
+"""The automatic operator and the run's end, on a fake clock (the one-click start, which shares
+its take-off sequence, is in tests/test_one_click.py)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from groundstation.config.calibration_dir import load_calibration
+from groundstation.config.mission_loader import load_mission
+from groundstation.config.mocap_config import load_mocap_config
+from groundstation.core.flight_fsm import FlightState, Px4Request
+from groundstation.edges.mavlink.link_config import Px4LinkConfig
+from groundstation.live.ending import StopRequest, run_end
+from groundstation.live.operator import AutoOperator
+from groundstation.live.requests import Px4Requests
+from groundstation.live.settings import ExitCode, LiveSettings
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_auto_arms_once_preflight_passes_then_takes_off_once_armed() -> None:
+    auto = AutoOperator(arm_timeout_s=30.0)
+    s1 = auto.step(0.0, FlightState.IDLE, "no fresh mocap", "")
+    assert s1.command is None and s1.event is not None and s1.event.kind == "preflight_wait"
+    # The same reason is said once.
+    assert auto.step(0.1, FlightState.IDLE, "no fresh mocap", "").event is None
+    s2 = auto.step(0.2, FlightState.IDLE, "", "")
+    assert s2.command is not None and s2.command.kind == "arm"
+    assert auto.step(0.3, FlightState.PREFLIGHT, "", "").command is None
+    s3 = auto.step(2.0, FlightState.ARMED, "", "arm: accepted")
+    assert s3.command is not None and s3.command.kind == "takeoff"
+    assert auto.step(2.1, FlightState.ARMED, "", "").command is None  # once
+
+
+def test_auto_retries_a_refused_arm_and_gives_up_after_its_timeout() -> None:
+    auto = AutoOperator(arm_timeout_s=5.0)
+    assert auto.step(0.0, FlightState.IDLE, "", "").command is not None
+    again = auto.step(1.0, FlightState.IDLE, "", "arm: refused: PX4 did not arm in time")
+    assert again.command is not None and again.command.kind == "arm"
+    out = auto.step(5.1, FlightState.IDLE, "no PX4 heartbeat", "")
+    assert out.give_up and out.event is not None
+    assert out.event.message == "could not arm: no PX4 heartbeat"
+
+
+def settings(auto: bool = True) -> LiveSettings:
+    return LiveSettings(
+        mission=load_mission(REPO / "missions" / "takeoff.toml"),
+        controller="lqr",
+        calibration=load_calibration(str(REPO / "calibration")),
+        mocap=load_mocap_config(REPO / "calibration" / "mocap.toml"),
+        link=Px4LinkConfig(),
+        log_path=Path("unused.mcap"),
+        auto=auto,
+    )
+
+
+S = settings()
+KW = {"flew": True, "trial_completed": True, "ended_by": "", "abort_t_s": None}
+
+
+@pytest.mark.parametrize(
+    ("state", "armed", "link_up", "stop", "kw", "code"),
+    [
+        (FlightState.LANDED, False, True, None, KW, ExitCode.OK),
+        (FlightState.LANDED, True, True, None, KW, None),  # still armed
+        (FlightState.LANDED, False, True, None, KW | {"trial_completed": False}, 2),
+        (FlightState.IDLE, False, True, None, KW | {"flew": False}, None),
+        (FlightState.TRIAL, True, True, StopRequest(0.0, 2), KW, None),
+        (FlightState.LANDED, False, True, StopRequest(0.0, 2), KW, 130),
+        (FlightState.LANDED, False, True, StopRequest(0.0, None), KW, ExitCode.OK),
+        (FlightState.TRIAL, True, True, StopRequest(-31.0, 15), KW, ExitCode.SHUTDOWN_TIMEOUT),
+        (FlightState.ABORT, True, False, None, KW | {"abort_t_s": -11.0}, ExitCode.LINK_LOST),
+        (FlightState.ABORT, True, False, None, KW | {"abort_t_s": -9.0}, None),
+    ],
+)
+def test_the_run_ends_with_its_exit_code(
+    state: FlightState,
+    armed: bool,
+    link_up: bool,
+    stop: StopRequest | None,
+    kw: dict[str, object],
+    code: int | None,
+) -> None:
+    end = run_end(S, 0.0, state, armed=armed, link_up=link_up, stop=stop, **kw)  # type: ignore[arg-type]
+    assert (end.code if end is not None else None) == code
+
+
+def test_operator_mode_runs_until_stopped() -> None:
+    s = settings(auto=False)
+    assert run_end(s, 0.0, FlightState.LANDED, armed=False, link_up=True, stop=None, **KW) is None  # type: ignore[arg-type]
+
+
+def test_an_unknown_px4_request_raises() -> None:
+    reqs = Px4Requests(
+        link=None,  # type: ignore[arg-type]
+        clock=lambda: 0.0,
+        arm_deadline_s=1.0,
+        on_ground=lambda: True,
+        on_event=lambda e: None,
+    )
+    with pytest.raises(ValueError):
+        reqs.issue("land_now")  # type: ignore[arg-type]
+    assert Px4Request("px4_land") is Px4Request.PX4_LAND

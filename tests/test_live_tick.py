@@ -1,0 +1,322 @@
+"""The live control tick on a fake clock: no sockets, no service, table-driven.
+
+A :class:`ControlTick` is handed its instant, the estimate predicted to it, the newest pose and
+PX4's state; what it sends, requests and logs is read from its output.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from groundstation.config.calibration_dir import load_calibration
+from groundstation.config.mission_loader import load_mission
+from groundstation.config.mocap_config import load_mocap_config
+from groundstation.core.estimator import PoseEstimator
+from groundstation.core.flight_fsm import FlightState, FsmState, Px4Request, Stream
+from groundstation.core.mocap_gate import MocapSample
+from groundstation.core.rotations import yaw_of_quat
+from groundstation.core.signals import Estimate
+from groundstation.edges.mavlink.link_config import Px4LinkConfig
+from groundstation.live.selection import build_setup
+from groundstation.live.settings import LiveSettings
+from groundstation.live.tick import ControlTick, Output, Px4State, TickInputs
+
+REPO = Path(__file__).resolve().parents[1]
+CAL = load_calibration(str(REPO / "calibration"))
+MOCAP = load_mocap_config(REPO / "calibration" / "mocap.toml")
+TAKEOFF = load_mission(REPO / "missions" / "takeoff.toml")
+LEVEL_Q = np.array([1.0, 0.0, 0.0, 0.0])
+
+FLYING = Px4State(link_up=True, armed=True, offboard=True, mode="OFFBOARD")
+GROUND = Px4State(link_up=True, mode="POSCTL")
+
+
+def settings(controller: str = "lqr") -> LiveSettings:
+    return LiveSettings(
+        mission=TAKEOFF,
+        controller=controller,
+        calibration=CAL,
+        mocap=MOCAP,
+        link=Px4LinkConfig(),
+        log_path=Path("unused.mcap"),
+    )
+
+
+class NoPrediction(PoseEstimator):
+    """An estimator that fails the test if the tick predicts by itself (it is given the
+    estimate once, at its instant)."""
+
+    def estimate(self, t_s: float) -> Any:
+        raise AssertionError(f"the tick predicted the estimate itself at {t_s}")
+
+
+def make_tick(controller: str = "lqr") -> ControlTick:
+    s = settings(controller)
+    return ControlTick(s, build_setup(s), NoPrediction(CAL.controllers.estimator))
+
+
+def est(t: float, z: float, vz: float = 0.0, x: float = 0.0) -> Estimate:
+    return Estimate(
+        t_s=t,
+        p_world_m=np.array([x, 0.0, z]),
+        v_world_mps=np.array([0.0, 0.0, vz]),
+        q_world_body=LEVEL_Q,
+    )
+
+
+def pose(t: float, z: float, x: float = 0.0, seq: int = 1) -> MocapSample:
+    return MocapSample(
+        body="quad1",
+        seq=seq,
+        t_source_s=t,
+        t_arrival_s=t,
+        latency_s=0.0,
+        p_world_m=np.array([x, 0.0, z]),
+        q_world_body=LEVEL_Q,
+    )
+
+
+def inputs(t: float, z: float, px4: Px4State, **kw: Any) -> TickInputs:
+    x = kw.pop("x", 0.0)
+    base = TickInputs(now_s=t, estimate=est(t, z, x=x), pose=pose(t, z, x=x), px4=px4)
+    return replace(base, **kw)
+
+
+# (name, state before, inputs, state after, output, phase, request, result part, event kind)
+CASES = [
+    (
+        "arm with preflight passing streams the ground setpoint",
+        FsmState(),
+        inputs(1.0, 0.0, GROUND, command="arm"),
+        FlightState.PREFLIGHT,
+        Output.LEVEL,
+        "ground",
+        None,
+        "arm: accepted",
+        "state:preflight",
+    ),
+    (
+        "arm with preflight failing is refused with the reason",
+        FsmState(),
+        inputs(1.0, 0.0, GROUND, command="arm", preflight_refusal="no fresh mocap"),
+        FlightState.IDLE,
+        Output.NOTHING,
+        "none",
+        None,
+        "arm: refused: preflight: no fresh mocap",
+        "refused",
+    ),
+    (
+        "take-off runs the controller",
+        FsmState(state=FlightState.ARMED),
+        inputs(1.0, 0.0, FLYING, command="takeoff"),
+        FlightState.TAKEOFF,
+        Output.CONTROL,
+        "takeoff",
+        None,
+        "takeoff: accepted",
+        "state:takeoff",
+    ),
+    (
+        "a geofence breach hands to PX4 land",
+        FsmState(state=FlightState.TRIAL),
+        inputs(1.0, 1.0, FLYING, x=1.6),
+        FlightState.PX4_LAND,
+        Output.CONTROL,
+        "trial",
+        Px4Request.PX4_LAND,
+        None,
+        "fsm",
+    ),
+    (
+        "the fence floor is loose by its margin",
+        FsmState(state=FlightState.TRIAL),
+        inputs(1.0, -0.15, FLYING),
+        FlightState.TRIAL,
+        Output.CONTROL,
+        "trial",
+        None,
+        None,
+        None,
+    ),
+    (
+        "stale mocap in the air holds at hover thrust",
+        FsmState(state=FlightState.TRIAL),
+        replace(inputs(1.0, 1.0, FLYING), pose=pose(0.8, 1.0)),
+        FlightState.HOLD,
+        Output.LEVEL,
+        "hold",
+        None,
+        None,
+        "fsm",
+    ),
+    (
+        "a landing below the touchdown height is flown by the touchdown loop",
+        FsmState(state=FlightState.LANDING),
+        inputs(1.0, 0.10, FLYING),
+        FlightState.LANDING,
+        Output.LEVEL,
+        "touchdown",
+        None,
+        None,
+        "touchdown",
+    ),
+    (
+        "on the ground a landing disarms after its hold time",
+        FsmState(state=FlightState.LANDING, ground_since_s=0.0),
+        inputs(1.0, 0.01, FLYING),
+        FlightState.LANDED,
+        Output.LEVEL,
+        "ground",
+        Px4Request.DISARM,
+        None,
+        "state:landed",
+    ),
+    (
+        "PX4 in AUTO.LAND: nothing is streamed",
+        FsmState(state=FlightState.PX4_LAND),
+        inputs(1.0, 0.5, replace(FLYING, offboard=False, auto_land=True, mode="AUTO.LAND")),
+        FlightState.PX4_LAND,
+        Output.NOTHING,
+        "none",
+        None,
+        None,
+        None,
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("before", "inp", "state", "output", "phase", "px4_request", "result", "event"),
+    [c[1:] for c in CASES],
+    ids=[c[0] for c in CASES],
+)
+def test_one_tick(
+    before: FsmState,
+    inp: TickInputs,
+    state: FlightState,
+    output: Output,
+    phase: str,
+    px4_request: Px4Request | None,
+    result: str | None,
+    event: str | None,
+) -> None:
+    tick = make_tick()
+    tick.fsm.memory = replace(before, since_s=0.0)
+    out = tick.step(inp)
+    assert out.state == state
+    assert out.sent.output == output
+    assert out.sent.phase == phase
+    assert out.request == px4_request
+    assert out.result == result
+    kinds = [e.kind for e in out.events]
+    if event is None:
+        assert kinds == []
+    else:
+        assert event in kinds
+    if output in (Output.LEVEL, Output.CONTROL):
+        sp = out.sent.setpoint
+        assert sp is not None and sp.t_s == inp.now_s  # stamped with the tick's instant
+        assert 0.0 <= out.sent.thrust_normalized <= 1.0
+
+
+def test_level_setpoints_carry_idle_on_the_ground_and_hover_in_a_hold() -> None:
+    s = settings()
+    p = s.calibration.params
+    tick = make_tick()
+    out = tick.step(inputs(1.0, 0.0, GROUND, command="arm"))
+    assert out.sent.thrust_normalized == s.idle_thrust_normalized
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    out = tick.step(replace(inputs(2.0, 1.0, FLYING), pose=pose(1.5, 1.0)))
+    assert out.sent.phase == "hold"
+    assert out.sent.thrust_normalized == p.hover_throttle
+    sp = out.sent.setpoint
+    assert sp is not None
+    assert sp.thrust_n == pytest.approx(p.normalized_to_thrust_n(p.hover_throttle), rel=1e-12)
+    assert yaw_of_quat(sp.q_world_body) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_the_controller_sees_the_given_estimate_and_the_takeoff_move_starts_where_it_is() -> None:
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.ARMED)
+    out = tick.step(inputs(5.0, 0.02, FLYING, command="takeoff"))
+    res = out.sent.control
+    assert res is not None
+    assert res.estimate.p_world_m[2] == 0.02 and res.estimate.t_s == 5.0
+    assert res.preview.p_world_m[0][2] == pytest.approx(0.02, abs=1e-9)
+    assert out.sent.reference_t_s == 0.0 and out.sent.mission_t_s == -1.0
+    # A tick later the move has advanced by one period on its own clock.
+    out = tick.step(inputs(5.1, 0.03, FLYING))
+    assert out.sent.reference_t_s == pytest.approx(0.1, abs=1e-12)
+
+
+def test_a_trial_runs_on_mission_time_and_ends_in_a_landing() -> None:
+    tick = make_tick()
+    # The take-off trial starts on the floor: its start point is (0, 0, 0).
+    tick.fsm.memory = FsmState(state=FlightState.TAKEOFF, near_since_s=0.0)
+    out = tick.step(inputs(1.0, 0.0, FLYING))
+    assert out.state == FlightState.TRIAL and tick.trial_t0_s == 1.0
+    assert [e.kind for e in out.events][-1] == "trial_start"
+    out = tick.step(inputs(3.0, 1.0, FLYING))
+    assert out.sent.mission_t_s == pytest.approx(2.0, abs=1e-12)
+    end = 1.0 + TAKEOFF.duration_s
+    out = tick.step(inputs(end, 1.0, FLYING))
+    assert out.state == FlightState.LANDING
+    assert "trial_end" in [e.kind for e in out.events]
+    assert tick.trial_completed and tick.trial_t0_s is None and tick.flew
+
+
+def test_the_touchdown_loop_resets_when_the_landing_is_left() -> None:
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.LANDING)
+    tick.step(inputs(1.0, 0.10, FLYING))
+    assert tick.touchdown.started_s == 1.0
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    tick.step(inputs(1.1, 0.5, FLYING))
+    assert tick.touchdown.started_s is None
+
+
+def test_the_px4_baseline_sends_position_targets() -> None:
+    tick = make_tick("px4")
+    out = tick.step(inputs(1.0, 0.0, GROUND, command="arm"))
+    assert out.sent.output == Output.POSITION
+    target = out.sent.position_target
+    assert target is not None and target.v_world_mps is None
+    assert out.sent.setpoint is not None  # logged beside it
+    tick.fsm.memory = FsmState(state=FlightState.ARMED)
+    out = tick.step(inputs(2.0, 0.0, FLYING, command="takeoff"))
+    assert out.sent.output == Output.POSITION and out.sent.control is None
+    assert out.sent.reference is not None and out.sent.timed
+    target = out.sent.position_target
+    assert target is not None and target.v_world_mps is not None
+
+
+def test_a_tick_error_hovers_in_the_air_and_sends_nothing_on_the_ground() -> None:
+    tick = make_tick()
+    assert tick.hover_setpoint(1.0, pose(1.0, 0.0)) is None
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    sp = tick.hover_setpoint(2.0, pose(2.0, 1.0))
+    assert sp is not None and sp.t_s == 2.0
+    p = CAL.params
+    assert p.thrust_n_to_normalized(sp.thrust_n) == pytest.approx(p.hover_throttle, rel=1e-12)
+    assert tick.fallbacks_in_row == 2
+
+
+def test_controller_fallbacks_in_a_row_hand_to_px4_land() -> None:
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    tick.fallbacks_in_row = settings().fsm.max_solver_fallbacks
+    out = tick.step(inputs(1.0, 1.0, FLYING))
+    assert out.state == FlightState.PX4_LAND and out.request == Px4Request.PX4_LAND
+
+
+def test_streams_and_requests_are_closed_types() -> None:
+    with pytest.raises(ValueError):
+        Stream("tkeoff")
+    with pytest.raises(ValueError):
+        Px4Request("land_now")

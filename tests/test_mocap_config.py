@@ -169,3 +169,15 @@ def test_unreadable_file_is_a_calibration_error(tmp_path: Path) -> None:
     bad.write_text("[frame\n", encoding="utf-8")
     with pytest.raises(CalibrationError, match="not valid TOML"):
         load_mocap_config(bad)
+
+
+def test_the_room_bounds_the_mocap_origin_and_the_gate() -> None:
+    base = SHIPPED.read_text(encoding="utf-8")
+    assert parse_mocap_config(base).gate.max_position_m == 1000.0  # the documented default
+    far = base.replace("p_world_mocap_m = [0.0, 0.0, 0.0]", "p_world_mocap_m = [1e300, 0.0, 0.0]")
+    with pytest.raises(CalibrationError, match=r"frame\.p_world_mocap_m = .*\[-1000, 1000\] m"):
+        parse_mocap_config(far)
+    small = base.replace("[gate]", "[gate]\nmax_position_m = 12.5")
+    assert parse_mocap_config(small).gate.max_position_m == 12.5
+    with pytest.raises(CalibrationError, match=r"gate\.max_position_m = 1e\+300"):
+        parse_mocap_config(base.replace("[gate]", "[gate]\nmax_position_m = 1e300"))

@@ -5,8 +5,9 @@ Sections (``--only``): ``sim`` (fast-sim real-time factor on a 60 s circle with 
 (offline tube computation time), ``campaign`` (4 controllers x 4 trials x 3 seeds wall time),
 ``e2e`` (mocap sample -> SET_ATTITUDE_TARGET through the full stack against the mock; jitter;
 highest sustained rate), ``dashboard`` (control-tick jitter and latency with a headless browser
-on the dashboard vs none, alternating flights). The machine is shared: figures are medians over
-repeats.
+on the dashboard vs none, alternating flights), ``fuzz`` (generated bad inputs per surface:
+missions, calibration, mocap packets; counts of ok, refused, tracebacks, hangs, silently wrong;
+exit 1 if any of the last three). The machine is shared: figures are medians over repeats.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from groundstation.config.mission_loader import load_mission
 from groundstation.errors import UsageError
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
-SECTIONS = ("sim", "controllers", "tube", "campaign", "e2e", "dashboard")
+SECTIONS = ("sim", "controllers", "tube", "campaign", "e2e", "dashboard", "fuzz")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -57,6 +58,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         type=int,
         default=900,
         help="e2e and dashboard: trial ticks a flight (default 900)",
+    )
+    p.add_argument(
+        "--inputs", type=int, default=100_000, help="fuzz: inputs per surface (default 100000)"
     )
     p.add_argument("--calibration", default=None, help="calibration directory")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -153,11 +157,16 @@ def run(args: argparse.Namespace) -> int:
         figures["dashboard"] = bench_dashboard_cost(
             calibration=args.calibration, pairs=args.pairs, ticks=args.ticks, progress=_progress
         )
+    if "fuzz" in sections:
+        from groundstation.bench.fuzz import bench_fuzz
+
+        figures["fuzz"] = bench_fuzz(args.inputs, progress=_progress)
+    failed = 1 if figures.get("fuzz", {}).get("failures") else 0
     if args.json:
         print(json.dumps(figures, indent=2))
-        return 0
+        return failed
     _print(figures)
-    return 0
+    return failed
 
 
 def _print(f: dict[str, Any]) -> None:
@@ -199,6 +208,10 @@ def _print(f: dict[str, Any]) -> None:
         from groundstation.bench.e2e import format_dashboard_cost
 
         print(format_dashboard_cost(f["dashboard"]))
+    if "fuzz" in f:
+        from groundstation.bench.fuzz import format_fuzz
+
+        print(format_fuzz(f["fuzz"]))
 
 
 def _progress(message: str) -> None:

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from groundstation.config.fields import Table, load_table
+from groundstation.config.fields import Table, load_table, parse_table
 from groundstation.core import limits as lim
 from groundstation.core.params import PAPER_VEHICLE, VehicleParams
 from groundstation.errors import CalibrationError
@@ -38,7 +38,15 @@ def load_vehicle(path: str | Path) -> tuple[VehicleParams, Provenance]:
     Every value has a documented bound (``core/limits.py``), and drag over inertia (or mass) is
     at most ``MAX_DECAY_RATE_PER_S``, so the 1200 Hz physics step resolves every decay.
     """
-    t = load_table(path, CalibrationError)
+    return _vehicle_from(load_table(path, CalibrationError))
+
+
+def parse_vehicle(text: str, source: str) -> tuple[VehicleParams, Provenance]:
+    """Validate vehicle TOML text (``source`` names it in errors)."""
+    return _vehicle_from(parse_table(text, source, CalibrationError))
+
+
+def _vehicle_from(t: Table) -> tuple[VehicleParams, Provenance]:
     v = t.table("vehicle")
     mass = v.number("mass_kg", positive=True, bound=lim.MASS_KG)
     j = v.vec3("inertia_kgm2")

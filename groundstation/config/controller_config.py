@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from groundstation.config.fields import REQUIRED, Table, load_table
+from groundstation.config.fields import REQUIRED, Table, load_table, parse_table
 from groundstation.core import limits as lim
 from groundstation.core.controllers.mpc_config import (
     ANCILLARY_LAWS,
@@ -136,7 +136,15 @@ def load_tube_mpc_config(table: Table) -> TubeMpcConfig:
 
 def load_disturbance(path: str | Path) -> DisturbanceSet:
     """calibration/disturbance.toml -> DisturbanceSet (the bound of sigma per axis, m/s^2)."""
-    root = load_table(path, CalibrationError)
+    return _disturbance_from(load_table(path, CalibrationError), str(path))
+
+
+def parse_disturbance(text: str, source: str) -> DisturbanceSet:
+    """Validate disturbance TOML text (``source`` names it in errors)."""
+    return _disturbance_from(parse_table(text, source, CalibrationError), source)
+
+
+def _disturbance_from(root: Table, path: str) -> DisturbanceSet:
     t = root.table("sigma")
     lower = t.vec3("lower_mps2", bound=lim.SIGMA_BOUND_MPS2)
     upper = t.vec3("upper_mps2", bound=lim.SIGMA_BOUND_MPS2)

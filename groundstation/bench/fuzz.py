@@ -1,0 +1,803 @@
+"""Fuzzing the input surfaces: mission files, calibration files, mocap packets.
+
+Each surface is fed generated inputs (mutants of the repository's own files, or packets of a
+simulated mocap stream with faults injected) and every outcome is classified:
+
+- ``ok``              accepted, and the result passes an independent check (finite, within the
+                      documented bounds of ``core/limits.py``; for missions the reference, sampled,
+                      stays finite and inside the geofence; for mocap the pose that reaches the
+                      estimator and the estimate are finite and in the room);
+- ``refused``         refused with the project's error on one line (loaders), or decoded-and-
+                      rejected / rejected by the gate with a counted reason (mocap);
+- ``tracebacks``      any other exception, or a project error whose message is not one line;
+- ``hangs``           an input that took longer than ``HANG_S`` (interrupted there);
+- ``silently_wrong``  accepted, but the independent check fails.
+
+The generators are plain ``random.Random`` code, seeded, so a count is reproducible; the tests
+(``tests/test_fuzz_*.py``) drive the same checks from hypothesis with fewer examples.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import random
+import re
+import signal
+import struct
+import threading
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from groundstation.config.calibration_loader import parse_vehicle
+from groundstation.config.controller_config import parse_disturbance
+from groundstation.config.controllers_loader import parse_controllers
+from groundstation.config.mission_loader import parse_mission
+from groundstation.config.mocap_config import MocapConfig, parse_mocap_config
+from groundstation.core import limits as lim
+from groundstation.core.controllers.suite import ControllersConfig
+from groundstation.core.disturbance import Fan, PaperSigma
+from groundstation.core.estimator import EstimatorConfig, PoseEstimator
+from groundstation.core.missions import CircleTrial, Mission, PointToPointTrial, Reference
+from groundstation.core.mocap_frame import MocapFrame
+from groundstation.core.mocap_gate import MocapGate, MocapGateParams
+from groundstation.core.params import VehicleParams
+from groundstation.core.signals import PoseSample
+from groundstation.core.tube import DisturbanceSet
+from groundstation.edges.mocap_codec import (
+    GS1_SIZE,
+    Gs1Codec,
+    MocapDecodeError,
+    PoseCodec,
+    Ros2PoseStampedCodec,
+)
+from groundstation.errors import GroundstationError
+
+SURFACES = ("missions", "calibration", "mocap")
+HANG_S = 5.0
+"""An input that takes longer than this is a hang, s."""
+
+REPO = Path(__file__).resolve().parents[2]
+MISSION_FILES = ("takeoff", "point_to_point", "circle", "fan")
+CALIBRATION_FILES = ("vehicle", "controllers", "disturbance", "mocap")
+
+
+@dataclass
+class FuzzCounts:
+    """Outcomes of one surface's inputs."""
+
+    surface: str
+    inputs: int = 0
+    ok: int = 0
+    refused: int = 0
+    tracebacks: int = 0
+    hangs: int = 0
+    silently_wrong: int = 0
+    wall_s: float = 0.0
+    examples: dict[str, list[str]] = field(default_factory=dict)
+    """A few inputs of each failing class (tracebacks, hangs, silently_wrong), for replay."""
+
+    @property
+    def failures(self) -> int:
+        """Tracebacks + hangs + silently wrong: what must be 0."""
+        return self.tracebacks + self.hangs + self.silently_wrong
+
+    def add(self, outcome: str, example: str = "") -> None:
+        """Count one outcome (and keep up to 5 examples of a failing one)."""
+        self.inputs += 1
+        setattr(self, outcome, getattr(self, outcome) + 1)
+        if outcome in ("tracebacks", "hangs", "silently_wrong"):
+            kept = self.examples.setdefault(outcome, [])
+            if len(kept) < 5:
+                kept.append(example[:2000])
+
+    def as_json(self) -> dict[str, Any]:
+        """The numbers (and the kept examples)."""
+        d = dataclasses.asdict(self)
+        d["inputs_per_s"] = self.inputs / self.wall_s if self.wall_s > 0 else None
+        return d
+
+
+class _Hang(BaseException):
+    """Raised by the alarm inside an input that ran past HANG_S (not an Exception: code under
+    test cannot swallow it)."""
+
+
+@contextmanager
+def _time_limit(seconds: float) -> Iterator[None]:
+    """Interrupt the body after ``seconds`` (SIGALRM; main thread on POSIX only, else no-op)."""
+    usable = hasattr(signal, "setitimer") and threading.current_thread() is threading.main_thread()
+    if not usable:
+        yield
+        return
+
+    def on_alarm(signum: int, frame: object) -> None:
+        raise _Hang
+
+    old = signal.signal(signal.SIGALRM, on_alarm)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0.0)
+        signal.signal(signal.SIGALRM, old)
+
+
+def one_line(message: str) -> bool:
+    """Whether an error message is one printable line."""
+    return len(message.splitlines()) == 1 and message.isprintable()
+
+
+# ------------------------------------------------------------------------------ TOML mutants
+
+_KEY_LINE = re.compile(r"^(\s*)([A-Za-z0-9_\-\"'.]+)(\s*=\s*)(.*)$")
+_EDGE_NUMBERS = (
+    "0",
+    "-0.0",
+    "1e-300",
+    "-1e-300",
+    "5e-324",
+    "1e300",
+    "-1e300",
+    "1.7976931348623157e308",
+    "1e309",
+    "-1e309",
+    "nan",
+    "inf",
+    "-inf",
+    "+inf",
+    "123456789",
+    "1e6",
+    "-1",
+    "0.5",
+    "1e154",
+    str(2**53 + 1),
+    str(2**63),
+    str(2**64),
+    str(10**308),
+    str(10**309),
+    "0x7fffffffffffffff",
+)
+_WRONG_TYPES = (
+    '"x"',
+    '""',
+    "true",
+    "false",
+    "[]",
+    "{}",
+    "[[]]",
+    "1979-05-27T07:32:00Z",
+    "07:32:00",
+    '"nan"',
+    '"inf"',
+    '"1.0"',
+    "[1, 2]",
+    "[1, 2, 3, 4, 5]",
+    '["a", "b", "c"]',
+    "{ a = 1 }",
+    '"a\\nb"',
+    '"\\u2028"',
+    "[true, false, true]",
+)
+_EXTRA_KEYS = (
+    "period_s",
+    "speed_mps",
+    "duration_s",
+    "laps",
+    "radius_m",
+    "spread_deg",
+    "sigma_axes",
+    "sigma_amplitude_mps2",
+    "sigma_omega_radps",
+    "sigma_noise_max_mps2",
+    "sigma_sample_period_s",
+    "gust_time_constant_s",
+    "max_position_m",
+    "hod_form",
+    "ancillary_q",
+    "ancillary_r",
+    "mrpi_max_terms",
+    "rate_hz",
+    "start_m",
+    "zz_unknown",
+    '"a\\nb"',
+)
+_STRINGS = (
+    '"takeoff"',
+    '"point_to_point"',
+    '"circle"',
+    '"fan"',
+    '"z"',
+    '"y"',
+    '"ros2"',
+    '"gs1"',
+    '"client"',
+    '"router"',
+    '"paper"',
+    '"binomial"',
+    '"optimize"',
+    '"zero"',
+    '"stage"',
+    '"proportional"',
+    '"' + "x" * 10_000 + '"',
+    '"\\u0000\\t\\r"',
+)
+
+
+def _number(rng: random.Random, original: str) -> str:
+    r = rng.random()
+    if r < 0.45:
+        return rng.choice(_EDGE_NUMBERS)
+    try:
+        base = float(original)
+    except ValueError:
+        base = 1.0
+    if not math.isfinite(base) or base == 0.0:
+        base = 1.0
+    if r < 0.8:
+        scaled = base * float(f"1e{rng.randint(-320, 320)}") * rng.choice((1.0, -1.0))
+        return repr(scaled) if math.isfinite(scaled) else rng.choice(("inf", "-inf", "nan"))
+    if r < 0.9:
+        return str(rng.randint(-(10**6), 10**6))
+    return repr(base * rng.uniform(-3.0, 3.0))
+
+
+def _value(rng: random.Random, original: str) -> str:
+    """A replacement for a value's text (``original`` guides the kind of replacement)."""
+    r = rng.random()
+    orig = original.split("#", 1)[0].strip()
+    if orig.startswith("[") and r < 0.6:
+        inner = [c.strip() for c in orig.strip("[]").split(",") if c.strip()]
+        if not inner:
+            inner = ["1.0"]
+        i = rng.randrange(len(inner))
+        roll = rng.random()
+        if roll < 0.6:
+            inner[i] = _number(rng, inner[i])
+        elif roll < 0.75:
+            inner.append(_number(rng, "1"))
+        elif roll < 0.85:
+            inner.pop(i)
+        else:
+            inner[i] = rng.choice(_WRONG_TYPES)
+        return "[" + ", ".join(inner) + "]"
+    if r < 0.55:
+        return _number(rng, orig)
+    if r < 0.75:
+        return rng.choice(_WRONG_TYPES)
+    if r < 0.85:
+        return rng.choice(_STRINGS)
+    if r < 0.93:
+        d = rng.choice((10, 100, 1000, 5000, 50_000))
+        return "[" * d + "]" * d if rng.random() < 0.5 else "{ a = " * d + "1" + " }" * d
+    return "9" * rng.choice((20, 309, 400, 4301, 10_000))
+
+
+def mutate_toml(text: str, rng: random.Random) -> str:
+    """1 to 3 mutations of a TOML file's lines: values replaced (extreme numbers, wrong types,
+    deep nesting, huge integers, nan/inf), lines deleted or duplicated, keys renamed or added,
+    tables added, characters inserted."""
+    lines = text.splitlines()
+    for _ in range(rng.randint(1, 3)):
+        if not lines:
+            break
+        keyed = [
+            i
+            for i, ln in enumerate(lines)
+            if _KEY_LINE.match(ln) and not ln.lstrip().startswith("#")
+        ]
+        op = rng.random()
+        if keyed and op < 0.55:
+            i = rng.choice(keyed)
+            m = _KEY_LINE.match(lines[i])
+            assert m is not None
+            lines[i] = f"{m.group(1)}{m.group(2)}{m.group(3)}{_value(rng, m.group(4))}"
+        elif keyed and op < 0.65:
+            del lines[rng.choice(keyed)]
+        elif keyed and op < 0.72:
+            i = rng.choice(keyed)
+            m = _KEY_LINE.match(lines[i])
+            assert m is not None
+            lines[i] = f"{m.group(1)}{rng.choice(_EXTRA_KEYS)}{m.group(3)}{m.group(4)}"
+        elif op < 0.82:
+            i = rng.randrange(len(lines) + 1)
+            key = rng.choice(_EXTRA_KEYS)
+            lines.insert(i, f"{key} = {_value(rng, rng.choice(('1.0', '[1.0, 2.0, 3.0]')))}")
+        elif op < 0.87:
+            i = rng.randrange(len(lines))
+            lines.insert(i, lines[i])
+        elif op < 0.92:
+            i = rng.randrange(len(lines) + 1)
+            lines.insert(i, rng.choice(("[bogus]", "[circle]", "[fan]", "[[x]]", "[mission]", "[")))
+        else:
+            i = rng.randrange(len(lines))
+            ln = lines[i]
+            j = rng.randrange(len(ln) + 1)
+            lines[i] = (
+                ln[:j] + rng.choice(("=", "[", "]", '"', "\\", "\u2028", "\x00", "#", "{")) + ln[j:]
+            )
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------ independent checks
+
+
+def _floats(obj: Any, path: str = "") -> Iterator[tuple[str, float]]:
+    """Every float or int inside a dataclass tree (bools and strings skipped)."""
+    if isinstance(obj, bool) or obj is None or isinstance(obj, str | bytes):
+        return
+    if isinstance(obj, int | float):
+        yield path, float(obj)
+    elif isinstance(obj, np.ndarray):
+        for i, v in enumerate(obj.reshape(-1).tolist()):
+            yield f"{path}[{i}]", float(v)
+    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        for f in dataclasses.fields(obj):
+            yield from _floats(getattr(obj, f.name), f"{path}.{f.name}")
+    elif isinstance(obj, tuple | list):
+        for i, v in enumerate(obj):
+            yield from _floats(v, f"{path}[{i}]")
+
+
+def _non_finite(obj: Any) -> str | None:
+    for path, v in _floats(obj):
+        if not math.isfinite(v):
+            return f"{path} = {v!r} is not finite"
+    return None
+
+
+def _out(name: str, v: float, b: lim.Bound) -> str | None:
+    return None if b.contains(v) else f"{name} = {v!r} outside {b.allowed}"
+
+
+def _first(*reasons: str | None) -> str | None:
+    return next((r for r in reasons if r is not None), None)
+
+
+def check_mission(m: Mission) -> str | None:
+    """None if the mission is finite and within the documented bounds and its reference stays
+    finite, under the speed limit and inside the geofence; else what is wrong."""
+    bad = _non_finite(m)
+    if bad:
+        return bad
+    reasons = [
+        _out("duration_s", m.duration_s, lim.DURATION_S),
+        None if 1.0 <= m.rate_hz <= 500.0 else f"rate_hz = {m.rate_hz}",
+        None if abs(m.yaw_rad) <= math.pi + 1e-12 else f"yaw_rad = {m.yaw_rad}",
+    ]
+    reasons += [_out("geofence", c, lim.POSITION_M) for c in (*m.geofence.min_m, *m.geofence.max_m)]
+    tr = m.trial
+    if isinstance(tr, CircleTrial):
+        reasons += [
+            _out("radius_m", tr.radius_m, lim.RADIUS_M),
+            _out("speed_mps", tr.speed_mps, lim.SPEED_MPS),
+            _out("laps", tr.laps, lim.LAPS),
+            _out("ramp_s", tr.ramp_s, lim.RAMP_S),
+            _out("height_m", tr.height_m, lim.HEIGHT_M),
+            None
+            if tr.speed_mps**2 / tr.radius_m <= lim.MAX_REFERENCE_ACCEL_MPS2 * (1 + 1e-12)
+            else "centripetal acceleration above the limit",
+        ]
+    if isinstance(tr, PointToPointTrial):
+        reasons.append(None if 2 <= len(tr.waypoints) <= lim.MAX_WAYPOINTS else "waypoint count")
+        reasons += [_out("hold_s", w.hold_s, lim.HOLD_S) for w in tr.waypoints]
+    sig, fan = m.disturbance.paper_sigma, m.disturbance.fan
+    if sig is not None:
+        reasons += [
+            _out("sigma_amplitude_mps2", sig.amplitude_mps2, lim.SIGMA_ACCEL_MPS2),
+            _out("sigma_sample_period_s", sig.sample_period_s, lim.SIGMA_PERIOD_S),
+        ]
+    if fan is not None:
+        reasons += [
+            _out("spread_deg", math.degrees(fan.spread_rad), lim.FAN_SPREAD_DEG),
+            _out("force_n", fan.force_n, lim.FAN_FORCE_N),
+        ]
+    bad = _first(*reasons)
+    if bad:
+        return bad
+    ref = Reference(m)
+    fence = m.geofence
+    tol = 1e-9 * (1.0 + max(abs(c) for c in (*fence.min_m, *fence.max_m)))
+    for t in np.linspace(0.0, m.duration_s, 24).tolist():
+        s = ref.sample(t)
+        pva = (*s.p_world_m.tolist(), *s.v_world_mps.tolist(), *s.a_world_mps2.tolist())
+        if not all(math.isfinite(c) for c in pva):
+            return f"reference at t = {t} is not finite: {pva}"
+        p = s.p_world_m
+        if not all(
+            lo - tol <= c <= hi + tol for lo, c, hi in zip(fence.min_m, p, fence.max_m, strict=True)
+        ):
+            return f"reference at t = {t} leaves the geofence: {p.tolist()}"
+        if float(np.linalg.norm(s.v_world_mps)) > lim.MAX_SPEED_MPS * (1 + 1e-9):
+            return f"reference at t = {t} is faster than {lim.MAX_SPEED_MPS} m/s"
+    if fan is not None:
+        f = Fan(fan, 0.318, 0)
+        for t in (fan.start_s, fan.start_s + 0.1):
+            for q in (fan.position_world_m, tuple(ref.sample(0.0).p_world_m.tolist())):
+                a = f.accel_world_mps2(t, (q[0] + 0.3, q[1], q[2]), (0.0, 0.0, 0.0))
+                if not all(math.isfinite(c) for c in a):
+                    return f"fan acceleration not finite: {a}"
+    if sig is not None:
+        a = PaperSigma(sig, 0).accel_world_mps2(m.duration_s, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
+        if not all(math.isfinite(c) for c in a):
+            return f"sigma not finite: {a}"
+    return None
+
+
+def check_vehicle(v: VehicleParams) -> str | None:
+    """None if the vehicle is finite, within bounds and its decays resolvable by the physics."""
+    reasons = [
+        _non_finite(v),
+        _out("mass_kg", v.mass_kg, lim.MASS_KG),
+        _out("thrust_time_constant_s", v.thrust_time_constant_s, lim.LAG_S),
+        _out("torque_time_constant_s", v.torque_time_constant_s, lim.LAG_S),
+        _out("max_tilt_deg", math.degrees(v.max_tilt_rad), lim.TILT_DEG),
+        None if 0.05 <= v.hover_throttle <= 0.95 else "hover_throttle",
+        None if v.min_thrust_n < v.hover_thrust_n < v.max_thrust_n else "thrust limits vs m g",
+        None if v.max_thrust_n <= v.full_throttle_thrust_n * (1 + 1e-12) else "max_thrust_n",
+    ]
+    for j, kd, kt in zip(
+        v.inertia_kgm2, v.drag_rotational_nmsprad, v.drag_translational_nspm, strict=True
+    ):
+        reasons += [
+            _out("inertia", j, lim.INERTIA_KGM2),
+            _out("drag_rotational", kd, lim.DRAG_ROTATIONAL_NMSPRAD),
+            _out("drag_translational", kt, lim.DRAG_TRANSLATIONAL_NSPM),
+            None if kd / j <= lim.MAX_DECAY_RATE_PER_S * (1 + 1e-12) else "rotational decay",
+            None if kt / v.mass_kg <= lim.MAX_DECAY_RATE_PER_S * (1 + 1e-12) else "drag decay",
+        ]
+    return _first(*reasons)
+
+
+def check_controllers(c: ControllersConfig) -> str | None:
+    """None if every number is finite and the vehicle-side loops sit on the physics grid."""
+    return _first(
+        _non_finite(c),
+        None if lim.divides_physics_rate(c.px4_attitude.rate_hz) else "px4 rate_hz",
+        None if lim.divides_physics_rate(c.cfo_mcc.rate_hz) else "cfo_mcc rate_hz",
+        None if c.mpc.horizon_np <= lim.HORIZON_STEPS[1] else "mpc horizon",
+        None if c.tube_mpc.mrpi_max_terms <= lim.MRPI_MAX_TERMS[1] else "mrpi_max_terms",
+    )
+
+
+def check_disturbance(d: DisturbanceSet) -> str | None:
+    """None if the bound is finite, within limits and not empty."""
+    reasons = [_non_finite(d)]
+    for lo, hi in zip(d.sigma_lower_mps2, d.sigma_upper_mps2, strict=True):
+        reasons += [
+            _out("lower", lo, lim.SIGMA_BOUND_MPS2),
+            _out("upper", hi, lim.SIGMA_BOUND_MPS2),
+            None if lo <= hi else "empty",
+        ]
+    return _first(*reasons)
+
+
+def check_mocap_config(c: MocapConfig) -> str | None:
+    """None if the mocap calibration is finite, in the room, and gives a valid frame."""
+    reasons = [_non_finite(c), _out("max_position_m", c.gate.max_position_m, lim.GATE_POSITION_M)]
+    reasons += [_out("p_world_mocap_m", v, lim.POSITION_M) for v in c.p_world_mocap_m]
+    bad = _first(*reasons)
+    if bad:
+        return bad
+    return _non_finite(c.frame)
+
+
+# ------------------------------------------------------------------------------ loaders
+
+
+def classify_load(
+    load: Callable[[str, str], Any], check: Callable[[Any], str | None], text: str, source: str
+) -> tuple[str, str]:
+    """Run a loader on ``text`` under the hang limit: (outcome, detail)."""
+    t0 = time.perf_counter()
+    try:
+        with _time_limit(HANG_S):
+            obj = load(text, source)
+            bad = check(obj)
+    except _Hang:
+        return "hangs", f"> {HANG_S} s"
+    except GroundstationError as exc:
+        msg = str(exc)
+        if not one_line(msg):
+            return "tracebacks", f"message not one line: {msg[:300]!r}"
+        if time.perf_counter() - t0 > HANG_S:
+            return "hangs", f"refused after {time.perf_counter() - t0:.1f} s"
+        return "refused", msg
+    except Exception as exc:
+        return "tracebacks", f"{type(exc).__name__}: {exc}"[:500]
+    if time.perf_counter() - t0 > HANG_S:
+        return "hangs", f"accepted after {time.perf_counter() - t0:.1f} s"
+    if bad is not None:
+        return "silently_wrong", bad
+    return "ok", ""
+
+
+def _mission_check(obj: Any) -> str | None:
+    return check_mission(obj)
+
+
+def _vehicle_load(text: str, source: str) -> Any:
+    return parse_vehicle(text, source)[0]
+
+
+CALIBRATION_LOADERS: dict[str, tuple[Callable[[str, str], Any], Callable[[Any], str | None]]] = {
+    "vehicle": (_vehicle_load, check_vehicle),
+    "controllers": (parse_controllers, check_controllers),
+    "disturbance": (parse_disturbance, check_disturbance),
+    "mocap": (parse_mocap_config, check_mocap_config),
+}
+"""Calibration file -> (text loader, independent check)."""
+
+
+def _repo_texts(folder: str, names: tuple[str, ...]) -> dict[str, str]:
+    return {n: (REPO / folder / f"{n}.toml").read_text(encoding="utf-8") for n in names}
+
+
+def fuzz_missions(
+    n: int, seed: int = 0, progress: Callable[[str], None] | None = None
+) -> FuzzCounts:
+    """``n`` mutants of missions/*.toml through ``parse_mission``."""
+    texts = _repo_texts("missions", MISSION_FILES)
+    rng = random.Random(seed)
+    counts = FuzzCounts("missions")
+    t0 = time.perf_counter()
+    for i in range(n):
+        name = MISSION_FILES[i % len(MISSION_FILES)]
+        text = mutate_toml(texts[name], rng)
+        outcome, detail = classify_load(parse_mission, _mission_check, text, f"{name}.toml")
+        counts.add(outcome, f"{detail}\n---\n{text}")
+        _tick(progress, counts, n, t0)
+    counts.wall_s = time.perf_counter() - t0
+    return counts
+
+
+def fuzz_calibration(
+    n: int, seed: int = 0, progress: Callable[[str], None] | None = None
+) -> FuzzCounts:
+    """``n`` mutants of calibration/*.toml through their loaders."""
+    texts = _repo_texts("calibration", CALIBRATION_FILES)
+    rng = random.Random(seed)
+    counts = FuzzCounts("calibration")
+    t0 = time.perf_counter()
+    for i in range(n):
+        name = CALIBRATION_FILES[i % len(CALIBRATION_FILES)]
+        load, check = CALIBRATION_LOADERS[name]
+        text = mutate_toml(texts[name], rng)
+        outcome, detail = classify_load(load, check, text, f"{name}.toml")
+        counts.add(outcome, f"{name}: {detail}\n---\n{text}")
+        _tick(progress, counts, n, t0)
+    counts.wall_s = time.perf_counter() - t0
+    return counts
+
+
+# ------------------------------------------------------------------------------ mocap packets
+
+_EXTREME_DOUBLES = (
+    math.nan,
+    math.inf,
+    -math.inf,
+    1e154,
+    -1e155,
+    1.7976931348623157e308,
+    -1.7976931348623157e308,
+    1e300,
+    1e-300,
+    5e-324,
+    0.0,
+    -0.0,
+    1001.0,
+    -999.999,
+    2.0,
+)
+GATE = MocapGateParams(
+    max_speed_mps=10.0,
+    jump_tolerance_m=0.02,
+    max_staleness_s=0.05,
+    expected_rate_hz=120.0,
+    min_rate_hz=96.0,
+    rate_window_s=1.0,
+    quat_norm_tol=0.01,
+)
+"""The repository's gate thresholds (calibration/mocap.toml [gate])."""
+
+
+def _random_frame(rng: random.Random) -> MocapFrame:
+    return MocapFrame.from_up_axis(
+        rng.choice(("z", "y")),
+        yaw_offset_deg=rng.uniform(-360.0, 360.0),
+        p_world_mocap_m=[
+            rng.uniform(-1000.0, 1000.0) if rng.random() < 0.2 else 0.0 for _ in "xyz"
+        ],
+        body_yaw_offset_deg=rng.uniform(-360.0, 360.0),
+    )
+
+
+def _corrupt(payload: bytes, fmt: str, rng: random.Random) -> bytes:
+    """One fault in an encoded packet: an extreme double in a field, a bit flip, a truncation,
+    extra bytes, random bytes, or an extreme ROS stamp."""
+    b = bytearray(payload)
+    r = rng.random()
+    if r < 0.5:
+        # gs1: the 8 doubles start at 12; ros2: the 7 doubles are the last 56 bytes.
+        starts = (
+            [12 + 8 * k for k in range(8)]
+            if fmt == "gs1"
+            else [len(b) - 56 + 8 * k for k in range(7)]
+        )
+        for s in rng.sample(starts, rng.randint(1, 2)):
+            struct.pack_into("<d", b, s, rng.choice(_EXTREME_DOUBLES))
+        return bytes(b)
+    if r < 0.65 and b:
+        i = rng.randrange(len(b))
+        b[i] ^= 1 << rng.randrange(8)
+        return bytes(b)
+    if r < 0.75:
+        return bytes(b[: rng.randrange(len(b) + 1)])
+    if r < 0.82:
+        return bytes(b) + bytes(rng.randrange(256) for _ in range(rng.randint(1, 64)))
+    if r < 0.9:
+        return bytes(rng.randrange(256) for _ in range(rng.choice((0, 4, GS1_SIZE, len(b), 300))))
+    if fmt == "ros2":
+        struct.pack_into("<i", b, 4, rng.choice((-(2**31), 2**31 - 1, 0, -1)))
+        struct.pack_into("<I", b, 8, rng.choice((0, 999_999_999, 2**32 - 1)))
+    else:
+        struct.pack_into("<I", b, 8, rng.randrange(2**32))
+    return bytes(b)
+
+
+@dataclass
+class MocapPipeline:
+    """decode -> gate -> frame transform -> estimator, as the live service runs it."""
+
+    codec: PoseCodec
+    frame: MocapFrame
+    gate: MocapGate = field(default_factory=lambda: MocapGate(GATE))
+    estimator: PoseEstimator = field(default_factory=lambda: PoseEstimator(EstimatorConfig()))
+
+    def offer(
+        self, payload: bytes, t_arrival_s: float, t_arrival_source_s: float
+    ) -> tuple[str, str]:
+        """One packet: (outcome, detail) with the outcomes of :class:`FuzzCounts`."""
+        try:
+            d = self.codec.decode(payload, check_finite=False)
+        except MocapDecodeError as exc:
+            msg = str(exc)
+            return ("refused", msg) if one_line(msg) else ("tracebacks", f"multi-line: {msg!r}")
+        verdict = self.gate.check(d.t_source_s, t_arrival_source_s, d.p_mocap_m, d.q_mocap_rb)
+        if not verdict.accepted:
+            return "refused", str(verdict.reason)
+        p_world, q_world = self.frame.to_world(d.p_mocap_m, verdict.q_unit)
+        room = GATE.max_position_m * math.sqrt(3.0) + math.hypot(*self.frame.p_world_mocap_m)
+        if not (np.all(np.isfinite(p_world)) and np.all(np.isfinite(q_world))):
+            return "silently_wrong", f"non-finite world pose {p_world} {q_world}"
+        if float(np.linalg.norm(p_world)) > room * (1 + 1e-9):
+            return "silently_wrong", f"world position outside the room: {p_world}"
+        if abs(float(np.linalg.norm(q_world)) - 1.0) > 1e-9:
+            return "silently_wrong", f"world quaternion not unit: {q_world}"
+        pose = PoseSample(t_s=t_arrival_s - verdict.age_s, p_world_m=p_world, q_world_body=q_world)
+        self.estimator.update(pose)
+        est = self.estimator.estimate(t_arrival_s)
+        if est is None or not (
+            np.all(np.isfinite(est.p_world_m)) and np.all(np.isfinite(est.v_world_mps))
+        ):
+            return "silently_wrong", f"estimate not finite after {pose}"
+        return "ok", ""
+
+
+def mocap_stream(
+    rng: random.Random, fmt: str, codec: PoseCodec, packets: int, fault_rate: float
+) -> Iterator[tuple[bytes, float, float, str]]:
+    """A moving body's packets with faults: (payload, arrival monotonic, arrival UNIX, note)."""
+    t_unix0 = 1.7e9 + rng.uniform(0.0, 1e8)
+    t_mono0 = rng.uniform(0.0, 1e6)
+    p = np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(0, 2)])
+    seq = rng.randrange(2**32)
+    for k in range(packets):
+        t = k / 120.0
+        p = np.clip(p + rng.uniform(-0.05, 0.05) * np.ones(3), -5.0, 5.0)
+        yaw = rng.uniform(-math.pi, math.pi)
+        q = (math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2))
+        latency = rng.uniform(0.0, 0.02)
+        t_src, p_sent, note = t_unix0 + t, p, "clean"
+        if rng.random() < fault_rate:
+            kind = rng.random()
+            if kind < 0.15:
+                t_src += rng.choice((-1.0, -1e9, 1e9, 5e-3, -5e-3, 1e300))
+                note = "stamp shifted"
+            elif kind < 0.25:
+                p_sent = p + rng.choice((1.0, 1e3, 1e154, 1e300)) * np.array([1.0, 0.0, 0.0])
+                note = "jump"
+        if fmt == "ros2" and not -(2.0**31) <= t_src < 2.0**31:
+            t_src = t_unix0 + t  # ROS time cannot carry it; the corruption below may
+        payload = codec.encode(seq + k, t_src, p_sent.tolist(), q)
+        if note == "clean" and rng.random() < fault_rate:
+            payload = _corrupt(payload, fmt, rng)
+            note = "corrupted"
+        yield payload, t_mono0 + t + latency, t_unix0 + t + latency, note
+
+
+def fuzz_mocap(n: int, seed: int = 0, progress: Callable[[str], None] | None = None) -> FuzzCounts:
+    """``n`` packets in streams of 200 (gs1 and ros2 alternately), faults in ~30 % of them."""
+    rng = random.Random(seed)
+    counts = FuzzCounts("mocap")
+    codecs: dict[str, PoseCodec] = {"gs1": Gs1Codec(), "ros2": Ros2PoseStampedCodec()}
+    t0 = time.perf_counter()
+    stream = 0
+    while counts.inputs < n:
+        fmt = ("gs1", "ros2")[stream % 2]
+        stream += 1
+        pipe = MocapPipeline(codecs[fmt], _random_frame(rng))
+        for payload, t_mono, t_unix, note in mocap_stream(
+            rng, fmt, codecs[fmt], min(200, n - counts.inputs), 0.3
+        ):
+            try:
+                with _time_limit(HANG_S):
+                    outcome, detail = pipe.offer(payload, t_mono, t_unix)
+            except _Hang:
+                outcome, detail = "hangs", f"> {HANG_S} s"
+            except Exception as exc:
+                outcome, detail = "tracebacks", f"{type(exc).__name__}: {exc}"
+            counts.add(outcome, f"{fmt} {note}: {detail}: {payload.hex()}")
+            _tick(progress, counts, n, t0)
+    counts.wall_s = time.perf_counter() - t0
+    return counts
+
+
+# ------------------------------------------------------------------------------ the bench
+
+FUZZERS: dict[str, Callable[[int, int, Callable[[str], None] | None], FuzzCounts]] = {
+    "missions": fuzz_missions,
+    "calibration": fuzz_calibration,
+    "mocap": fuzz_mocap,
+}
+
+
+def _tick(progress: Callable[[str], None] | None, c: FuzzCounts, n: int, t0: float) -> None:
+    if progress is None or (c.inputs % 5000 and c.inputs != n):
+        return
+    dt = time.perf_counter() - t0
+    progress(
+        f"fuzz {c.surface}: {c.inputs}/{n} ({c.inputs / dt:.0f}/s): ok {c.ok}, refused "
+        f"{c.refused}, tracebacks {c.tracebacks}, hangs {c.hangs}, silently wrong "
+        f"{c.silently_wrong}"
+    )
+
+
+def bench_fuzz(
+    n_per_surface: int, seed: int = 0, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """Every surface with ``n_per_surface`` inputs: the counts per surface and in total."""
+    out: dict[str, Any] = {"inputs_per_surface": n_per_surface, "seed": seed, "hang_s": HANG_S}
+    t0 = time.perf_counter()
+    for name, fuzz in FUZZERS.items():
+        out[name] = fuzz(n_per_surface, seed, progress).as_json()
+    out["wall_s"] = time.perf_counter() - t0
+    out["failures"] = sum(
+        out[s]["tracebacks"] + out[s]["hangs"] + out[s]["silently_wrong"] for s in FUZZERS
+    )
+    return out
+
+
+def format_fuzz(f: dict[str, Any]) -> str:
+    """The counts as a table."""
+    rows = [
+        f"fuzz, {f['inputs_per_surface']} inputs per surface (seed {f['seed']}), "
+        f"{f['wall_s']:.0f} s wall:",
+        f"  {'surface':12s} {'inputs':>8s} {'ok':>8s} {'refused':>8s} {'tracebacks':>10s} "
+        f"{'hangs':>6s} {'wrong':>6s} {'rate/s':>8s}",
+    ]
+    for s in FUZZERS:
+        c = f[s]
+        rows.append(
+            f"  {s:12s} {c['inputs']:8d} {c['ok']:8d} {c['refused']:8d} {c['tracebacks']:10d} "
+            f"{c['hangs']:6d} {c['silently_wrong']:6d} {c['inputs_per_s'] or 0:8.0f}"
+        )
+        for kind, examples in c["examples"].items():
+            rows.append(f"    first {kind}: {examples[0].splitlines()[0][:200]}")
+    return "\n".join(rows)

@@ -1,4 +1,4 @@
-"""Logs as numpy arrays: the fast reader gives exactly what ``read_log`` gives, cut anywhere."""
+"""Logs as numpy arrays: fields, derived pose arrays, ragged lists, and a log cut anywhere."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from groundstation.analysis.arrays import load_log, read_records
+from groundstation.analysis.arrays import load_log
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import PAPER_VEHICLE
@@ -37,32 +37,33 @@ def sim_log_bytes() -> bytes:
         return p.read_bytes()
 
 
-def same(path: Path) -> None:
-    want = read_log(path)
-    got = read_records(path)
-    assert {k: v.messages for k, v in got.topics.items()} == want.messages
-    assert got.metadata == want.metadata
-    assert got.complete == want.complete
-    assert got.end_t_s == want.end_t_s
-
-
 @settings(max_examples=30, deadline=None)
 @given(st.floats(0.0, 1.0))
-def test_reader_matches_read_log_wherever_the_file_is_cut(
+def test_a_cut_log_gives_the_first_rows_of_every_field(
     tmp_path_factory: pytest.TempPathFactory, frac: float
 ) -> None:
     data = sim_log_bytes()
-    p = tmp_path_factory.mktemp("cut") / "cut.mcap"
+    d = tmp_path_factory.mktemp("cut")
+    (d / "full.mcap").write_bytes(data)
+    full = load_log(d / "full.mcap")
+    p = d / "cut.mcap"
     p.write_bytes(data[: max(8, int(len(data) * frac))])
     try:
-        want = read_log(p)
+        cut = load_log(p)
     except LogError as exc:
-        with pytest.raises(LogError) as got:
-            read_records(p)
-        assert str(got.value) == str(exc)
+        assert "run" in str(exc)  # cut before the run metadata was written
         return
-    del want
-    same(p)
+    assert not cut.complete and cut.damage is None
+    for topic in cut:
+        n = len(cut[topic])
+        assert 0 < n <= len(full[topic])
+        assert np.array_equal(cut[topic].log_t_s, full[topic].log_t_s[:n])
+        for name in cut[topic].names:
+            a, b = cut[topic][name], full[topic][name][:n]
+            if a.dtype == object:
+                assert [np.asarray(x).tolist() for x in a] == [np.asarray(x).tolist() for x in b]
+            else:
+                assert np.array_equal(a, b, equal_nan=a.dtype.kind == "f"), (topic, name)
 
 
 def test_channel_arrays(tmp_path: Path) -> None:

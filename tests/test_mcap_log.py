@@ -15,7 +15,6 @@ from pathlib import Path
 import pytest
 from mcap.reader import make_reader
 
-from groundstation.analysis.arrays import read_records
 from groundstation.analysis.trial import analyze_log
 from groundstation.cli.main import main
 from groundstation.edges.mcap_log import (
@@ -106,8 +105,7 @@ def test_file_is_standard_mcap_with_json_schemas(tmp_path: Path) -> None:
 
 
 def test_records_are_what_every_reader_expects(tmp_path: Path) -> None:
-    # The parts of the format that read_log, analysis.arrays (a direct record scan that takes
-    # uncompressed chunks as they are) and Foxglove rely on, whoever's writer made the file.
+    # The parts of the format that read_log and Foxglove rely on, whoever's writer made the file.
     path = tmp_path / "a.mcap"
     write_sample_log(path, 50)
     with open(path, "rb") as f:
@@ -137,7 +135,7 @@ def test_records_are_what_every_reader_expects(tmp_path: Path) -> None:
     assert summary is not None
     assert [s.name for s in summary.schemas.values()] == ["foxglove.PoseInFrame"]
     assert len(summary.channels) == 2
-    raw = read_records(path)
+    raw = read_log(path)
     assert raw.complete and raw.metadata == META
     assert raw.schemas == {
         "/mocap/a/pose": "foxglove.PoseInFrame",
@@ -284,10 +282,7 @@ def test_writer_killed_with_sigkill_leaves_a_readable_prefix(
     ks = [m["k"] for m in log.topic("/mocap/quad/pose")]
     assert ks == list(range(len(ks)))  # a prefix, in order, nothing garbled
     assert at_least <= len(ks) <= n
-    # The fast reader (analysis.arrays) reads the same prefix.
-    raw = read_records(path)
-    assert not raw.complete
-    assert raw.topic("/mocap/quad/pose") == log.topic("/mocap/quad/pose")
+    assert log.damage is None  # cut short by the kill, not damaged
 
 
 def test_not_a_log(tmp_path: Path) -> None:
@@ -376,6 +371,7 @@ def test_sim_killed_with_sigkill_leaves_a_readable_log(
     assert res.returncode == 0, res.stderr
     (rec,) = json.loads(res.stdout)
     assert rec["complete"] is False
+    assert rec["damage"] is None
     assert rec["mission"] == "circle"
     assert rec["controller"] == "lqr"
     start, end = rec["window_s"]

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from groundstation.analysis.arrays import read_records
-from groundstation.analysis.report import Report, fmt_stat, summarize, write_report
+from groundstation.analysis.report import Report, write_report
+from groundstation.analysis.report_tables import fmt_stat, summarize
 from groundstation.cli import analyze as cmd_analyze
 from groundstation.cli.main import main
 from groundstation.config.mission_loader import parse_mission
@@ -228,7 +229,7 @@ def test_cmd_analyze_registers_report_option() -> None:
 def test_summary_skips_aborted_trials(logs: list[Path]) -> None:
     from dataclasses import replace
 
-    from groundstation.analysis.report import load_trials
+    from groundstation.analysis.report_tables import load_trials
 
     trials = [t for p in logs[:2] for t in load_trials(p).trials]
     aborted = replace(trials[1], segment=replace(trials[1].segment, status="aborted"))

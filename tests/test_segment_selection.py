@@ -15,7 +15,8 @@ import pytest
 
 from groundstation.analysis.arrays import load_log, read_records
 from groundstation.analysis.replay import Player
-from groundstation.analysis.report import load_trials, write_report
+from groundstation.analysis.report import write_report
+from groundstation.analysis.report_tables import load_trials
 from groundstation.analysis.segment import (
     Event,
     MissionSpan,

@@ -45,7 +45,6 @@ from groundstation.config.mission_loader import parse_mission
 from groundstation.core.metrics import StepMetrics, TrackingMetrics, step_response, tracking_errors
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import VehicleParams
-from groundstation.edges.mcap_log import LogData
 from groundstation.errors import LogError, MissionError
 
 TAKEOFF_KINDS = frozenset({"takeoff", "takeoff_start", "take_off"})
@@ -389,7 +388,7 @@ def span_at(spans: Sequence[MissionSpan], t_s: float) -> MissionSpan:
 
 def mission_of_log(log: LogArrays) -> Mission:
     """The mission recorded in a log's metadata (LogError if absent or invalid)."""
-    return mission_of(LogData(path=log.path, metadata=log.metadata))
+    return mission_of(log.path, log.metadata)
 
 
 def spans_of_log(
@@ -525,6 +524,7 @@ def trial_metrics(
         driver=run.get("driver", ""),
         complete=log.complete,
         end_t_s=log.end_t_s,
+        damage=log.damage,
         window_s=(float(mt[sel][0]), float(mt[sel][-1])),
         metrics=TrackingMetrics(
             rmse_m=track.rmse_m,

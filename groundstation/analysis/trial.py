@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -9,7 +10,7 @@ from typing import Any
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.metrics import StepMetrics, TrackingMetrics
 from groundstation.core.missions import Mission
-from groundstation.edges.mcap_log import LogData
+from groundstation.edges.mcap_read import LogDamage
 from groundstation.errors import LogError, MissionError
 
 
@@ -30,9 +31,12 @@ class LogMetrics:
     driver: str
     """"sim", "live", ..."""
     complete: bool
-    """False if the log was cut short (crash)."""
+    """True if the log was closed and nothing in it is damaged."""
     end_t_s: float | None
     """Driver time of the last message, s."""
+    damage: LogDamage | None
+    """What in the log is damaged and what was lost (None: nothing), so figures from a damaged
+    log say so."""
     window_s: tuple[float, float]
     """Mission-time window the metrics cover, s."""
     metrics: TrackingMetrics
@@ -63,6 +67,7 @@ class LogMetrics:
             "seed": self.seed,
             "driver": self.driver,
             "complete": self.complete,
+            "damage": None if self.damage is None else self.damage.as_json(),
             "end_t_s": self.end_t_s,
             "window_s": list(self.window_s),
             "samples": m.samples,
@@ -76,13 +81,13 @@ class LogMetrics:
         }
 
 
-def mission_of(log: LogData) -> Mission:
+def mission_of(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> Mission:
     """The mission recorded in a log's metadata."""
-    meta = log.metadata.get("mission")
+    meta = metadata.get("mission")
     if meta is None or "text" not in meta:
-        raise LogError(f"{log.path}: no mission metadata: cannot tell which trial it holds")
+        raise LogError(f"{path}: no mission metadata: cannot tell which trial it holds")
     try:
-        return parse_mission(meta["text"], f"{log.path} (mission metadata)")
+        return parse_mission(meta["text"], f"{path} (mission metadata)")
     except MissionError as exc:
         raise LogError(str(exc)) from None
 

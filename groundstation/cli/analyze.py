@@ -13,7 +13,7 @@ import json
 import sys
 import time
 
-from groundstation.analysis.trial import analyze_log
+from groundstation.analysis.trial import LogMetrics, analyze_log
 from groundstation.cli.sim import print_metrics
 
 
@@ -57,12 +57,22 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(results, indent=2))
         return 0
     for lm, r in zip(measured, results, strict=True):
-        status = "" if r["complete"] else f"  [log ends at t = {r['end_t_s']:.2f} s: truncated]"
-        print(f"{r['log']}: {r['mission']} with {r['controller']} (seed {r['seed']}){status}")
+        print(f"{r['log']}: {r['mission']} with {r['controller']} (seed {r['seed']}){_status(lm)}")
+        if lm.damage is not None:
+            print(f"  DAMAGED, figures from what could be read: {lm.damage.describe()}")
         if lm.scope:
             print(f"  measured: {lm.scope}")
         print_metrics(r)
     return 0
+
+
+def _status(lm: LogMetrics) -> str:
+    if lm.damage is not None:
+        return "  [DAMAGED]"
+    if lm.complete:
+        return ""
+    end = "no message" if lm.end_t_s is None else f"t = {lm.end_t_s:.2f} s"
+    return f"  [log ends at {end}: truncated]"
 
 
 def _report(args: argparse.Namespace) -> int:

@@ -30,18 +30,14 @@ from __future__ import annotations
 import contextlib
 import json
 import math
-import struct
-from collections.abc import Callable, Iterator, Mapping
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import orjson
-from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
 
 from groundstation.core.log_time import stamp
+from groundstation.edges.mcap_read import LogData, read_mcap
 from groundstation.errors import LogError
 
 if TYPE_CHECKING:
@@ -406,75 +402,17 @@ class LogWriter:
         self.close()
 
 
-@dataclass
-class LogData:
-    """A log read back: messages per topic (decoded JSON, in file order) and metadata."""
-
-    path: Path
-    """The file."""
-    messages: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
-    """Decoded messages per topic."""
-    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    """Metadata records by name."""
-    complete: bool = False
-    """True if the file ends with a footer (closed properly)."""
-    end_t_s: float | None = None
-    """Log time of the last message read, s."""
-
-    def topic(self, name: str) -> list[dict[str, Any]]:
-        """Messages of one topic (empty if absent)."""
-        return self.messages.get(name, [])
-
-
-def iter_records(path: Path) -> Iterator[Any]:
-    """MCAP records of a file in order, stopping quietly where a crash truncated it."""
-    with open(path, "rb") as f:
-        reader = StreamReader(f, skip_magic=False)
-        try:
-            yield from reader.records
-        except (McapError, EOFError, struct.error, ValueError):
-            return
-
-
 def read_log(path: str | Path) -> LogData:
-    """Read a whole log (closed or truncated by a crash). Not an MCAP file -> LogError."""
-    p = Path(path)
-    try:
-        with open(p, "rb") as f:
-            magic = f.read(8)
-    except OSError as exc:
-        raise LogError(f"{p}: cannot read log ({exc.strerror or exc})") from None
-    if magic != b"\x89MCAP0\r\n":
-        raise LogError(
-            f"{p}: not an MCAP file (bad magic); expected a .mcap log written by groundstation"
-        )
-    data = LogData(path=p)
-    channels: dict[int, str] = {}
-    for rec in iter_records(p):
-        if isinstance(rec, Message):
-            topic = channels.get(rec.channel_id)
-            if topic is None:
-                continue
-            try:
-                msg = orjson.loads(rec.data)
-            except orjson.JSONDecodeError:
-                continue
-            data.messages.setdefault(topic, []).append(msg)
-            data.end_t_s = rec.log_time / 1e9
-        elif isinstance(rec, Channel):
-            channels[rec.id] = rec.topic
-        elif isinstance(rec, Metadata):
-            data.metadata[rec.name] = dict(rec.metadata)
-        elif isinstance(rec, Footer):
-            data.complete = True
-        elif isinstance(rec, Schema):
-            pass
-    run = data.metadata.get("run")
+    """Read a whole groundstation log (closed, cut short by a crash, or damaged: see
+    :mod:`groundstation.edges.mcap_read`). Not an MCAP file, or not ours -> LogError."""
+    log = read_mcap(path)
+    run = log.metadata.get("run")
     if run is None:
-        raise LogError(f"{p}: no 'run' metadata: not a groundstation log")
+        damaged = f" (damaged: {log.damage.describe()})" if log.damage else ""
+        raise LogError(f"{log.path}: no 'run' metadata: not a groundstation log{damaged}")
     version = run.get("log_format_version")
     if version != LOG_FORMAT_VERSION:
         raise LogError(
-            f"{p}: log format version {version!r}: this groundstation reads version {LOG_FORMAT_VERSION}"
+            f"{log.path}: log format version {version!r}: this groundstation reads version {LOG_FORMAT_VERSION}"
         )
-    return data
+    return log

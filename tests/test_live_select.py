@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from groundstation.bench.e2e import free_port, make_calibration_dir
+from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
@@ -33,6 +33,7 @@ from groundstation.core.pipeline import TickResult
 from groundstation.core.signals import PoseSample
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.edges.mcap_log import read_log
+from groundstation.edges.ports import free_port
 from groundstation.live.service import LiveService
 from groundstation.live.settings import LiveSettings
 from groundstation.live.stats import LiveStats

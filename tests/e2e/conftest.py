@@ -36,9 +36,10 @@ from typing import Any
 
 import pytest
 
-from groundstation.bench.e2e import free_port, make_calibration_dir
+from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.config.mission_loader import load_mission
 from groundstation.edges.mcap_log import LogData, read_log
+from groundstation.edges.ports import free_port
 from groundstation.edges.realtime import realtime_permitted, set_policy_all_threads
 from groundstation.mock.service import control_request
 

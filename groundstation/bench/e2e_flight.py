@@ -1,0 +1,391 @@
+"""One bench flight of the live stack: mock mocap -> zenoh -> ``fly`` -> MAVLink -> mock PX4.
+
+:func:`fly_once` flies a hover trial with the real ``groundstation fly`` (a subprocess) against
+the mock vehicle, which runs in this process so that its hooks see both ends:
+
+* **latency**: ``MockHooks.on_mocap_published`` stamps each pose as it leaves the mock's zenoh
+  publisher (monotonic clock, after ``put`` returned); ``fly --tag-setpoints`` carries the
+  sequence number of the newest pose in every SET_ATTITUDE_TARGET (``time_boot_ms``), and
+  ``MockHooks.on_attitude_target`` stamps its arrival. Latency = arrival - publish of that pose,
+  over the setpoints of the trial (both processes read the same CLOCK_MONOTONIC).
+* **stages** (from the flight's log, same clock): publish -> zenoh callback in ``fly`` ->
+  the asyncio loop -> tick start -> setpoint sent -> arrival at the mock.
+* **period jitter**: |tick-to-tick period - nominal| of the trial's ticks (log).
+* **missed ticks**: deadlines without a tick in the trial (``fly``'s own count, and gaps in the
+  log longer than 1.5 periods).
+
+With ``realtime`` this process and ``fly`` run under SCHED_FIFO, as a lab would run the ground
+station; without it, figures on a loaded host measure the OS scheduler as much as the code
+(see groundstation/edges/realtime.py).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import socket
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from groundstation.config.calibration_dir import load_calibration
+from groundstation.config.mocap_config import load_mocap_config
+from groundstation.edges.mavlink.px4_vehicle_side import AttitudeTargetIn, VehicleLinkConfig
+from groundstation.edges.mcap_log import read_log
+from groundstation.edges.ports import free_port
+from groundstation.edges.realtime import set_policy_all_threads, to_normal_priority
+from groundstation.errors import BenchError
+from groundstation.mock.service import MockConfig, MockHooks, MockVehicleService
+
+Progress = Callable[[str], None]
+
+
+def hover_mission_text(name: str, rate_hz: float, duration_s: float) -> str:
+    """A hover trial at (0, 0, 1) m without simulated disturbance (a ``fan`` trial, no fan)."""
+    return f"""[mission]
+name = "{name}"
+kind = "fan"
+rate_hz = {rate_hz}
+yaw_deg = 0.0
+duration_s = {duration_s}
+
+[geofence]
+min_m = [-1.8, -1.8, 0.0]
+max_m = [1.8, 1.8, 2.0]
+
+[disturbance]
+paper_sigma = false
+
+[fan]
+hover_m = [0.0, 0.0, 1.0]
+"""
+
+
+def _pct(xs: Sequence[float], q: float) -> float | None:
+    return float(np.percentile(np.asarray(xs), q)) if len(xs) else None
+
+
+def _ms(x: float | None) -> float | None:
+    return None if x is None else 1e3 * x
+
+
+@dataclass
+class _Recorder:
+    """What the mock's hooks saw (called on the mock's loop)."""
+
+    published: dict[int, float] = field(default_factory=dict)
+    arrivals: list[tuple[float, int]] = field(default_factory=list)
+
+    def on_mocap(self, seq: int, t_pub: float, _t_source: float) -> None:
+        self.published[seq] = t_pub
+
+    def on_target(self, t_arrival: float, msg: AttitudeTargetIn) -> None:
+        self.arrivals.append((t_arrival, round(msg.t_boot_s * 1e3)))
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One bench flight."""
+
+    rate_hz: float
+    """Control rate, Hz."""
+    tick_source: str
+    """"mocap" or "clock"."""
+    ticks: int
+    """Trial ticks to fly (the trial lasts ticks / rate_hz + 1 s)."""
+    dashboard: str = "off"
+    """"off" (``fly --no-dashboard``), "idle" (dashboard served, no client) or "browser" (a
+    headless Chromium holds the dashboard open during the trial)."""
+
+
+async def fly_once(
+    spec: RunSpec,
+    *,
+    cal_dir: Path,
+    work: Path,
+    controller: str,
+    realtime: bool,
+    timeout_s: float,
+) -> dict[str, Any]:
+    gs_port = free_port()
+    duration = spec.ticks / spec.rate_hz + 1.0
+    name = f"bench_{int(spec.rate_hz)}hz_{spec.tick_source}_{spec.dashboard}"
+    mission = work / f"{name}.toml"
+    mission.write_text(hover_mission_text(name, spec.rate_hz, duration))
+    log_path = work / f"{name}.mcap"
+    cal = load_calibration(str(cal_dir))
+    rec = _Recorder()
+    mock = MockVehicleService(
+        MockConfig(
+            link=VehicleLinkConfig(bind_host="127.0.0.1", bind_port=0, target_port=gs_port),
+            params=cal.params,
+            controllers=cal.controllers,
+            mocap_config=load_mocap_config(cal_dir / "mocap.toml"),
+        ),
+        hooks=MockHooks(on_mocap_published=rec.on_mocap, on_attitude_target=rec.on_target),
+    )
+    await mock.start()
+    if realtime:
+        # After the mock's set-up (numba may compile its physics on a fresh machine: seconds of
+        # CPU that must not run at RT priority), like fly --realtime.
+        set_policy_all_threads(os.SCHED_FIFO, 10)
+    cmd = [
+        sys.executable,
+        "-m",
+        "groundstation",
+        "fly",
+        str(mission),
+        "--controller",
+        controller,
+        "--calibration",
+        str(cal_dir),
+        "--vehicle",
+        f"udpin://127.0.0.1:{gs_port}",
+        "--log",
+        str(log_path),
+        "--json",
+        "--tag-setpoints",
+        "--tick-source",
+        spec.tick_source,
+    ]
+    dashboard_port = free_port(socket.SOCK_STREAM)
+    if spec.dashboard == "off":
+        cmd.append("--no-dashboard")
+    else:
+        cmd += ["--dashboard-port", str(dashboard_port)]
+    if realtime:
+        cmd.append("--realtime")
+    proc = await asyncio.create_subprocess_exec(
+        *cmd,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+        # Not the bench's SCHED_FIFO: fly raises itself (--realtime) after its set-up.
+        preexec_fn=to_normal_priority if realtime else None,
+    )
+    browser: asyncio.subprocess.Process | None = None
+    browser_connected_t: float | None = None
+    try:
+        if spec.dashboard == "browser":
+            browser, browser_connected_t = await _open_browser(
+                f"http://127.0.0.1:{dashboard_port}", proc, name
+            )
+        out, err = await asyncio.wait_for(proc.communicate(), timeout_s)
+    except TimeoutError:
+        proc.kill()
+        _, err = await proc.communicate()
+        tail = err.decode(errors="replace").strip().splitlines()[-3:]
+        raise BenchError(
+            f"bench flight {name}: fly did not finish in {timeout_s:.0f} s; its last lines: "
+            + " | ".join(tail)
+        ) from None
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            await proc.wait()
+        if browser is not None:
+            await _close_browser(browser)
+        mocap_timing = mock.status()["mocap_timing"]
+        await mock.stop()
+        if realtime:
+            set_policy_all_threads(os.SCHED_OTHER, 0)
+    text = out.decode()
+    if proc.returncode not in (0, 2) or "{" not in text:
+        # 2 = the flight ended early (a failsafe): its figures are still figures.
+        tail = err.decode(errors="replace").strip().splitlines()[-15:]
+        raise BenchError(f"bench flight {name}: fly exited {proc.returncode}:\n" + "\n".join(tail))
+    summary = json.loads(text[text.index("{") :])
+    result = _analyze(spec, log_path, rec, summary, t_from=browser_connected_t)
+    result["dashboard"] = spec.dashboard
+    if spec.dashboard == "browser" and result["trial_ticks"] < spec.ticks // 2:
+        raise BenchError(
+            f"bench flight {name}: the browser connected too late: {result['trial_ticks']} of "
+            f"{spec.ticks} trial ticks with it"
+        )
+    result["exit_code"] = proc.returncode
+    result["failsafe_events"] = [
+        e["message"]
+        for e in read_log(log_path).topic("/events")
+        if e["kind"] == "fsm" and e["message"].startswith("fault")
+    ]
+    # The source's own period jitter (the mock's publisher): what mocap-started ticks inherit.
+    result["mock_mocap_period_jitter_p99_ms"] = mocap_timing["jitter_p99_ms"]
+    return result
+
+
+def _analyze(
+    spec: RunSpec,
+    log_path: Path,
+    rec: _Recorder,
+    summary: dict[str, Any],
+    *,
+    t_from: float | None = None,
+) -> dict[str, Any]:
+    """Figures over the trial window (from ``t_from`` if later: a browser's connection)."""
+    log = read_log(log_path)
+    events = log.topic("/events")
+    starts = [e["t_s"] for e in events if e["kind"] == "trial_start"]
+    if not starts:
+        raise BenchError(f"{log_path}: the bench flight never started its trial")
+    t_start = starts[0] if t_from is None else max(starts[0], t_from)
+    ends = [e["t_s"] for e in events if e["kind"] == "trial_end"]
+    t_end = ends[0] if ends else float(log.end_t_s or t_start)
+    lat = [
+        t_arr - rec.published[seq]
+        for t_arr, seq in rec.arrivals
+        if t_start <= t_arr <= t_end and seq in rec.published
+    ]
+    diags = [d for d in log.topic("/control/diagnostics") if t_start <= d["t_s"] <= t_end]
+    t_tick = np.array([d["t_s"] for d in diags])
+    period = 1.0 / spec.rate_hz
+    periods = np.diff(t_tick)
+    jitter = np.abs(periods - period)
+    gaps_missed = int(np.sum(np.maximum(np.round(periods / period) - 1.0, 0.0)))
+    arrival_by_seq: dict[int, float] = {}
+    for t_arr, tag in rec.arrivals:
+        arrival_by_seq.setdefault(tag, t_arr)
+    stages: dict[str, list[float]] = {
+        "publish_to_zenoh_callback": [],
+        "zenoh_callback_to_loop": [],
+        "loop_to_tick_start": [],
+        "tick_start_to_sent": [],
+        "sent_to_mock_arrival": [],
+    }
+    for d in diags:
+        seq = int(d["pose_seq"]) if d.get("pose_seq") is not None else -1
+        if seq not in rec.published or d.get("pose_arrival_t_s") is None:
+            continue
+        stages["publish_to_zenoh_callback"].append(d["pose_arrival_t_s"] - rec.published[seq])
+        stages["zenoh_callback_to_loop"].append(d["pose_handled_t_s"] - d["pose_arrival_t_s"])
+        stages["loop_to_tick_start"].append(d["t_s"] - d["pose_handled_t_s"])
+        stages["tick_start_to_sent"].append(d["sent_t_s"] - d["t_s"])
+        arr = arrival_by_seq.get(seq)
+        if arr is not None and arr >= d["sent_t_s"]:
+            stages["sent_to_mock_arrival"].append(arr - d["sent_t_s"])
+    triggers = [d.get("tick_trigger", "") for d in diags]
+    return {
+        "rate_hz": spec.rate_hz,
+        "tick_source": spec.tick_source,
+        "trial_start_t_s": starts[0],
+        "window_start_t_s": t_start,
+        "browser_connected_t_s": t_from,
+        "trial_ticks": len(diags),
+        "paired_setpoints": len(lat),
+        "latency_p50_ms": _ms(_pct(lat, 50)),
+        "latency_p99_ms": _ms(_pct(lat, 99)),
+        "latency_max_ms": _ms(max(lat)) if lat else None,
+        "period_jitter_p50_ms": _ms(_pct(list(jitter), 50)),
+        "period_jitter_p99_ms": _ms(_pct(list(jitter), 99)),
+        "period_jitter_max_ms": _ms(float(jitter.max())) if jitter.size else None,
+        "missed_ticks_in_trial": gaps_missed,
+        "missed_ticks_whole_run": summary.get("missed_ticks"),
+        "pose_triggered_fraction": (triggers.count("mocap") / len(triggers)) if triggers else None,
+        "stages_p50_ms": {k: _ms(_pct(v, 50)) for k, v in stages.items()},
+        "stages_p99_ms": {k: _ms(_pct(v, 99)) for k, v in stages.items()},
+        "fly_summary": summary,
+    }
+
+
+async def _wait_for_tcp(port: int, proc: asyncio.subprocess.Process, timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if proc.returncode is not None:
+            raise BenchError(f"fly exited {proc.returncode} before its dashboard came up")
+        try:
+            _, writer = await asyncio.open_connection("127.0.0.1", port)
+        except OSError:
+            await asyncio.sleep(0.2)
+            continue
+        writer.close()
+        with contextlib.suppress(OSError):
+            await writer.wait_closed()
+        return
+    raise BenchError(f"the dashboard on port {port} did not come up in {timeout_s:.0f} s")
+
+
+async def _open_browser(
+    url: str, fly: asyncio.subprocess.Process, name: str
+) -> tuple[asyncio.subprocess.Process, float]:
+    """Start the headless browser on ``url`` (normal priority); returns it and the monotonic
+    time its viser client was connected."""
+    await _wait_for_tcp(int(url.rsplit(":", 1)[1]), fly, 60.0)
+    browser = await asyncio.create_subprocess_exec(
+        sys.executable,
+        "-m",
+        "groundstation.bench.headless_browser",
+        url,
+        stdin=asyncio.subprocess.PIPE,
+        stdout=asyncio.subprocess.PIPE,
+        stderr=asyncio.subprocess.PIPE,
+        preexec_fn=to_normal_priority,
+    )
+    assert browser.stdout is not None
+    try:
+        line = await asyncio.wait_for(browser.stdout.readline(), 120.0)
+    except TimeoutError:
+        line = b""
+    text = line.decode().strip()
+    if not text.startswith("connected "):
+        await _close_browser(browser)
+        err = b"" if browser.stderr is None else await browser.stderr.read()
+        raise BenchError(
+            f"bench flight {name}: the headless browser did not connect to {url}: "
+            + (err.decode(errors="replace").strip().splitlines() or ["no output"])[-1]
+        )
+    return browser, float(text.split()[1])
+
+
+async def _close_browser(browser: asyncio.subprocess.Process) -> None:
+    if browser.returncode is None and browser.stdin is not None:
+        browser.stdin.close()
+    try:
+        await asyncio.wait_for(browser.wait(), 20.0)
+    except TimeoutError:
+        browser.kill()
+        await browser.wait()
+
+
+async def fly_specs(
+    specs: Sequence[RunSpec],
+    cal_dir: Path,
+    work: Path,
+    controller: str,
+    realtime: bool,
+    progress: Progress | None,
+    *,
+    keep_going: bool = False,
+) -> list[dict[str, Any]]:
+    """Fly ``specs`` in order; with ``keep_going`` a failed flight is recorded (``error``) and the
+    next one flown, else the failure propagates."""
+    runs: list[dict[str, Any]] = []
+    for spec in specs:
+        if progress is not None:
+            dash = "" if spec.dashboard == "off" else f", dashboard {spec.dashboard}"
+            progress(
+                f"bench: {spec.ticks} ticks at {spec.rate_hz:g} Hz on the {spec.tick_source}{dash}"
+            )
+        timeout = spec.ticks / spec.rate_hz + 90.0
+        try:
+            runs.append(
+                await fly_once(
+                    spec,
+                    cal_dir=cal_dir,
+                    work=work,
+                    controller=controller,
+                    realtime=realtime,
+                    timeout_s=timeout,
+                )
+            )
+        except BenchError as exc:
+            if not keep_going:
+                raise
+            if progress is not None:
+                progress(f"bench: flight failed, going on: {exc}")
+            runs.append({"dashboard": spec.dashboard, "error": str(exc)})
+    return runs

@@ -51,7 +51,7 @@ from groundstation.live.ending import StopRequest, run_end
 from groundstation.live.events import Event
 from groundstation.live.operator import AutoOperator
 from groundstation.live.preflight import preflight_refusal
-from groundstation.live.records import TickTiming, pose_message, tick_messages
+from groundstation.live.records import LiveTickLog, TickTiming, pose_message
 from groundstation.live.requests import Px4Requests
 from groundstation.live.scheduler import TickScheduler, TickTrigger
 from groundstation.live.selection import (
@@ -110,6 +110,7 @@ class LiveService:
             mocap_rate_hz=settings.mocap.gate.expected_rate_hz,
         )
         self.stats.period_s = self.scheduler.period_s
+        self._tick_log = LiveTickLog(settings.mission, settings.mocap.bodies[0])
         self._desk = CommandDesk(
             refusal=self._selection_refusal, apply=self._apply_selection, on_event=self._event
         )
@@ -327,6 +328,7 @@ class LiveService:
         self.s = setup.settings
         self.tick.install(setup)
         self._view = setup.view
+        self._tick_log = LiveTickLog(self.s.mission, self.s.mocap.bodies[0])
         self.scheduler.set_rate(
             1.0 / self.s.mission.rate_hz, self.s.mocap.gate.expected_rate_hz, self._clock()
         )
@@ -419,7 +421,7 @@ class LiveService:
 
     def _log_tick(self, now: float, sent: Sent, timing: TickTiming) -> None:
         if self._log is not None:
-            for topic, t_s, msg in tick_messages(now, sent, timing):
+            for topic, t_s, msg in self._tick_log.messages(now, sent, timing):
                 self._log.write(topic, t_s, msg)
 
     def _send(self, sent: Sent) -> bool:

@@ -118,18 +118,21 @@ def test_a_decay_faster_than_the_physics_step_resolves_is_refused() -> None:
     ("table", "rate", "ok"),
     [
         ("cfo_mcc", 500, False),
+        ("cfo_mcc", 5e-324, False),  # found by the bench: 1200 / rate overflowed in round()
         ("cfo_mcc", 600, True),
         ("px4_attitude", 350, False),
         ("px4_attitude", 400, True),
     ],
 )
 def test_attitude_rates_must_divide_the_physics_rate_at_load(
-    table: str, rate: int, ok: bool
+    table: str, rate: float, ok: bool
 ) -> None:
     head = f"[{table}]"
     start = CONTROLLERS.index(head)
     i = CONTROLLERS.index("rate_hz = 300.0", start)
-    text = CONTROLLERS[:i] + f"rate_hz = {rate}.0" + CONTROLLERS[i + len("rate_hz = 300.0") :]
+    text = (
+        CONTROLLERS[:i] + f"rate_hz = {float(rate)!r}" + CONTROLLERS[i + len("rate_hz = 300.0") :]
+    )
     if ok:
         cfg = parse_controllers(text, "controllers.toml")
         assert getattr(cfg, table).rate_hz == rate
@@ -137,7 +140,7 @@ def test_attitude_rates_must_divide_the_physics_rate_at_load(
     with pytest.raises(ControllerConfigError) as info:
         parse_controllers(text, "controllers.toml")
     msg = str(info.value)
-    assert f"{table}.rate_hz = {rate}.0: must divide the sim physics rate 1200 Hz" in msg
+    assert f"{table}.rate_hz = {float(rate)!r}: must divide the sim physics rate 1200 Hz" in msg
     assert "1200, 600, 400, 300" in msg and len(msg.splitlines()) == 1
 
 

@@ -179,6 +179,16 @@ def test_the_issue_cases_are_refused_quickly_on_one_line(
         assert n in msg, (n, msg)
 
 
+def test_a_negative_zero_is_read_as_zero() -> None:
+    """Found by the bench: sigma_noise_max_mps2 = -0.0 passed ">= 0" and made numpy's uniform
+    raise in the disturbance model."""
+    text = CIRCLE.replace("paper_sigma = true", "paper_sigma = true\nsigma_noise_max_mps2 = -0.0")
+    m = parse_mission(text, "c.toml")
+    assert m.disturbance.paper_sigma is not None
+    assert math.copysign(1.0, m.disturbance.paper_sigma.noise_max_mps2) == 1.0
+    assert check_mission(m) is None
+
+
 def test_fan_spread_of_1e_300_is_refused() -> None:
     text = TEXTS["fan"].replace("spread_deg = 20.0", "spread_deg = 1e-300")
     with pytest.raises(MissionError, match=r"disturbance\.fan\.spread_deg = 1e-300: must be in"):

@@ -95,7 +95,7 @@ class FuzzCounts:
         if outcome in ("tracebacks", "hangs", "silently_wrong"):
             kept = self.examples.setdefault(outcome, [])
             if len(kept) < 5:
-                kept.append(example[:2000])
+                kept.append(example[:200_000])
 
     def as_json(self) -> dict[str, Any]:
         """The numbers (and the kept examples)."""

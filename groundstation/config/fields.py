@@ -57,7 +57,9 @@ def _as_float(v: Any) -> float | None:
     if isinstance(v, bool) or not isinstance(v, int | float):
         return None
     try:
-        return float(v)
+        # + 0.0 turns -0.0 into 0.0: a zero's sign means nothing in a file, and would reach
+        # code that tests the sign bit (numpy's uniform(0, -0.0) raises).
+        return float(v) + 0.0
     except OverflowError:
         return math.inf if v > 0 else -math.inf
 

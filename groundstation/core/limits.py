@@ -121,7 +121,7 @@ SIGMA_BOUND_MPS2 = Bound(-50.0, 50.0, "m/s^2", "the disturbance bound")
 
 def divides_physics_rate(rate_hz: float) -> bool:
     """Whether a vehicle-side loop at ``rate_hz`` sits on the physics grid (SIM_PHYSICS_HZ / k)."""
-    if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= SIM_PHYSICS_HZ):
+    if not (math.isfinite(rate_hz) and 1.0 <= rate_hz <= SIM_PHYSICS_HZ):
         return False
     k = round(SIM_PHYSICS_HZ / rate_hz)
     return k >= 1 and abs(k * rate_hz - SIM_PHYSICS_HZ) <= 1e-6 * SIM_PHYSICS_HZ

@@ -21,7 +21,7 @@ from groundstation.core.estimator import PoseEstimator
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import PAPER_VEHICLE
 from groundstation.core.pipeline import ControlPipeline
-from groundstation.core.signals import AttitudeSetpoint, Estimate, PoseSample, ReferenceSample
+from groundstation.core.signals import AttitudeSetpoint, Estimate, PoseSample, Preview
 from groundstation.core.tick_record import (
     VIEWS_RATE_HZ,
     Decimator,
@@ -89,12 +89,12 @@ def _record(
             v_world_mps=np.array([0.3, 0.0, 0.0]),
             q_world_body=np.array([1.0, 0.0, 0.0, 0.0]),
         ),
-        reference=ReferenceSample(
-            t_s=mission_t_s,
-            p_world_m=np.array([0.0, 0.0, 1.0]),
-            v_world_mps=np.zeros(3),
-            a_world_mps2=np.zeros(3),
-            yaw_rad=0.25,
+        preview=Preview(  # two rows: only row 0 is logged
+            t_s=np.array([mission_t_s, mission_t_s + 0.1]),
+            p_world_m=np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.0]]),
+            v_world_mps=np.zeros((2, 3)),
+            a_world_mps2=np.zeros((2, 3)),
+            yaw_rad=np.array([0.25, 0.3]),
         ),
         output=ControlOutput(a_world_mps2=np.array([0.1, 0.2, -0.3]), diagnostics=d),
         setpoint=AttitudeSetpoint(
@@ -152,6 +152,7 @@ def test_values_come_from_the_record(mission: Mission) -> None:
     msgs = {topic: m for topic, _, m in TickLog(mission, "quad1").messages(rec)}
     assert msgs["/estimate"]["p_world_m"] == rec.estimate.p_world_m.tolist()
     assert msgs["/reference"]["mission_t_s"] == 0.5
+    assert msgs["/reference"]["p_world_m"] == [0.0, 0.0, 1.0]
     assert msgs["/reference"]["yaw_rad"] == 0.25
     assert msgs["/reference"]["phase"] == "trial"
     sp = msgs["/control/setpoint"]
@@ -208,7 +209,7 @@ def test_views_show_the_body_the_tube_and_the_error(mission: Mission) -> None:
     cube = msgs["/scene"]["entities"][0]["cubes"][0]
     assert [cube["size"][k] for k in "xyz"] == pytest.approx([0.1, 0.12, 0.08], abs=1e-12)
     err = msgs["/control/error"]
-    assert err["e_world_m"] == pytest.approx((p - rec.reference.p_world_m).tolist(), abs=1e-12)
+    assert err["e_world_m"] == pytest.approx((p - rec.preview.p_world_m[0]).tolist(), abs=1e-12)
     assert err["mission_t_s"] == 0.1
 
 
@@ -260,8 +261,9 @@ def test_setpoint_and_reference_messages_for_ticks_without_the_pipeline() -> Non
         "thrust_normalized": 0.2,
         "phase": "ground",
     }
-    r = ReferenceSample(3.0, np.array([1.0, 2.0, 3.0]), np.zeros(3), np.zeros(3), 0.5)
-    ref = reference_message(2.0, -1.0, r, "takeoff")
+    ref = reference_message(
+        2.0, -1.0, np.array([1.0, 2.0, 3.0]), np.zeros(3), [0, 0, 0], 0.5, "takeoff"
+    )
     assert ref["p_world_m"] == [1.0, 2.0, 3.0] and ref["mission_t_s"] == -1.0
     assert set(SCHEMAS["groundstation.Reference"]["properties"]) <= set(ref)
 
@@ -277,7 +279,7 @@ def test_from_tick_takes_the_pipelines_result(mission: Mission) -> None:
     rec = TickRecord.from_tick(
         0.05, res, mission_t_s=0.25, thrust_normalized=0.4, step_latency_s=None, controller="lqr"
     )
-    assert rec.reference.p_world_m.tolist() == res.preview.p_world_m[0].tolist()
+    assert rec.preview is res.preview
     assert rec.setpoint is res.setpoint and rec.output is res.output
     msgs = {t: m for t, _, m in TickLog(mission, "q").messages(rec)}
     assert msgs["/control/diagnostics"]["step_latency_s"] is None

@@ -49,7 +49,7 @@ from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import VehicleParams
-from groundstation.core.signals import Estimate, ReferenceSample
+from groundstation.core.signals import Estimate, Preview
 from groundstation.core.tick_record import TickLog, TickRecord
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.errors import LogError
@@ -497,7 +497,7 @@ def counterfactual(
                 t_s=t,
                 mission_t_s=mission_t,
                 estimate=est,
-                reference=_logged_reference(r),
+                preview=_logged_reference(r),
                 output=res,
                 setpoint=sp,
                 thrust_normalized=prm.thrust_n_to_normalized(sp.thrust_n),
@@ -521,14 +521,15 @@ def counterfactual(
     )
 
 
-def _logged_reference(r: dict[str, Any]) -> ReferenceSample:
-    """The reference a logged tick flew (its /reference message), logged again as it was."""
-    return ReferenceSample(
-        t_s=float(r["mission_t_s"]),
-        p_world_m=np.array(r["p_world_m"], dtype=float),
-        v_world_mps=np.array(r["v_world_mps"], dtype=float),
-        a_world_mps2=np.array(r["a_world_mps2"], dtype=float),
-        yaw_rad=float(r["yaw_rad"]),
+def _logged_reference(r: dict[str, Any]) -> Preview:
+    """The reference a logged tick flew (its /reference message) as a one-row preview: the
+    counterfactual log's /reference and /control/error are the flight's."""
+    return Preview(
+        t_s=np.array([float(r["mission_t_s"])]),
+        p_world_m=np.array([r["p_world_m"]], dtype=float),
+        v_world_mps=np.array([r["v_world_mps"]], dtype=float),
+        a_world_mps2=np.array([r["a_world_mps2"]], dtype=float),
+        yaw_rad=np.array([float(r["yaw_rad"])]),
     )
 
 

@@ -24,7 +24,7 @@ Channels, in the order they are yielded:
 
 - ``/scene/reference`` on the first record of a trial (``mission_t_s`` turns >= 0): the
   whole reference path and the geofence;
-- every record: ``/estimate``, ``/reference`` (the reference at the tick), ``/control/setpoint``,
+- every record: ``/estimate``, ``/reference`` (preview row 0), ``/control/setpoint``,
   ``/control/diagnostics`` (the controller's status, cost, iterations, solve time, fallbacks,
   step latency, then its extra scalars ``ControlDiagnostics.extra`` such as the tube excess,
   the disturbance estimate or the integrator state, then the driver's own fields);
@@ -35,9 +35,16 @@ Channels, in the order they are yielded:
   nominal path, when the controller has a nominal plan) and ``/control/error``.
 
 Ticks that do not run the pipeline (live: ground idle, hold, touchdown, position targets) log
-their setpoint or reference with :func:`setpoint_message` and :func:`reference_message`, the
-same layouts. Every ``t_s`` is the driver's clock; ``mission_t_s`` the time since the trial
-started. Arrays are world ENU, quaternions (w, x, y, z) body FLU -> world.
+the same layouts through :func:`setpoint_message` and :func:`reference_message`::
+
+    log.write("/control/setpoint", now,
+              setpoint_message(now, (0.0, 0.0, 0.0), q, thrust_n, thrust_normalized, phase))
+    r = reference.sample(ref_t)
+    log.write("/reference", now, reference_message(
+        now, mission_t, r.p_world_m, r.v_world_mps, r.a_world_mps2, r.yaw_rad, phase))
+
+Every ``t_s`` is the driver's clock; ``mission_t_s`` the time since the trial started. Arrays
+are world ENU, quaternions (w, x, y, z) body FLU -> world.
 """
 
 from __future__ import annotations
@@ -59,7 +66,7 @@ from groundstation.core.foxglove_views import (
 )
 from groundstation.core.missions import Mission
 from groundstation.core.pipeline import TickResult
-from groundstation.core.signals import AttitudeSetpoint, Estimate, ReferenceSample
+from groundstation.core.signals import AttitudeSetpoint, Estimate, Preview
 from groundstation.core.vehicle import RigidBodyState
 
 VIEWS_RATE_HZ = 10.0
@@ -86,8 +93,9 @@ class TickRecord:
     a trial)."""
     estimate: Estimate
     """The estimate the controller saw, predicted to the tick (world ENU)."""
-    reference: ReferenceSample
-    """The reference at the tick (row 0 of the controller's preview), logged on /reference."""
+    preview: Preview
+    """The reference over the controller's horizon; row 0, the tick's, is logged on
+    /reference and gives /control/error."""
     output: ControlOutput
     """The controller's desired acceleration (world ENU, m/s^2) and diagnostics."""
     setpoint: AttitudeSetpoint
@@ -127,7 +135,7 @@ class TickRecord:
             t_s=t_s,
             mission_t_s=mission_t_s,
             estimate=tick.estimate,
-            reference=tick.preview.now,
+            preview=tick.preview,
             output=tick.output,
             setpoint=tick.setpoint,
             thrust_normalized=thrust_normalized,
@@ -173,16 +181,22 @@ def estimate_message(t_s: float, e: Estimate) -> Message:
 
 
 def reference_message(
-    t_s: float, mission_t_s: float, r: ReferenceSample, phase: str | None = None
+    t_s: float,
+    mission_t_s: float,
+    p_world_m: Sequence[float] | npt.NDArray[np.float64],
+    v_world_mps: Sequence[float] | npt.NDArray[np.float64],
+    a_world_mps2: Sequence[float] | npt.NDArray[np.float64],
+    yaw_rad: float,
+    phase: str | None = None,
 ) -> Message:
-    """``/reference``: the reference ``r`` a tick at ``t_s`` served (its own clock aside)."""
+    """``/reference``: the reference a tick at ``t_s`` served (world ENU; yaw about world z)."""
     m: Message = {
         "t_s": t_s,
         "mission_t_s": mission_t_s,
-        "p_world_m": r.p_world_m.tolist(),
-        "v_world_mps": r.v_world_mps.tolist(),
-        "a_world_mps2": r.a_world_mps2.tolist(),
-        "yaw_rad": float(r.yaw_rad),
+        "p_world_m": _list(p_world_m),
+        "v_world_mps": _list(v_world_mps),
+        "a_world_mps2": _list(a_world_mps2),
+        "yaw_rad": float(yaw_rad),
     }
     if phase is not None:
         m["phase"] = phase
@@ -269,9 +283,21 @@ class TickLog:
         if in_trial and not self._in_trial:
             yield "/scene/reference", t, reference_scene(t, self.mission)
         self._in_trial = in_trial
-        e, d = rec.estimate, rec.output.diagnostics
+        e, d, ref = rec.estimate, rec.output.diagnostics, rec.preview
         yield "/estimate", t, estimate_message(t, e)
-        yield "/reference", t, reference_message(t, rec.mission_t_s, rec.reference, rec.phase)
+        yield (
+            "/reference",
+            t,
+            reference_message(
+                t,
+                rec.mission_t_s,
+                ref.p_world_m[0],
+                ref.v_world_mps[0],
+                ref.a_world_mps2[0],
+                ref.yaw_rad[0],
+                rec.phase,
+            ),
+        )
         sp = rec.setpoint
         yield (
             "/control/setpoint",
@@ -320,5 +346,5 @@ class TickLog:
         yield (
             "/control/error",
             t,
-            tracking_error(t, rec.mission_t_s, e.p_world_m, rec.reference.p_world_m),
+            tracking_error(t, rec.mission_t_s, e.p_world_m, ref.p_world_m[0]),
         )

@@ -19,7 +19,7 @@ line, then the ``mission`` and ``controller`` metadata records as JSON) replaces
 ``t_s`` on. Each trial is judged on the span it starts in: that mission's duration and rate cut
 it, and its metrics use that mission's reference and name that controller. A selection while
 a trial is open ends it (the live service only accepts one on the ground, so a real log never
-does this). A log without selection events has one span and segments exactly as before.
+does this). A log without selection events has one span: its metadata's mission and controller.
 
 Metrics use the same definitions and the same code path as ``analyze`` (the window is the
 reference samples with mission time in [0, duration] inside the trial): for a log holding one

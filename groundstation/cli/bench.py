@@ -3,6 +3,7 @@
 Sections (``--only``): ``sim`` (fast-sim real-time factor on a 60 s circle with LQR), ``controllers``
 (step latency estimate -> setpoint per controller over >= 2000 steps, QP iterations), ``tube``
 (offline tube computation time), ``campaign`` (4 controllers x 4 trials x 3 seeds wall time),
+``log`` (reading a 60 s circle log: ``load_log``, every field, ``analyze_log``; median and p99),
 ``e2e`` (mocap sample -> SET_ATTITUDE_TARGET through the full stack against the mock; jitter;
 highest sustained rate), ``dashboard`` (control-tick jitter and latency with a headless browser
 on the dashboard vs none, alternating flights), ``fuzz`` (generated bad inputs per surface:
@@ -27,7 +28,7 @@ from groundstation.config.mission_loader import load_mission
 from groundstation.errors import UsageError
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
-SECTIONS = ("sim", "controllers", "tube", "campaign", "e2e", "dashboard", "fuzz")
+SECTIONS = ("sim", "controllers", "tube", "campaign", "log", "e2e", "dashboard", "fuzz")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -151,6 +152,10 @@ def run(args: argparse.Namespace) -> int:
         figures["e2e"] = bench_end_to_end(
             calibration=args.calibration, ticks=args.ticks, progress=_progress
         )
+    if "log" in sections:
+        from groundstation.bench.log_read import bench_log_read
+
+        figures["log_read"] = bench_log_read(20 * args.repeats, args.calibration)
     if "dashboard" in sections:
         from groundstation.bench.e2e import bench_dashboard_cost
 
@@ -200,6 +205,10 @@ def _print(f: dict[str, Any]) -> None:
     if "campaign" in f:
         c = f["campaign"]
         print(f"campaign {c['runs']} runs on {c['jobs']} workers: {c['wall_time_s']:.1f} s wall")
+    if "log_read" in f:
+        from groundstation.bench.log_read import format_log_read
+
+        print(format_log_read(f["log_read"]))
     if "e2e" in f:
         from groundstation.bench.e2e import format_end_to_end
 

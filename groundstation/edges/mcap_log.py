@@ -1,28 +1,28 @@
-"""MCAP log writer and reader: one format for every driver (fast sim, live service, mock).
+"""MCAP log format and writer: one format for every driver (fast sim, live service, mock).
 
 Messages are JSON with a JSON schema per channel; where a Foxglove well-known schema fits the
 message uses its layout (``foxglove.PoseInFrame`` for mocap poses, ``foxglove.Log`` for events),
 so Foxglove shows them without a converter. Every message also carries ``t_s``: the driver's
 clock in seconds (the fast sim's virtual time; the live service's monotonic clock).
 
-Writing goes through the Foxglove SDK's MCAP writer (Rust, ``foxglove-sdk``): ~1 us a message
-in the SDK where the pure-Python ``mcap`` Writer took ~10 us, which is what lets the fast sim log
-every channel at 100x real time. Each :class:`LogWriter` has its own ``foxglove.Context``, never
-the SDK's global one, so two writers in one process (a campaign, the tests) cannot see each
-other's channels. Reading stays on the ``mcap`` package (:func:`read_log`).
+Writing goes through the Foxglove SDK's MCAP writer (Rust, ``foxglove-sdk``), fast enough for
+the fast sim to log every channel (``groundstation bench --only sim`` has the figures). Each
+:class:`LogWriter` has its own ``foxglove.Context``, never the SDK's global one, so two writers
+in one process (a campaign, the tests) cannot see each other's channels. A message is encoded
+when it is written (so the caller may reuse or change it afterwards) and handed to the SDK in
+bursts, at every flush and whenever ``chunk_size`` bytes are waiting, because one SDK call per
+message between the simulator's steps runs on cold caches.
 
-A message is encoded when it is written (so the caller may reuse or change it afterwards) and
-handed to the SDK in bursts: at every flush, and whenever ``chunk_size`` bytes are waiting. In a
-burst an SDK call costs ~1 us; called once per message between the simulator's own steps it
-cost ~2.7 us (cold caches), which was a third of the fast sim's logging time.
+Reading (:func:`read_log`) is :func:`groundstation.edges.mcap_read.read_mcap`, the ``mcap``
+library with every CRC checked, plus the checks that the file is a groundstation log.
 
 Crash safety: the SDK writer streams the open chunk into the file (its header carries a
 placeholder length until the chunk is finished) and finishes a chunk when it reaches
 ``chunk_size``; :meth:`LogWriter.maybe_flush` hands over what waits, finishes the open chunk and
 flushes the file at least every ``flush_interval_s`` of log time. A killed process leaves a file
-that has no summary but that :func:`read_log` reads up to its last finished chunk: everything
-up to the last flush, and every chunk that filled since (tests/test_mcap_log.py kills a writer
-and the simulator with SIGKILL and reads what they left).
+that has no summary but that :func:`read_log` reads up to its last finished chunk, as
+incomplete, not damaged: everything up to the last flush, and every chunk that filled since
+(tests/test_mcap_log.py kills a writer and the simulator with SIGKILL and reads what they left).
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ PROFILE = "groundstation"
 _LogFn = Callable[[bytes, int], None]
 """A channel's log function: the encoded message and its log time, ns."""
 
-# orjson: ~10x faster than json here, numpy arrays as lists, NaN/inf as null.
+# orjson: numpy arrays as lists, NaN/inf as null, and faster than json.
 _dumps = orjson.dumps
 _NUMPY = orjson.OPT_SERIALIZE_NUMPY
 

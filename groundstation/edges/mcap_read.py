@@ -216,7 +216,7 @@ class _Reading:
         self.topics: dict[str, TopicRecords] = {}
         self.metadata: dict[str, dict[str, str]] = {}
         self.problems: list[str] = []
-        self.read = 0
+        self.messages_read = 0
         self.lost = 0
         self.lost_unknown = False
         self.orphans = 0
@@ -262,7 +262,7 @@ class _Reading:
                         continue
                 topic.log_time_ns.append(rec.log_time)
                 topic.data.append(rec.data)
-                self.read += 1
+                self.messages_read += 1
                 self.last_ns = rec.log_time
             elif isinstance(rec, Channel):
                 self.channels[rec.id] = rec
@@ -301,6 +301,7 @@ class _Reading:
                 f"summary section (bytes {footer.summary_start}-{len(buf)}): CRC mismatch"
             )
             return False
+        self.stream.seek(0)  # the reader checks the magic where the stream stands
         try:
             summary = SeekingReader(self.stream, record_size_limit=len(buf)).get_summary()
         except _PARSE_ERRORS as exc:
@@ -346,12 +347,12 @@ class _Reading:
             self.problems.append("summary without statistics: message count cannot be checked")
             self.lost_unknown = True
             return
-        missing = stats.message_count - self.read
+        missing = stats.message_count - self.messages_read
         if missing > 0 and not self.problems:
             self.problems.append(f"{missing} of {stats.message_count} messages not found")
         elif missing < 0:
             self.problems.append(
-                f"{self.read} messages read where the summary counts {stats.message_count}"
+                f"{self.messages_read} messages read where the summary counts {stats.message_count}"
             )
         self.lost = max(missing, 0)
 

@@ -12,7 +12,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from groundstation.analysis.arrays import read_records
 from groundstation.analysis.report import Report, write_report
 from groundstation.analysis.report_tables import fmt_stat, summarize
 from groundstation.cli import analyze as cmd_analyze
@@ -20,7 +19,7 @@ from groundstation.cli.main import main
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.edges.mcap_log import LogWriter
+from groundstation.edges.mcap_log import LogWriter, read_log
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
@@ -48,7 +47,7 @@ def logs(tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
     run_sim(SimSetup(fan, "lqr", 1, PAPER_VEHICLE, ControllersConfig()), p)
     out.append(p)
     # The same takeoff as if flown against the mock: another source, same mission.
-    src = read_records(out[0])
+    src = read_log(out[0])
     meta = {k: dict(v) for k, v in src.metadata.items()}
     meta["run"]["driver"] = "mock"
     mock = d / "takeoff-lqr-mock.mcap"
@@ -193,7 +192,7 @@ def test_bad_input_is_one_line_and_nonzero(
     text.write_text("this is not a log\n")
     assert "not an MCAP file" in _one_error_line(["analyze", str(text), "--report", rep], capsys)
 
-    src = read_records(logs[0])
+    src = read_log(logs[0])
     meta = {k: dict(v) for k, v in src.metadata.items()}
     meta["run"]["log_format_version"] = "99"
     future = tmp_path / "future.mcap"

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.analysis.arrays import load_log, read_records
+from groundstation.analysis.arrays import load_log
 from groundstation.analysis.replay import Player
 from groundstation.analysis.report import write_report
 from groundstation.analysis.report_tables import load_trials
@@ -33,7 +33,7 @@ from groundstation.cli.main import main
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.edges.mcap_log import LogWriter, stamp
+from groundstation.edges.mcap_log import LogWriter, read_log, stamp
 from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import LogError
 
@@ -272,13 +272,13 @@ def test_a_selection_before_the_first_trial_is_what_it_flew(tmp_path: Path) -> N
     rep = load_trials(f.path)
     assert [t.mission for t in rep.trials] == ["takeoff"] and rep.selections == 1
     assert rep.analyze_record() == lm.as_json()
-    player = Player(read_records(f.path))
+    player = Player(read_log(f.path))
     assert player.mission is not None and player.mission.text == TAKEOFF.text
     assert (player.state.mission_name, player.state.controller) == ("takeoff", "pid")
 
 
 def test_replay_uses_the_mission_of_the_first_trial(selected: Path) -> None:
-    player = Player(read_records(selected))
+    player = Player(read_log(selected))
     assert player.mission is not None and player.mission.name == "circle"
     assert (player.state.mission_name, player.state.controller) == ("circle", "lqr")
     assert first_trial_span(load_log(selected)).origin == "metadata"

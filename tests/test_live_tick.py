@@ -320,3 +320,41 @@ def test_streams_and_requests_are_closed_types() -> None:
         Stream("tkeoff")
     with pytest.raises(ValueError):
         Px4Request("land_now")
+
+
+def test_a_control_tick_logs_the_sim_channels_with_the_live_timing() -> None:
+    from groundstation.live.records import LiveTickLog, TickTiming
+
+    tick = make_tick("tube-mpc")
+    log = LiveTickLog(TAKEOFF, "quad1")
+    tick.fsm.memory = FsmState(state=FlightState.TAKEOFF, near_since_s=0.0)
+    topics: list[str] = []
+    diagnostics: list[dict[str, Any]] = []
+    for k in range(4):
+        t = 1.0 + k / 30.0
+        out = tick.step(inputs(t, 0.0, FLYING))
+        timing = TickTiming("tube-mpc", "mocap", t, t + 0.001, k, t - 0.002, t)
+        for topic, t_s, msg in log.messages(t, out.sent, timing):
+            assert t_s == t
+            topics.append(topic)
+            if topic == "/control/diagnostics":
+                diagnostics.append(msg)
+    assert topics[0] == "/scene/reference"  # the trial starts at the first tick
+    assert {"/estimate", "/reference", "/control/setpoint", "/control/nominal"} <= set(topics)
+    assert {"/control/tube", "/tf", "/scene", "/control/error"} <= set(topics)
+    d = diagnostics[-1]
+    assert d["step_latency_s"] == pytest.approx(0.003, abs=1e-9)
+    assert d["tick_trigger"] == "mocap" and d["pose_seq"] == 3
+
+
+def test_a_level_tick_logs_its_setpoint_only() -> None:
+    from groundstation.live.records import LiveTickLog, TickTiming
+
+    tick = make_tick()
+    out = tick.step(inputs(1.0, 0.0, GROUND, command="arm"))
+    timing = TickTiming("lqr", "clock", 1.0, 1.001, None, None, None)
+    msgs = list(LiveTickLog(TAKEOFF, "quad1").messages(1.0, out.sent, timing))
+    assert [m[0] for m in msgs] == ["/control/setpoint"]
+    sp = msgs[0][2]
+    assert sp["phase"] == "ground" and list(sp["a_world_mps2"]) == [0.0, 0.0, 0.0]
+    assert sp["thrust_normalized"] == settings().idle_thrust_normalized

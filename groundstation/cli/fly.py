@@ -84,7 +84,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         metavar="PRIO",
         help="run under SCHED_FIFO at PRIO (default 10; needs root or CAP_SYS_NICE): on a busy "
-        "host a normal process can wait 100+ ms for a CPU, which stales the mocap",
+        "host a normal-priority process can wait for a CPU long enough to stale the mocap",
     )
     p.add_argument(
         "--tag-setpoints",
@@ -164,8 +164,8 @@ def run(args: argparse.Namespace) -> int:
         holder.append(service)
         print(f"dashboard at {dashboard.url}", flush=True)
     if args.realtime is not None:
-        # After the set-up (a tube design is seconds of CPU that must not run at RT priority,
-        # where it would starve the other RT processes), before the loop and zenoh's threads.
+        # After the set-up (a tube design is CPU work that must not run at RT priority, where
+        # it would starve the other RT processes), before the loop and zenoh's threads.
         n = enable_realtime(args.realtime)
         _log.info("SCHED_FIFO priority %d on %d threads", args.realtime, n)
     print(

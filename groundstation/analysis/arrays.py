@@ -106,6 +106,24 @@ def _dig(m: Any, path: tuple[str, ...]) -> Any:
     return m
 
 
+def _values(msgs: Sequence[dict[str, Any]], path: tuple[str, ...]) -> list[Any]:
+    """The value at ``path`` in each message (None where a message lacks it)."""
+    if len(path) == 1:
+        (a,) = path
+        return [m.get(a) for m in msgs]
+    try:
+        # Our layouts are fixed: a direct lookup per message, unless one lacks the path.
+        if len(path) == 2:
+            a, b = path
+            return [m[a][b] for m in msgs]
+        if len(path) == 3:
+            a, b, c = path
+            return [m[a][b][c] for m in msgs]
+    except (KeyError, TypeError):
+        pass
+    return [_dig(m, path) for m in msgs]
+
+
 class _LazyFields(Mapping[str, npt.NDArray[Any]]):
     """Flattened fields, each built from the messages on first access (a report reads few)."""
 
@@ -127,12 +145,7 @@ class _LazyFields(Mapping[str, npt.NDArray[Any]]):
         if name in self._derived:
             arr = np.column_stack([self[n] for n in self._derived[name]])
         elif name in self._paths:
-            path = self._paths[name]
-            if len(path) == 1:
-                k = path[0]
-                arr = _column([m.get(k) for m in self._msgs])
-            else:
-                arr = _column([_dig(m, path) for m in self._msgs])
+            arr = _column(_values(self._msgs, self._paths[name]))
         else:
             raise KeyError(name)
         self._cache[name] = arr

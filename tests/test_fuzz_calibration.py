@@ -20,11 +20,11 @@ from hypothesis import strategies as st
 from groundstation.bench.fuzz import (
     CALIBRATION_FILES,
     CALIBRATION_LOADERS,
-    check_vehicle,
     classify_load,
     fuzz_calibration,
-    mutate_toml,
 )
+from groundstation.bench.fuzz_checks import check_vehicle
+from groundstation.bench.fuzz_mutants import mutate_toml
 from groundstation.config.calibration_loader import parse_vehicle
 from groundstation.config.controllers_loader import parse_controllers
 from groundstation.core import limits as lim

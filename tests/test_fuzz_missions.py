@@ -26,11 +26,11 @@ from hypothesis import strategies as st
 
 from groundstation.bench.fuzz import (
     MISSION_FILES,
-    check_mission,
     classify_load,
     fuzz_missions,
-    mutate_toml,
 )
+from groundstation.bench.fuzz_checks import check_mission
+from groundstation.bench.fuzz_mutants import mutate_toml
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.missions import CircleTrial
 from groundstation.errors import MissionError

@@ -89,3 +89,17 @@ def test_import_graph_check_sees_a_violation(tmp_path: Path) -> None:
     mod = tmp_path / "m.py"
     mod.write_text("from groundstation.live.service import LiveService\nimport groundstation.sim\n")
     assert _imported_packages(mod) == {"live", "sim"}
+
+
+MAX_MODULE_LINES = 700
+
+
+def test_no_module_is_over_700_lines() -> None:
+    """A module past this size does more than one job (STYLE.md): split it by concern."""
+    long = {
+        str(f.relative_to(REPO)): n
+        for f in sorted(PACKAGE.rglob("*.py"))
+        if "__pycache__" not in f.parts
+        and (n := len(f.read_text().splitlines())) > MAX_MODULE_LINES
+    }
+    assert not long

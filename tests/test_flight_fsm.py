@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import itertools
+import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import pytest
@@ -202,10 +204,19 @@ AIR = replace(GOOD, armed=True, offboard=True, on_ground=False)
         ),
         (
             at("landing", ground_since_s=10.0),
-            replace(AIR, now_s=10.6, on_ground=True),
+            replace(AIR, now_s=10.6, on_ground=True, px4_landed=True),
             "landed",
             "ground",
             "disarm",
+            "",
+        ),
+        # ... but before PX4's land detector reports landed no disarm is asked for
+        (
+            at("landing", ground_since_s=10.0),
+            replace(AIR, now_s=10.6, on_ground=True),
+            "landed",
+            "ground",
+            "",
             "",
         ),
         # faults in the air
@@ -296,6 +307,7 @@ def test_full_flight_sequence_on_a_fake_clock() -> None:
             armed=armed,
             offboard=offboard,
             on_ground=z < 0.05,
+            px4_landed=z < 0.05,
             near_start=z > 0.95,
             trial_done=fsm.state == "trial" and t - fsm.memory.since_s > 3.0,
             command=cmd,
@@ -401,10 +413,26 @@ def test_streaming_never_stops_in_the_air_before_px4_confirms_land() -> None:
         ),
         (
             at("landed", since_s=0.0, request_s=0.0, disarm_wanted=True),
-            replace(GOOD, now_s=CFG.handover_retry_s, armed=True, offboard=True),
+            replace(GOOD, now_s=CFG.handover_retry_s, armed=True, offboard=True, px4_landed=True),
             "landed",
             "ground",
             "disarm",
+        ),
+        # ... only while PX4 reports landed (before, PX4 denies it: "not landed") ...
+        (
+            at("landed", since_s=0.0, request_s=0.0, disarm_wanted=True),
+            replace(GOOD, now_s=CFG.handover_retry_s, armed=True, offboard=True),
+            "landed",
+            "ground",
+            "",
+        ),
+        # ... and a vehicle PX4 never reports landed goes to PX4 land (its detector disarms).
+        (
+            at("landed", since_s=0.0, disarm_wanted=True),
+            replace(GOOD, now_s=CFG.disarm_timeout_s, armed=True, offboard=True),
+            "px4_land",
+            "ground",
+            "px4_land",
         ),
         (
             at("idle", request_s=0.0, disarm_wanted=True),
@@ -468,10 +496,149 @@ def test_disarm_wanted_is_set_by_a_disarm_request_and_cleared_by_the_heartbeat()
     m, a = step(
         CFG,
         at("landing", ground_since_s=10.0),
-        replace(AIR, now_s=10.6, on_ground=True),
+        replace(AIR, now_s=10.6, on_ground=True, px4_landed=True),
     )
     assert a.request == "disarm" and m.disarm_wanted and m.request_s == 10.6
     m2, a2 = step(CFG, m, replace(GOOD, now_s=11.0, armed=True, offboard=True))
     assert m2.disarm_wanted and a2.stream == "ground"
     m3, a3 = step(CFG, m2, replace(GOOD, now_s=11.5, armed=False, offboard=True))
     assert not m3.disarm_wanted and a3.stream == "none"
+
+
+def test_every_state_that_waits_has_a_timeout_with_a_response() -> None:
+    from groundstation.core.flight_fsm import RESTING_STATES, STATE_TIMEOUTS, STATES
+
+    covered = {s for t in STATE_TIMEOUTS for s in t.states}
+    for s in STATES:
+        assert s in covered or s in RESTING_STATES, f"{s}: no timeout"
+    for t in STATE_TIMEOUTS:
+        assert t.response
+        if t.limit:
+            value = getattr(CFG, t.limit)
+            assert isinstance(value, float) and value > 0.0
+        else:
+            assert t.states == ("trial",)  # the trial's limit is the mission's duration
+
+
+def _takeoff_run(
+    cfg: FsmConfig, distance_at: Callable[[float], float], until_s: float
+) -> tuple[FlightStateMachine, list[tuple[float, str]]]:
+    """A take-off at t = 0 on a fake clock whose distance to the start point is ``distance_at(t)``."""
+    fsm = FlightStateMachine(cfg)
+    fsm.memory = at("takeoff", since_s=0.0)
+    t, dt = 0.0, 1.0 / 30.0
+    events: list[tuple[float, str]] = []
+    while t <= until_s and fsm.state == "takeoff":
+        d = distance_at(t)
+        a = fsm.update(
+            replace(
+                AIR,
+                now_s=t,
+                near_start=d < cfg.arrive_tolerance_m,
+                near_start_wide=d < cfg.takeoff_wide_tolerance_m,
+            )
+        )
+        if a.event:
+            events.append((t, a.event))
+        t += dt
+    return fsm, events
+
+
+def test_a_take_off_that_cannot_converge_starts_the_trial_in_the_wider_band() -> None:
+    """PX4's position control hovering 0.13-0.35 m around the start: inside 0.10 m only for
+    single ticks, never for the hold time. After takeoff_timeout_s: a warning, then the trial
+    starts at the first tick within the wider band."""
+
+    def wobble(t: float) -> float:
+        return 0.2 + 0.15 * math.sin(2.0 * t)  # 0.05 .. 0.35 m, below 0.10 m for < 0.5 s
+
+    fsm, events = _takeoff_run(CFG, wobble, 60.0)
+    assert fsm.state == "trial"
+    warn = [t for t, e in events if e.startswith("warning: take-off")]
+    assert len(warn) == 1 and abs(warn[0] - CFG.takeoff_timeout_s) < 0.05
+    start = [t for t, e in events if e.startswith("trial start")]
+    assert len(start) == 1 and CFG.takeoff_timeout_s <= start[0] < CFG.takeoff_timeout_s + 3.2
+    assert wobble(start[0]) < CFG.takeoff_wide_tolerance_m
+
+
+def test_a_take_off_never_near_the_start_lands_at_its_second_timeout() -> None:
+    fsm, events = _takeoff_run(CFG, lambda t: 0.5, 120.0)
+    assert fsm.state == "landing"
+    last_t, last = events[-1]
+    assert last.startswith("fault: take-off not within")
+    assert abs(last_t - CFG.takeoff_land_timeout_s) < 0.05
+
+
+def test_a_take_off_that_converges_is_not_affected_by_its_timeouts() -> None:
+    fsm, events = _takeoff_run(CFG, lambda t: max(0.0, 1.0 - 0.5 * t), 60.0)
+    assert fsm.state == "trial"
+    assert [e for _, e in events] == ["trial start"]
+    # within 0.10 m from t = 1.8 s, then the hold time
+    assert abs(fsm.memory.since_s - (1.8 + CFG.takeoff_hold_s)) < 0.05
+
+
+@pytest.mark.parametrize(
+    ("memory", "inputs", "state", "px4_request", "event_part"),
+    [
+        # preflight that never gets PX4 into OFFBOARD
+        (
+            at("preflight", since_s=0.0, streaming_since_s=0.0, offboard_requested=True),
+            replace(GOOD, now_s=CFG.preflight_timeout_s),
+            "idle",
+            "",
+            "",
+        ),
+        # armed on the ground and nobody takes off
+        (
+            at("armed", since_s=0.0),
+            replace(GOOD, now_s=CFG.armed_timeout_s, armed=True, offboard=True),
+            "idle",
+            "disarm",
+            "without a take-off",
+        ),
+        # a landing that never reaches the ground
+        (
+            at("landing", since_s=0.0),
+            replace(AIR, now_s=CFG.landing_timeout_s),
+            "px4_land",
+            "px4_land",
+            "not on the ground",
+        ),
+        # PX4 land that never disarms
+        (
+            at("px4_land", since_s=0.0),
+            replace(AIR, now_s=CFG.px4_land_timeout_s, px4_landing=True),
+            "abort",
+            "",
+            "PX4 keeps the vehicle",
+        ),
+    ],
+)
+def test_each_timeout_has_its_response(
+    memory: FsmState, inputs: FsmInputs, state: str, px4_request: str, event_part: str
+) -> None:
+    m, a = step(CFG, memory, inputs)
+    assert (m.state, a.request or "") == (state, px4_request)
+    assert event_part in a.event
+    before, _ = step(CFG, memory, replace(inputs, now_s=inputs.now_s - 0.05))
+    assert before.state == memory.state
+
+
+def test_a_landing_never_asks_for_a_disarm_before_px4_reports_landed() -> None:
+    """Touchdown on a fake clock; PX4's land detector fires 1.5 s later and PX4 disarms by itself
+    2 s after that (COM_DISARM_LAND) unless our disarm came first: every disarm we ask for is
+    asked while PX4 reports landed, and none is forced (the machine has no forced disarm)."""
+    fsm = FlightStateMachine(CFG)
+    fsm.memory = at("landing", since_s=0.0)
+    t, dt = 0.0, 1.0 / 30.0
+    armed, landed_at = True, 1.5 + CFG.touchdown_hold_s
+    disarms: list[tuple[float, bool]] = []
+    while t < 20.0 and armed:
+        landed = t >= landed_at
+        a = fsm.update(replace(AIR, now_s=t, on_ground=True, armed=armed, px4_landed=landed))
+        if a.request == "disarm":
+            disarms.append((t, landed))
+            armed = False
+        t += dt
+    assert disarms and all(landed for _, landed in disarms)
+    assert fsm.state == "landed"

@@ -97,7 +97,6 @@ def test_an_unknown_px4_request_raises() -> None:
         link=None,  # type: ignore[arg-type]
         clock=lambda: 0.0,
         arm_deadline_s=1.0,
-        on_ground=lambda: True,
         on_event=lambda e: None,
     )
     with pytest.raises(ValueError):

@@ -4,8 +4,17 @@ States and transitions (table-tested in tests/test_flight_fsm.py)::
 
     idle --arm--> preflight --checks ok, stream > 1 s, OFFBOARD, arm ACK + armed--> armed
     armed --takeoff--> takeoff --at start point for hold time--> trial --trial done--> landing
-    landing --touchdown--> landed (disarm)                           any --abort--> abort
+    landing --touchdown--> landed (disarm once PX4 reports landed)   any --abort--> abort
     preflight --checks fail for preflight_grace_s / arm refused past deadline--> idle (reason shown)
+
+Every state that waits for something has a timeout and a response (:data:`STATE_TIMEOUTS`, the
+table in the README is made from it).
+
+Disarming: after a touchdown the machine never forces a disarm. PX4 denies a normal disarm
+("Disarming denied: not landed") until its land detector reports landed (EXTENDED_SYS_STATE
+landed_state ON_GROUND, ``px4_landed``), and disarms by itself COM_DISARM_LAND after that. So a
+disarm is asked for only once PX4 reports landed (and repeated while it does), PX4 may beat us to
+it, and a vehicle PX4 never reports landed is handed to PX4 land after ``disarm_timeout_s``.
 
 What the service must do in each state is the action's ``stream``:
 - "none": send no setpoints (on the ground, disarmed, or handed to PX4);
@@ -95,6 +104,26 @@ class FsmConfig:
     """Time on the ground (low, slow) before disarming."""
     handover_retry_s: float = 2.0
     """A PX4 land (or disarm) request not reflected in the HEARTBEAT is repeated this often, s."""
+    preflight_timeout_s: float = 25.0
+    """Preflight (streaming, OFFBOARD, arm) must end armed in OFFBOARD within this, s (covers
+    ``stream_before_offboard_s`` + ``arm_deadline_s`` and the ACKs)."""
+    armed_timeout_s: float = 8.0
+    """Armed on the ground without a take-off this long: disarm (PX4 itself disarms after
+    COM_DISARM_PRFLT, 10 s by default), s."""
+    takeoff_timeout_s: float = 20.0
+    """Take-off not converged within ``arrive_tolerance_m`` after this long: a warning, and the
+    trial starts at the first tick within ``takeoff_wide_tolerance_m`` (no hold time), s."""
+    takeoff_wide_tolerance_m: float = 0.30
+    """The wider band a late take-off's trial starts in, m."""
+    takeoff_land_timeout_s: float = 40.0
+    """Take-off not even within the wider band after this long: land, s."""
+    landing_timeout_s: float = 30.0
+    """A landing not on the ground after this long is handed to PX4 land, s."""
+    disarm_timeout_s: float = 10.0
+    """On the ground, PX4 still armed this long after our disarm was due (its land detector
+    never reported landed, or it refused): hand to PX4 land, whose land detector disarms, s."""
+    px4_land_timeout_s: float = 60.0
+    """PX4 land still armed after this long: stop asking (abort; PX4 keeps the vehicle), s."""
 
 
 @dataclass(frozen=True)
@@ -131,6 +160,10 @@ class FsmInputs:
     """Operator/auto request this instant: arm, takeoff, start_trial, land, abort, stop; or ''."""
     arm_result: str = ""
     """Result of the last arm attempt: '', 'accepted', 'rejected:<reason>'."""
+    px4_landed: bool = False
+    """PX4's land detector reports landed (EXTENDED_SYS_STATE landed_state ON_GROUND)."""
+    near_start_wide: bool = False
+    """Within ``takeoff_wide_tolerance_m`` of the trial's start point."""
 
 
 @dataclass(frozen=True)
@@ -176,10 +209,92 @@ class FsmState:
     request_s: float | None = None
     """When the pending PX4 request (land hand-over, disarm) was last issued, s."""
     disarm_wanted: bool = False
-    """We asked for a disarm and PX4 still reports armed."""
+    """We want PX4 disarmed (asked, or waiting for its land detector) and it still reports
+    armed."""
+    takeoff_late: bool = False
+    """The take-off passed ``takeoff_timeout_s``: the trial starts in the wider band."""
 
 
 AIRBORNE = (FlightState.TAKEOFF, FlightState.TRIAL, FlightState.LANDING)
+
+
+@dataclass(frozen=True)
+class StateTimeout:
+    """How long a state may wait for what it waits for, and what happens then."""
+
+    states: tuple[FlightState, ...]
+    """The state(s) the row is about."""
+    waits_for: str
+    """What ends the state normally."""
+    limit: str
+    """The :class:`FsmConfig` field holding the timeout ('' for the trial: the mission's
+    duration)."""
+    response: str
+    """What the machine does when the time is up."""
+
+
+STATE_TIMEOUTS = (
+    StateTimeout(
+        (FlightState.PREFLIGHT,),
+        "armed in OFFBOARD (stream, OFFBOARD, arm ACK)",
+        "preflight_timeout_s",
+        "back to idle, arm refused with the reason (disarm if PX4 armed)",
+    ),
+    StateTimeout(
+        (FlightState.ARMED,), "a take-off command", "armed_timeout_s", "disarm, back to idle"
+    ),
+    StateTimeout(
+        (FlightState.TAKEOFF,),
+        "takeoff_hold_s within arrive_tolerance_m of the start point",
+        "takeoff_timeout_s",
+        "warning; the trial starts at the first tick within takeoff_wide_tolerance_m",
+    ),
+    StateTimeout(
+        (FlightState.TAKEOFF,),
+        "(late take-off) within takeoff_wide_tolerance_m",
+        "takeoff_land_timeout_s",
+        "land (our landing, no trial)",
+    ),
+    StateTimeout((FlightState.TRIAL,), "the mission's end", "", "land"),
+    StateTimeout(
+        (FlightState.LANDING,),
+        "touchdown_hold_s on the ground",
+        "landing_timeout_s",
+        "hand to PX4 land",
+    ),
+    StateTimeout(
+        (FlightState.LANDED, FlightState.IDLE),
+        "PX4 disarmed (by COM_DISARM_LAND, or our normal disarm once PX4 reports landed)",
+        "disarm_timeout_s",
+        "hand to PX4 land (its land detector disarms); never a forced disarm",
+    ),
+    StateTimeout((FlightState.HOLD,), "fresh mocap", "mocap_hold_s", "hand to PX4 land"),
+    StateTimeout(
+        (FlightState.PX4_LAND,),
+        "PX4 disarmed after its landing",
+        "px4_land_timeout_s",
+        "abort: stop asking, PX4 keeps the vehicle",
+    ),
+)
+"""Every state that waits, its timeout and its response (the README's table is made from this)."""
+
+RESTING_STATES = (FlightState.IDLE, FlightState.LANDED, FlightState.ABORT)
+"""States that wait for nothing: on the ground disarmed (idle, landed), or handed to PX4 for good
+(abort: nothing is commanded; PX4's own failsafes fly). Idle and landed have a row above only
+while a disarm is pending."""
+
+
+def timeout_rows(c: FsmConfig) -> list[tuple[str, str, str, str]]:
+    """(states, waits for, timeout, response) of :data:`STATE_TIMEOUTS` with ``c``'s values."""
+    rows = []
+    for t in STATE_TIMEOUTS:
+        limit = f"{getattr(c, t.limit):g} s (`{t.limit}`)" if t.limit else "the mission's duration"
+        states = ", ".join(str(s) for s in t.states)
+        if set(t.states) <= set(RESTING_STATES):
+            states += " (PX4 still armed)"
+        rows.append((states, t.waits_for, limit, t.response))
+    return rows
+
 
 GROUND_STATES = (FlightState.IDLE, FlightState.LANDED)
 """States on the ground with nothing in progress: no preflight, no trial, no hand-over."""
@@ -282,13 +397,25 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         return m, Action(Stream.HOLD)
 
     if s in ("idle", "landed") and m.disarm_wanted and i.armed and cmd != "arm":
-        # Waiting for a disarm we asked for: on the ground in OFFBOARD keep PX4 fed (idle
-        # thrust) until the HEARTBEAT says disarmed; ask again if PX4 did not carry it out.
+        # Waiting for a disarm: on the ground in OFFBOARD keep PX4 fed (idle thrust) until the
+        # HEARTBEAT says disarmed. A (normal) disarm is asked for only while PX4 reports landed,
+        # since PX4 denies it before; PX4 may also disarm by itself (COM_DISARM_LAND).
         stream = Stream.GROUND if i.offboard and i.on_ground else Stream.NONE
-        last = m.request_s if m.request_s is not None else m.since_s
-        if i.link_up and now - last >= c.handover_retry_s:
+        if i.link_up and now - m.since_s >= c.disarm_timeout_s:
+            return _enter(m, FlightState.PX4_LAND, now, disarm_wanted=False), Action(
+                stream,
+                Px4Request.PX4_LAND,
+                event=f"fault: PX4 still armed {c.disarm_timeout_s:g} s after the disarm was due "
+                "(its land detector did not report landed): PX4 land",
+            )
+        last = m.request_s
+        if i.link_up and i.px4_landed and (last is None or now - last >= c.handover_retry_s):
             return m, Action(
-                stream, Px4Request.DISARM, event="still armed on the ground: disarming again"
+                stream,
+                Px4Request.DISARM,
+                event="PX4 reports landed: disarming"
+                if last is None
+                else "still armed on the ground: disarming again",
             )
         return m, Action(stream)
 
@@ -325,6 +452,12 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         if not i.link_up:
             return _enter(m, FlightState.IDLE, now), Action(
                 Stream.NONE, event="preflight: link lost"
+            )
+        if now - m.since_s >= c.preflight_timeout_s:
+            return _enter(m, FlightState.IDLE, now), Action(
+                Stream.GROUND if i.armed and i.offboard else Stream.NONE,
+                Px4Request.DISARM if i.armed else None,
+                refusal=f"arm: refused: not armed in OFFBOARD within {c.preflight_timeout_s:g} s",
             )
         if not i.preflight_ok:
             bad = m.preflight_bad_s if m.preflight_bad_s is not None else now
@@ -370,11 +503,17 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                 Stream.NONE, Px4Request.DISARM, event="PX4 left OFFBOARD on the ground"
             )
         if cmd == "takeoff" or cmd == "start_trial":
-            return _enter(m, FlightState.TAKEOFF, now, near_since_s=None), Action(
-                Stream.TAKEOFF, event="take-off"
+            return _enter(m, FlightState.TAKEOFF, now, near_since_s=None, takeoff_late=False), (
+                Action(Stream.TAKEOFF, event="take-off")
             )
         if cmd == "arm":
             return m, Action(Stream.GROUND, refusal="arm: refused: already armed")
+        if now - m.since_s >= c.armed_timeout_s:
+            return _enter(m, FlightState.IDLE, now), Action(
+                Stream.GROUND,
+                Px4Request.DISARM,
+                event=f"armed {c.armed_timeout_s:g} s without a take-off: disarming",
+            )
         return m, Action(Stream.GROUND)
 
     if not i.offboard and s in AIRBORNE:
@@ -395,11 +534,33 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
             return _enter(m, FlightState.TRIAL, now), Action(
                 Stream.TRIAL, start_trial=True, event="trial start"
             )
+        flown = now - m.since_s
+        event = ""
+        if not m.takeoff_late and flown >= c.takeoff_timeout_s:
+            m = replace(m, takeoff_late=True)
+            event = (
+                f"warning: take-off not {c.takeoff_hold_s:g} s within {c.arrive_tolerance_m:g} m "
+                f"of the start after {c.takeoff_timeout_s:g} s: the trial starts within "
+                f"{c.takeoff_wide_tolerance_m:g} m"
+            )
+        if m.takeoff_late:
+            if i.near_start_wide:
+                return _enter(m, FlightState.TRIAL, now), Action(
+                    Stream.TRIAL,
+                    start_trial=True,
+                    event=f"trial start (late, within {c.takeoff_wide_tolerance_m:g} m)",
+                )
+            if flown >= c.takeoff_land_timeout_s:
+                return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
+                    Stream.LANDING,
+                    event=f"fault: take-off not within {c.takeoff_wide_tolerance_m:g} m of the "
+                    f"start after {c.takeoff_land_timeout_s:g} s: landing",
+                )
         if cmd in ("arm", "takeoff"):
             return replace(m, near_since_s=near), Action(
-                Stream.TAKEOFF, refusal=f"{cmd}: refused: already flying"
+                Stream.TAKEOFF, event=event, refusal=f"{cmd}: refused: already flying"
             )
-        return replace(m, near_since_s=near), Action(Stream.TAKEOFF)
+        return replace(m, near_since_s=near), Action(Stream.TAKEOFF, event=event)
 
     if s == "trial":
         if cmd == "land" or i.trial_done:
@@ -416,8 +577,21 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         if i.on_ground and g is None:
             g = now
         if g is not None and now - g >= c.touchdown_hold_s:
-            return _enter(m, FlightState.LANDED, now), Action(
-                Stream.GROUND, Px4Request.DISARM, event="touchdown: disarming"
+            if i.px4_landed:
+                return _enter(m, FlightState.LANDED, now, disarm_wanted=True), Action(
+                    Stream.GROUND,
+                    Px4Request.DISARM,
+                    event="touchdown: PX4 reports landed: disarming",
+                )
+            return _enter(m, FlightState.LANDED, now, disarm_wanted=True), Action(
+                Stream.GROUND, event="touchdown: waiting for PX4's land detector"
+            )
+        if now - m.since_s >= c.landing_timeout_s:
+            return _enter(m, FlightState.PX4_LAND, now), Action(
+                Stream.LANDING,
+                Px4Request.PX4_LAND,
+                event=f"fault: not on the ground after {c.landing_timeout_s:g} s of landing: "
+                "PX4 land",
             )
         return replace(m, ground_since_s=g), Action(Stream.LANDING)
 
@@ -426,6 +600,12 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         if not i.armed:
             return _enter(m, FlightState.LANDED, now), Action(
                 Stream.NONE, event="PX4 landed and disarmed"
+            )
+        if now - m.since_s >= c.px4_land_timeout_s:
+            return _enter(m, FlightState.ABORT, now), Action(
+                Stream.NONE,
+                event=f"fault: PX4 still armed {c.px4_land_timeout_s:g} s after the hand-over "
+                "to PX4 land: abort (PX4 keeps the vehicle)",
             )
         if i.px4_landing:
             return m, Action(Stream.NONE)

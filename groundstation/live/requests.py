@@ -20,13 +20,11 @@ class Px4Requests:
         *,
         clock: Callable[[], float],
         arm_deadline_s: float,
-        on_ground: Callable[[], bool],
         on_event: Callable[[Event], None],
     ) -> None:
         self._link = link
         self._clock = clock
         self._arm_deadline_s = arm_deadline_s
-        self._on_ground = on_ground
         self._on_event = on_event
         self._inflight: dict[Px4Request, asyncio.Task[None]] = {}
         self._epoch = 0
@@ -78,10 +76,8 @@ class Px4Requests:
                     )
                 return ack
             case Px4Request.DISARM:
-                ack = await link.disarm()
-                if ack.result != MavResult.ACCEPTED and self._on_ground():
-                    # On the ground PX4's land detector may not have caught up: force it.
-                    ack = await link.disarm(force=True)
-                return ack
+                # Never forced: PX4 denies a normal disarm until its land detector reports
+                # landed, and the state machine asks only then (and again while PX4 is armed).
+                return await link.disarm()
             case Px4Request.PX4_LAND:
                 return await link.set_mode_land()

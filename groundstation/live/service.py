@@ -42,6 +42,7 @@ from groundstation.core.mocap_gate import MocapSample
 from groundstation.core.pipeline import ControlPipeline
 from groundstation.core.signals import AttitudeSetpoint
 from groundstation.edges.mavlink.px4_link import Px4Link
+from groundstation.edges.mavlink.wire import LandedState
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.mocap_zenoh import MocapSubscriber, post_to_loop
 from groundstation.edges.run_metadata import build_metadata
@@ -185,7 +186,6 @@ class LiveService:
                 link,
                 clock=self._clock,
                 arm_deadline_s=s.fsm.arm_deadline_s,
-                on_ground=self._on_ground_now,
                 on_event=self._event,
             )
             self._mocap = MocapSubscriber(
@@ -295,15 +295,16 @@ class LiveService:
         link = self._link
         if link is None:
             return Px4State()
-        hb = link.telemetry().heartbeat
+        tel = link.telemetry()
+        hb = tel.heartbeat
         if hb is None:
             return Px4State(link_up=link.link_up())
         name = hb.mode.name
-        return Px4State(link.link_up(), hb.armed, name == "OFFBOARD", name == "AUTO.LAND", name)
-
-    def _on_ground_now(self) -> bool:
-        est = self._estimator.estimate(self._clock())
-        return est is not None and self.tick.on_ground(est)
+        ess = tel.extended_sys_state
+        landed = ess is not None and ess.landed_state == LandedState.ON_GROUND
+        return Px4State(
+            link.link_up(), hb.armed, name == "OFFBOARD", name == "AUTO.LAND", name, landed
+        )
 
     def _preflight_refusal(self, now: float) -> str:
         assert self._supervisor is not None

@@ -62,6 +62,8 @@ class Px4State:
     """In AUTO.LAND."""
     mode: str = ""
     """The mode's name ('' before the first heartbeat)."""
+    landed: bool = False
+    """PX4's land detector says landed (EXTENDED_SYS_STATE landed_state ON_GROUND)."""
 
 
 @dataclass(frozen=True)
@@ -241,7 +243,8 @@ class ControlTick:
                 self.ended_by = action.event or state
             self.abort_t_s = now if state == FlightState.ABORT else None
         if action.event:
-            events.append(Event("fsm", action.event, 3 if action.event.startswith("fault") else 2))
+            serious = action.event.startswith(("fault", "warning"))
+            events.append(Event("fsm", action.event, 3 if serious else 2))
         result: str | None = None
         if action.refusal:
             result = action.refusal
@@ -281,9 +284,10 @@ class ControlTick:
     def _fsm_inputs(self, i: TickInputs) -> FsmInputs:
         s, now, est = self.s, i.now_s, i.estimate
         fresh = i.pose is not None and now - i.pose.t_arrival_s < s.mocap_stale_s
-        near = est is not None and (
+        d_start = (
             float(np.linalg.norm(est.p_world_m - self.reference.start_position()))
-            < s.fsm.arrive_tolerance_m
+            if est is not None
+            else float("inf")
         )
         inside = True
         if est is not None:
@@ -300,7 +304,8 @@ class ControlTick:
             armed=i.px4.armed,
             offboard=i.px4.offboard,
             px4_landing=i.px4.auto_land,
-            near_start=near,
+            near_start=d_start < s.fsm.arrive_tolerance_m,
+            near_start_wide=d_start < s.fsm.takeoff_wide_tolerance_m,
             trial_done=self.trial_t0_s is not None
             and now - self.trial_t0_s >= s.mission.duration_s,
             on_ground=est is not None and self.on_ground(est),
@@ -308,6 +313,7 @@ class ControlTick:
             solver_fallbacks_in_row=self.fallbacks_in_row,
             command=i.command,
             arm_result=i.arm_result,
+            px4_landed=i.px4.landed,
         )
 
     def _stream(self, i: TickInputs, kind: Stream, events: list[Event]) -> Sent:

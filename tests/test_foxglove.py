@@ -14,12 +14,18 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from groundstation.analysis import foxglove as fx
-from groundstation.analysis.arrays import load_log, read_records
+from groundstation.analysis.arrays import load_log
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core import foxglove_views as fv
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.edges.mcap_log import CHANNEL_SCHEMAS, SCHEMAS, LogWriter, schema_for_topic
+from groundstation.edges.mcap_log import (
+    CHANNEL_SCHEMAS,
+    SCHEMAS,
+    LogWriter,
+    read_log,
+    schema_for_topic,
+)
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
 MISSIONS = Path(__file__).resolve().parents[1] / "missions"
@@ -34,7 +40,7 @@ def tube_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     mission = parse_mission(text, "fan (short)")
     plain = d / "plain.mcap"
     run_sim(SimSetup(mission, "lqr", 1, PAPER_VEHICLE, ControllersConfig()), plain)
-    raw = read_records(plain)
+    raw = read_log(plain)
     out = d / "tube.mcap"
     with LogWriter(out, raw.metadata) as w:
         for t, topic, m in raw.merged():

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from groundstation.analysis.arrays import load_log, read_records
+from groundstation.analysis.arrays import load_log
 from groundstation.analysis.replay import Player, counterfactual
 from groundstation.analysis.segment import trial_metrics
 from groundstation.cli import replay as cmd_replay
@@ -19,6 +19,7 @@ from groundstation.config.mission_loader import parse_mission
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.core.params import PAPER_VEHICLE
+from groundstation.edges.mcap_log import read_log
 from groundstation.errors import LogError
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
@@ -79,7 +80,7 @@ def make_player(
     view.clock = clock
     got: list[tuple[str, float]] = []
     player = Player(
-        read_records(log),
+        read_log(log),
         views=[view],
         sinks=[lambda topic, t, m: got.append((topic, t))],
         speed=speed,
@@ -92,7 +93,7 @@ def make_player(
 def test_plays_everything_in_order_at_the_speed_factor(log: Path) -> None:
     player, clock, view, got = make_player(log, speed=4.0)
     asyncio.run(player.run())
-    raw = read_records(log)
+    raw = read_log(log)
     assert got == [(topic, t) for t, topic, _ in raw.merged()]
     span = player.end_t_s - player.start_t_s
     assert clock.now - clock.start == pytest.approx(span / 4.0, abs=0.06)
@@ -134,7 +135,7 @@ def test_seek_and_speed_change(log: Path) -> None:
     assert clock.now - clock.start == pytest.approx(0.6 + (remaining - 0.1) / 10.0, abs=0.06)
     # Seeking back rebuilds the state as it was then.
     player.seek(1.0)
-    raw = read_records(log)
+    raw = read_log(log)
     before = [m for t, topic, m in raw.merged() if topic == "/mocap/quad/pose" and t <= 1.0][-1]
     snap = view.snaps[-1][1]
     assert snap.t_s == 1.0 and snap.p_world_m == tuple(before["pose"]["position"][k] for k in "xyz")
@@ -143,7 +144,7 @@ def test_seek_and_speed_change(log: Path) -> None:
 
 def test_player_rejects_bad_speed(log: Path) -> None:
     with pytest.raises(ValueError, match="speed"):
-        Player(read_records(log), speed=0.0)
+        Player(read_log(log), speed=0.0)
 
 
 def test_counterfactual_same_controller_reproduces_the_commands(log: Path, tmp_path: Path) -> None:
@@ -177,7 +178,7 @@ def test_counterfactual_other_controller_differs_and_is_not_a_flight(
 
 def test_counterfactual_logs_the_tick_record_channels(log: Path, tmp_path: Path) -> None:
     res = counterfactual(log, "tube-mpc", tmp_path / "cf.mcap")
-    src, out = read_records(log), read_records(res.out_path)
+    src, out = read_log(log), read_log(res.out_path)
     # The flown estimates and references go out again message for message.
     assert out.topic("/estimate") == src.topic("/estimate")
     assert out.topic("/reference") == src.topic("/reference")

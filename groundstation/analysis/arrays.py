@@ -36,14 +36,6 @@ import numpy.typing as npt
 from groundstation.edges.mcap_log import read_log
 from groundstation.edges.mcap_read import LogDamage, LogData, TopicRecords
 
-RawLog = LogData
-"""The log as read (:class:`groundstation.edges.mcap_log.LogData`), under the name the replay and
-Foxglove modules import."""
-
-read_records = read_log
-"""Read a whole log (:func:`groundstation.edges.mcap_log.read_log`), under the name the replay and
-Foxglove modules import."""
-
 
 def _column(values: Sequence[Any]) -> npt.NDArray[Any]:
     """One field over all messages -> an array (see the module docstring for the rules)."""

@@ -37,7 +37,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from groundstation.analysis.arrays import RawLog, read_records
 from groundstation.core.foxglove_views import (
     control_scene,
     frame_transforms,
@@ -45,7 +44,7 @@ from groundstation.core.foxglove_views import (
     tracking_error,
 )
 from groundstation.core.missions import Mission
-from groundstation.edges.mcap_log import SCHEMAS, LogWriter
+from groundstation.edges.mcap_log import SCHEMAS, LogData, LogWriter, read_log
 from groundstation.errors import LogError
 
 WELL_KNOWN = (
@@ -282,7 +281,9 @@ def _tick(t_s: float) -> int:
     return round(float(t_s) * 1e6)
 
 
-def foxglove_messages(raw: RawLog, mission: Mission) -> Iterator[tuple[str, float, dict[str, Any]]]:
+def foxglove_messages(
+    raw: LogData, mission: Mission
+) -> Iterator[tuple[str, float, dict[str, Any]]]:
     """The Foxglove channels of a log at full rate, (topic, log time s, message), in time
     order: /tf on every pose, /scene and /control/error on every tick, /scene/reference at 1 Hz."""
     out: list[tuple[str, float, dict[str, Any]]] = []
@@ -343,7 +344,7 @@ def export_foxglove(src: str | Path, dst: str | Path) -> Path:
     from groundstation.analysis.arrays import LogArrays
     from groundstation.analysis.segment import mission_of_log
 
-    raw = read_records(src)
+    raw = read_log(src)
     mission = mission_of_log(LogArrays(raw))
     merged = raw.merged()
     extra = list(foxglove_messages(raw, mission))

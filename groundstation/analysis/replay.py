@@ -40,7 +40,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from groundstation.analysis.arrays import LogArrays, RawLog, read_records
+from groundstation.analysis.arrays import LogArrays
 from groundstation.analysis.segment import first_trial_span, mission_of_log, params_of_log
 from groundstation.config.controllers_loader import parse_controllers
 from groundstation.core.attitude_mapping import map_acceleration
@@ -51,7 +51,7 @@ from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import VehicleParams
 from groundstation.core.signals import Estimate, Preview
 from groundstation.core.tick_record import TickLog, TickRecord
-from groundstation.edges.mcap_log import LogWriter
+from groundstation.edges.mcap_log import LogData, LogWriter, read_log
 from groundstation.errors import LogError
 
 MessageSink = Callable[[str, float, dict[str, Any]], None]
@@ -198,7 +198,7 @@ class Player:
 
     def __init__(
         self,
-        raw: RawLog,
+        raw: LogData,
         *,
         views: Sequence[LiveView] = (),
         sinks: Sequence[MessageSink] = (),
@@ -384,7 +384,7 @@ class CounterfactualResult:
     """Steps whose status was not "ok"."""
 
 
-def _playback_mission(raw: RawLog) -> tuple[Mission | None, str, str]:
+def _playback_mission(raw: LogData) -> tuple[Mission | None, str, str]:
     """The mission (None if unreadable), its name and the controller's for playback: those in
     force at the first trial. Playback shows a log whatever its mission metadata holds, so an
     unreadable selection falls back to the metadata, and an unreadable mission to its name."""
@@ -402,12 +402,12 @@ def _playback_mission(raw: RawLog) -> tuple[Mission | None, str, str]:
         return None, name, controller
 
 
-def params_of(raw: RawLog) -> VehicleParams:
+def params_of(raw: LogData) -> VehicleParams:
     """The vehicle parameters recorded in a log's calibration metadata."""
     return params_of_log(LogArrays(raw))
 
 
-def controllers_of(raw: RawLog) -> ControllersConfig:
+def controllers_of(raw: LogData) -> ControllersConfig:
     """The controller configuration file recorded in a log (defaults if none was)."""
     text = raw.metadata.get("controller", {}).get("file_text", "")
     if not text:
@@ -428,7 +428,7 @@ def counterfactual(
     params: VehicleParams | None = None,
 ) -> CounterfactualResult:
     """Re-run ``controller`` open loop on the logged estimates and references; log to ``out``."""
-    raw = read_records(src)
+    raw = read_log(src)
     mission = first_trial_span(LogArrays(raw)).mission
     prm = params if params is not None else params_of(raw)
     cfg = controllers if controllers is not None else controllers_of(raw)
@@ -533,7 +533,7 @@ def _logged_reference(r: dict[str, Any]) -> Preview:
     )
 
 
-def _body_of(raw: RawLog) -> str:
+def _body_of(raw: LogData) -> str:
     """The rigid body a log's mocap poses (or, failing those, its /tf) name; "body" if none."""
     for topic in raw.topics:
         if topic.startswith("/mocap/") and topic.endswith("/pose"):
@@ -562,7 +562,7 @@ def plot_counterfactual(original: str | Path, replayed: str | Path, png: str | P
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    a, b = LogArrays(read_records(original)), LogArrays(read_records(replayed))
+    a, b = LogArrays(read_log(original)), LogArrays(read_log(replayed))
     fig = Figure(figsize=(8.0, 6.5))
     FigureCanvasAgg(fig)
     axes = fig.subplots(3, 1, sharex=True)

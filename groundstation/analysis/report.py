@@ -22,7 +22,6 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 
-from groundstation.analysis.arrays import read_records
 from groundstation.analysis.report_figures import Figure, FigureRun, render_figures
 from groundstation.analysis.report_render import documents, report_json
 from groundstation.analysis.report_tables import (
@@ -34,6 +33,7 @@ from groundstation.analysis.report_tables import (
     summarize,
 )
 from groundstation.core.missions import Mission
+from groundstation.edges.mcap_log import read_log
 from groundstation.errors import LogError
 
 
@@ -165,7 +165,7 @@ def _representative_runs(
 def _unmeasurable(path: str | Path) -> str | None:
     """Why a readable log cannot be measured when it is cut short or damaged (None otherwise)."""
     try:
-        raw = read_records(path)
+        raw = read_log(path)
     except LogError:
         return None
     if raw.damage is not None:

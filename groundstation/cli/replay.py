@@ -22,10 +22,10 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from groundstation.analysis.arrays import read_records
 from groundstation.analysis.replay import Player, counterfactual, plot_counterfactual
 from groundstation.core.controllers.registry import CONTROLLERS
 from groundstation.core.live_view import LiveSnapshot, MissionView
+from groundstation.edges.mcap_log import read_log
 from groundstation.errors import UsageError
 
 SEEK_STEP_S = 5.0
@@ -170,7 +170,7 @@ def run(args: argparse.Namespace) -> int:
     """Play, or re-run a controller."""
     if args.controller is not None:
         return _counterfactual(args)
-    raw = read_records(args.log)
+    raw = read_log(args.log)
     views: list[Any] = []
     console = None
     if not args.quiet:

@@ -1,9 +1,8 @@
 """SCHED_FIFO for the flight-critical processes: ``fly``, ``mock`` and ``demo``, and the benches.
 
-Why: on a loaded host the CFS scheduler lets a runnable process wait tens to hundreds of
-milliseconds (measured on a saturated 2-core machine: sleep overshoot max 136-216 ms at normal
-priority, 32 ms at nice -15, 1.4 ms under SCHED_FIFO), and a pose that waits that long is
-rejected as stale. A browser on the dashboard, on the same machine, is exactly such a load:
+Why: on a loaded host the CFS scheduler can let a runnable process wait tens to hundreds of
+milliseconds, and a pose that waits that long is rejected as stale (figures: ``bench --only
+e2e`` and the notes). A browser on the dashboard, on the same machine, is exactly such a load:
 software WebGL in headless Chromium takes more than a core. The kernel's RT throttling
 (sched_rt_runtime_us) still leaves other processes their share.
 

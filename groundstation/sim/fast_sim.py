@@ -341,8 +341,8 @@ def _mocap_sample(
 class _PoseLog:
     """Writes ``/mocap/<body>/pose`` (foxglove.PoseInFrame), the most frequent channel (120 Hz).
 
-    The message's nested dicts are made once and refilled for each pose (LogWriter.write
-    encodes a message before it returns): building them anew was ~1 us of every pose.
+    The message's nested dicts are made once and refilled for each pose: LogWriter.write encodes
+    a message before it returns, and this is the most frequent message of the sim's log.
     """
 
     def __init__(self, log: LogWriter, topic: str) -> None:

@@ -1,9 +1,8 @@
 """The dashboard in a process of its own: the live service's GIL is the control loop's alone.
 
-viser serializes and sends the scene from its own threads; in the service's process those
-threads share the GIL with the control loop, and `bench --only dashboard` measured a connected
-browser adding 0.3-1.0 ms to the tick jitter p99 that way (a browser on a dashboard in another
-process: 0.1-0.2 ms, the machine's own share). :class:`DashboardProcess` has the interface the
+viser serializes and sends the scene from its own threads, which would compete with the
+control loop for the GIL in the service's process (`bench --only dashboard` measures what a
+connected browser costs the tick jitter). :class:`DashboardProcess` has the interface the
 drivers use (``start``, ``stop``, ``update``, ``show_mission``, ``url``) and runs a
 :class:`~groundstation.edges.dashboard.server.Dashboard` in a spawned child at normal
 scheduling priority:

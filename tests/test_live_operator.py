@@ -14,34 +14,73 @@ from groundstation.core.flight_fsm import FlightState, Px4Request
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.live.ending import StopRequest, run_end
 from groundstation.live.operator import AutoOperator
+from groundstation.live.preflight import PreflightCondition, PreflightRefusal
 from groundstation.live.requests import Px4Requests
 from groundstation.live.settings import ExitCode, LiveSettings
 
 REPO = Path(__file__).resolve().parents[1]
 
 
+NO_MOCAP = PreflightRefusal(PreflightCondition.MOCAP_FRESH, "no fresh mocap")
+NO_LINK = PreflightRefusal(PreflightCondition.LINK, "no PX4 heartbeat")
+
+
+def far(d_m: float) -> PreflightRefusal:
+    return PreflightRefusal(
+        PreflightCondition.VISION_FUSED, f"PX4 local position {d_m:.2f} m from mocap"
+    )
+
+
 def test_auto_arms_once_preflight_passes_then_takes_off_once_armed() -> None:
     auto = AutoOperator(arm_timeout_s=30.0)
-    s1 = auto.step(0.0, FlightState.IDLE, "no fresh mocap", "")
+    s1 = auto.step(0.0, FlightState.IDLE, NO_MOCAP, "")
     assert s1.command is None and s1.event is not None and s1.event.kind == "preflight_wait"
     # The same reason is said once.
-    assert auto.step(0.1, FlightState.IDLE, "no fresh mocap", "").event is None
-    s2 = auto.step(0.2, FlightState.IDLE, "", "")
+    assert auto.step(0.1, FlightState.IDLE, NO_MOCAP, "").event is None
+    s2 = auto.step(0.2, FlightState.IDLE, None, "")
     assert s2.command is not None and s2.command.kind == "arm"
-    assert auto.step(0.3, FlightState.PREFLIGHT, "", "").command is None
-    s3 = auto.step(2.0, FlightState.ARMED, "", "arm: accepted")
+    assert auto.step(0.3, FlightState.PREFLIGHT, None, "").command is None
+    s3 = auto.step(2.0, FlightState.ARMED, None, "arm: accepted")
     assert s3.command is not None and s3.command.kind == "takeoff"
-    assert auto.step(2.1, FlightState.ARMED, "", "").command is None  # once
+    assert auto.step(2.1, FlightState.ARMED, None, "").command is None  # once
+
+
+def test_auto_says_one_line_per_changed_condition_never_one_per_tick() -> None:
+    """EKF2 aligning for 35 s at 30 Hz: the distance in the text changes every tick, the
+    condition does not. Lines: one per change of condition, with the time waited."""
+    auto = AutoOperator(arm_timeout_s=90.0)
+    lines = []
+    t = 0.0
+    while t < 40.0:
+        if t < 2.0:
+            why: PreflightRefusal | None = NO_MOCAP
+        elif t < 35.0:
+            why = far(180.0 * (35.0 - t) / 35.0 + 0.3)
+        else:
+            why = None
+        step = auto.step(t, FlightState.IDLE, why, "")
+        if step.event is not None:
+            lines.append(step.event.message)
+        if step.command is not None:
+            break
+        t += 1.0 / 30.0
+    assert len(lines) == 2, lines
+    assert lines[0].startswith("waiting to arm: no fresh mocap (0.0 s so far)")
+    assert (
+        lines[1].startswith("waiting to arm: PX4 local position") and "(2.0 s so far)" in lines[1]
+    )
+    assert t == pytest.approx(35.0, abs=0.05)
 
 
 def test_auto_retries_a_refused_arm_and_gives_up_after_its_timeout() -> None:
     auto = AutoOperator(arm_timeout_s=5.0)
-    assert auto.step(0.0, FlightState.IDLE, "", "").command is not None
-    again = auto.step(1.0, FlightState.IDLE, "", "arm: refused: PX4 did not arm in time")
+    assert auto.step(0.0, FlightState.IDLE, None, "").command is not None
+    again = auto.step(1.0, FlightState.IDLE, None, "arm: refused: PX4 did not arm in time")
     assert again.command is not None and again.command.kind == "arm"
-    out = auto.step(5.1, FlightState.IDLE, "no PX4 heartbeat", "")
+    out = auto.step(5.1, FlightState.IDLE, NO_LINK, "")
     assert out.give_up and out.event is not None
-    assert out.event.message == "could not arm: no PX4 heartbeat"
+    assert out.event.message == "could not arm within 5 s (fly --arm-timeout): no PX4 heartbeat"
+    assert "\n" not in out.event.message
 
 
 def settings(auto: bool = True) -> LiveSettings:

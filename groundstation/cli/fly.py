@@ -93,6 +93,15 @@ def register(sub: argparse._SubParsersAction) -> None:
         "computed from in SET_ATTITUDE_TARGET.time_boot_ms (PX4 ignores the field)",
     )
     p.add_argument("--json", action="store_true", help="print timing figures as JSON at the end")
+    p.add_argument(
+        "--arm-timeout",
+        type=float,
+        default=LiveSettings.auto_arm_timeout_s,
+        metavar="S",
+        help="without --operator: give up (exit 3) if not armed this long after start-up "
+        f"(default {LiveSettings.auto_arm_timeout_s:g} s: EKF2 on external vision alone takes "
+        "28-40 s after PX4 boots before it fuses vision, so a cold boot fits)",
+    )
     p.set_defaults(func=run)
 
 
@@ -129,6 +138,7 @@ def settings_from_args(args: argparse.Namespace) -> LiveSettings:
         tag_setpoints=bool(getattr(args, "tag_setpoints", False)),
     )
 
+        auto_arm_timeout_s=float(getattr(args, "arm_timeout", LiveSettings.auto_arm_timeout_s)),
 
 def run(args: argparse.Namespace) -> int:
     """Fly; returns 0 after a landed flight (see the module docstring for the others)."""

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from groundstation.core.flight_fsm import GROUND_STATES, FlightState
 from groundstation.core.live_view import LiveSnapshot, OperatorCommand
 from groundstation.live.events import Event
+from groundstation.live.preflight import PreflightCondition, PreflightRefusal
 
 
 class TakeoffSequence:
@@ -71,38 +72,62 @@ class AutoStep:
     event: Event | None = None
     """An event to log (None: none)."""
     give_up: bool = False
-    """Preflight never passed: end the run (exit code NOT_ARMED)."""
+    """Not armed in time: end the run (exit code NOT_ARMED)."""
 
 
 class AutoOperator:
     """``fly`` without an operator: arm as soon as preflight passes, take off once armed; give up
-    if preflight keeps failing for ``arm_timeout_s`` from the first tick."""
+    if the vehicle is not armed within ``arm_timeout_s`` of the first tick.
+
+    While it waits it says what for, once per change of the failing check (its
+    :class:`PreflightCondition`, not its text, which may carry a changing number), with the
+    time waited so far.
+    """
 
     def __init__(self, arm_timeout_s: float) -> None:
         self.arm_timeout_s = arm_timeout_s
         self._sequence = TakeoffSequence()
         self._t0_s: float | None = None
-        self._waiting_for = ""
+        self._waiting_for: PreflightCondition | None = None
+        self._last_text = ""
 
-    def step(self, now_s: float, state: str, preflight_reason: str, last_result: str) -> AutoStep:
-        """The command for this tick in ``state``; ``preflight_reason`` is why arming must wait
-        ('' if it need not)."""
+    def step(
+        self,
+        now_s: float,
+        state: str,
+        preflight: PreflightRefusal | None,
+        last_result: str,
+    ) -> AutoStep:
+        """The command for this tick in ``state``; ``preflight`` is why arming must wait (None
+        if it need not)."""
         if self._t0_s is None:
             self._t0_s = now_s
+        waited = now_s - self._t0_s
         takeoff = self._sequence.on_state(state, last_result, now_s)
         if takeoff is not None:
             return AutoStep(command=takeoff)
         if state != FlightState.IDLE:
             return AutoStep()
-        if now_s - self._t0_s > self.arm_timeout_s:
-            why = last_result or preflight_reason or "preflight failing"
-            return AutoStep(event=Event("auto_gave_up", f"could not arm: {why}", 4), give_up=True)
+        if waited > self.arm_timeout_s:
+            why = (preflight.text if preflight is not None else "") or last_result
+            why = why or self._last_text or "preflight failing"
+            return AutoStep(
+                event=Event(
+                    "auto_gave_up",
+                    f"could not arm within {self.arm_timeout_s:g} s (fly --arm-timeout): {why}",
+                    4,
+                ),
+                give_up=True,
+            )
+        condition = preflight.condition if preflight is not None else None
         event = None
-        if preflight_reason and preflight_reason != self._waiting_for:
-            # Said once per reason, not at every tick.
-            event = Event("preflight_wait", f"waiting to arm: {preflight_reason}")
-        self._waiting_for = preflight_reason
-        if preflight_reason:
+        if preflight is not None and condition != self._waiting_for:
+            event = Event(
+                "preflight_wait", f"waiting to arm: {preflight.text} ({waited:.1f} s so far)"
+            )
+            self._last_text = preflight.text
+        self._waiting_for = condition
+        if preflight is not None:
             return AutoStep(event=event)
         return AutoStep(command=self._sequence.start(now_s, last_result))
 

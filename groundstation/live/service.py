@@ -51,7 +51,7 @@ from groundstation.live.commands import CommandDesk
 from groundstation.live.ending import StopRequest, run_end
 from groundstation.live.events import Event
 from groundstation.live.operator import AutoOperator
-from groundstation.live.preflight import preflight_refusal
+from groundstation.live.preflight import PreflightRefusal, preflight_check
 from groundstation.live.records import LiveTickLog, TickTiming, pose_message
 from groundstation.live.requests import Px4Requests
 from groundstation.live.scheduler import TickScheduler, TickTrigger
@@ -306,10 +306,10 @@ class LiveService:
             link.link_up(), hb.armed, name == "OFFBOARD", name == "AUTO.LAND", name, landed
         )
 
-    def _preflight_refusal(self, now: float) -> str:
+    def _preflight_check(self, now: float) -> PreflightRefusal | None:
         assert self._supervisor is not None
         facts = self._supervisor.preflight_facts(now, self._last_pose)
-        return preflight_refusal(self.s.preflight, facts, now)
+        return preflight_check(self.s.preflight, facts, now)
 
     # ---- commands and selections -----------------------------------------------------------------
 
@@ -378,7 +378,7 @@ class LiveService:
         t0 = time.perf_counter()
         tick = self.tick
         state = tick.state
-        refusal = self._preflight_refusal(now) if state in PREFLIGHT_STATES else ""
+        refusal = self._preflight_check(now) if state in PREFLIGHT_STATES else None
         self._auto_command(now, state, refusal)
         assert self._requests is not None
         inputs = TickInputs(
@@ -388,7 +388,7 @@ class LiveService:
             px4=self._px4_state(),
             command=self._desk.next(self._loop, self.s),
             arm_result=self._requests.arm_result,
-            preflight_refusal=refusal,
+            preflight_refusal="" if refusal is None else refusal.text,
         )
         out = tick.step(inputs)
         prev = out.previous_state
@@ -470,7 +470,9 @@ class LiveService:
             with contextlib.suppress(ValueError, OSError):
                 self._send_attitude(sp)
 
-    def _auto_command(self, now: float, state: FlightState, preflight_refusal: str) -> None:
+    def _auto_command(
+        self, now: float, state: FlightState, preflight: PreflightRefusal | None
+    ) -> None:
         """Auto mode plays the operator (nothing while a command or a build is pending)."""
         auto = self._auto
         if (
@@ -481,7 +483,7 @@ class LiveService:
             or self._desk.selections.building is not None
         ):
             return
-        step = auto.step(now, state, preflight_refusal, self._desk.last_result)
+        step = auto.step(now, state, preflight, self._desk.last_result)
         if step.event is not None:
             self._event(step.event)
         if step.give_up:

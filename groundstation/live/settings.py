@@ -3,6 +3,7 @@ starts a tick, and the exit codes of a run."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from enum import IntEnum, StrEnum
 from pathlib import Path
@@ -81,8 +82,10 @@ class LiveSettings:
     and the touchdown put z around 0, m."""
     idle_thrust_normalized: float = 0.05
     """Thrust of the ground stream before take-off (PX4 needs a thrust in every setpoint)."""
-    auto_arm_timeout_s: float = 30.0
-    """In auto mode, how long preflight may keep failing before the flight is given up, s."""
+    auto_arm_timeout_s: float = 90.0
+    """In auto mode, how long from start-up the vehicle may stay unarmed before the flight is
+    given up (exit NOT_ARMED), s. EKF2 on external vision alone needs 28-40 s after PX4 boots
+    before it fuses vision (measured on PX4 v1.15.2 SIH), so the default covers a cold boot."""
     view_hz: float = 15.0
     """Snapshot rate to views (dashboard), Hz."""
     shutdown_timeout_s: float = 30.0
@@ -115,5 +118,7 @@ class LiveSettings:
         object.__setattr__(self, "tick_source", TickSource(self.tick_source))
         if not 0.0 <= self.tick_spin_s <= 0.01:
             raise UsageError(f"tick_spin_s = {self.tick_spin_s}: must be in [0, 0.01] s")
+        if not (math.isfinite(self.auto_arm_timeout_s) and self.auto_arm_timeout_s > 0.0):
+            raise UsageError(f"arm timeout {self.auto_arm_timeout_s!r} s: must be > 0")
         if not 0.0 <= self.tick_phase_gain <= 1.0:
             raise UsageError(f"tick_phase_gain = {self.tick_phase_gain}: must be in [0, 1]")

@@ -14,7 +14,7 @@ from groundstation.edges.mavlink.telemetry import GlobalOrigin
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.mocap_zenoh import MocapSubscriber
 from groundstation.live.events import Event
-from groundstation.live.preflight import PX4_PARAMS, PreflightFacts, check_px4_params
+from groundstation.live.preflight import PX4_PARAMS, PreflightFacts, px4_param_findings
 from groundstation.live.settings import LiveSettings
 from groundstation.live.stats import BAD_LINK_COUNTERS, BAD_MOCAP_COUNTERS, GrowthWatch
 
@@ -48,6 +48,8 @@ class Supervisor:
         """The PX4 parameters have been read (or failed to be)."""
         self.params: dict[str, float] = {}
         """The values read, by name."""
+        self.param_refusal = ""
+        """Why the values read make flight unsafe ('' if they do not)."""
 
     async def run(self) -> None:
         """Until cancelled."""
@@ -86,11 +88,14 @@ class Supervisor:
                 self.params[name] = float(pv.value)
             except (TimeoutError, ConnectionError) as exc:
                 warnings.append(f"{name}: not read ({exc})")
+        found = px4_param_findings(self.params)
+        self.param_refusal = "; ".join(found.refusals)
         self.params_done = True
-        warnings.extend(check_px4_params(self.params))
-        for w in warnings:
-            self._on_event(Event("param_warning", w, 3))
         self._on_event(Event("params", ", ".join(f"{k}={v:g}" for k, v in self.params.items())))
+        for r in found.refusals:
+            self._on_event(Event("param_refused", f"arming refused: {r}", 4))
+        for w in [*warnings, *found.warnings]:
+            self._on_event(Event("param_warning", w, 3))
 
     def preflight_facts(self, now: float, pose: MocapSample | None) -> PreflightFacts:
         """What arming depends on at ``now``, with ``pose`` the newest pose."""
@@ -107,6 +112,7 @@ class Supervisor:
             mocap_min_rate_hz=s.mocap.gate.min_rate_hz,
             origin_sent=self.origin_sent,
             params_done=self.params_done,
+            param_refusal=self.param_refusal,
             local_position_t_s=lp.t_s if lp is not None else None,
             local_position_xy_m=lp.p_world_m[:2] if lp is not None else None,
             mocap_xy_m=pose.p_world_m[:2] if pose is not None else None,

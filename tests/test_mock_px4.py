@@ -1,5 +1,6 @@
-"""The mock PX4 on a fake clock: arming, offboard, failsafes, land detector, parameters; plus the
-vehicle side of the link (codec and UDP peer behaviour) it depends on.
+"""The mock PX4 on a fake clock: arming, offboard, failsafes, land detector, parameters, EKF2's
+alignment and estimate, the messages outside the dialect; plus the vehicle side of the link
+(codec and UDP peer behaviour) it depends on.
 
 The test plays the ground station: it feeds decoded messages (our frames) to ``MockPx4.handle``
 and steps it at 250 Hz; vision samples are the true pose, as a perfect mocap would give.
@@ -10,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import math
 import socket
+import struct
 from dataclasses import dataclass
 
 import pytest
@@ -58,6 +60,9 @@ from groundstation.edges.mavlink.wire import (
     pack_param_value,
     unpack_param_value,
 )
+from groundstation.mock.ekf2 import Ekf2Noise, Ekf2Vision, VisionSample, alpha_beta_gains
+from groundstation.mock.foreign_dialect import ForeignMessage, frame
+from groundstation.mock.land_detector import LandDetector, LandDetectorInput, LandDetectorParams
 from groundstation.mock.px4 import FORCE_MAGIC, MockPx4, MockPx4Config
 
 DT = 0.004
@@ -133,6 +138,9 @@ class Bench:
 
 
 def make_bench(**config: object) -> Bench:
+    """A bench whose EKF2 fuses vision from boot (``ekf2_fusion_delay_s`` = 0: PX4's 30 s
+    alignment shortened so each test need not wait it; the alignment tests set it)."""
+    config.setdefault("ekf2_fusion_delay_s", 0.0)
     vehicle = SimulatedVehicle(PAPER_VEHICLE, Px4LikeAttitude(Px4AttitudeConfig(), PAPER_VEHICLE))
     return Bench(MockPx4(MockPx4Config(**config), vehicle))  # type: ignore[arg-type]
 
@@ -239,7 +247,7 @@ def test_vision_fusion_stops_0p4_s_after_the_last_sample(after_s: float, fused: 
     b = make_bench()
     b.vision = True
     b.run(1.0)
-    last = b.px4._ev_last_t
+    last = b.px4.ekf2.last_fused_t_s
     assert last is not None
     assert b.px4.ev_fused(last + after_s) == fused
 
@@ -251,7 +259,7 @@ def test_vision_fusion_stops_0p4_s_after_the_last_sample(after_s: float, fused: 
     ("stream", "stream_s", "expected"),
     [
         (None, 0.0, MavResult.TEMPORARILY_REJECTED),
-        (attitude_sp(0.3), 0.5, MavResult.TEMPORARILY_REJECTED),
+        (attitude_sp(0.3), 0.5, MavResult.ACCEPTED),
         (attitude_sp(None), 1.5, MavResult.TEMPORARILY_REJECTED),
         (attitude_sp(0.3), 1.2, MavResult.ACCEPTED),
         (position_sp((0.0, 0.0, 0.0)), 1.2, MavResult.ACCEPTED),
@@ -347,22 +355,26 @@ def test_offboard_loss_lands_and_disarms_then_mode_returns_to_offboard() -> None
 
 
 def test_land_descends_at_land_speed_and_disarms_after_touchdown() -> None:
-    b = make_bench(land_detector_delay_s=1.0)
+    b = make_bench()
     fly_up(b, 3.0)
     assert b.command(MavCmd.NAV_LAND) == MavResult.ACCEPTED
     assert b.px4.mode == modes.AUTO_LAND
     b.setpoint = None
     b.run(2.5)
     assert b.px4.vehicle.state.v_world_mps[2] == pytest.approx(-0.7, abs=0.07)
-    touchdown = None
+    touchdown = landed = None
     while b.px4.armed and b.t < 60.0:
         b.run(0.02)
         if touchdown is None and b.px4.vehicle.on_ground:
             touchdown = b.t
-    assert touchdown is not None
-    # Disarm comes land_detector_delay_s + COM_DISARM_LAND after the touchdown, not before.
-    assert b.t - touchdown == pytest.approx(1.0 + 2.0, abs=0.1)
-    assert b.px4.landed
+        if landed is None and b.px4.landed:
+            landed = b.t
+    assert touchdown is not None and landed is not None
+    # Landed no sooner than LNDMC_TRIG_TIME (three stages of 1/3 s) after touchdown, and the
+    # auto-disarm COM_DISARM_LAND (2 s) after the land detector says landed.
+    assert landed - touchdown >= 1.0
+    assert b.t - landed == pytest.approx(2.0, abs=0.05)
+    assert any(text == "Disarmed by landing" for _, text in b.px4.events)
 
 
 def test_disarm_refused_in_air_and_forced_disarm_accepted() -> None:
@@ -370,19 +382,26 @@ def test_disarm_refused_in_air_and_forced_disarm_accepted() -> None:
     fly_up(b, 1.0)
     assert b.command(MavCmd.COMPONENT_ARM_DISARM, 0.0) == MavResult.TEMPORARILY_REJECTED
     assert b.px4.armed
+    assert "Disarming denied: not landed" in [text for _, text in b.px4.events]
     assert b.command(MavCmd.COMPONENT_ARM_DISARM, 0.0, FORCE_MAGIC) == MavResult.ACCEPTED
     assert not b.px4.armed
 
 
-def test_disarm_accepted_at_touchdown_before_the_land_detector() -> None:
-    b = make_bench(land_detector_delay_s=5.0)
+def test_normal_disarm_denied_at_touchdown_until_the_land_detector_fires() -> None:
+    b = make_bench(param_overrides=(("COM_DISARM_LAND", -1.0),))
     fly_up(b, 0.5)
     b.command(MavCmd.NAV_LAND)
     b.setpoint = None
     while not b.px4.vehicle.on_ground and b.t < 30.0:
         b.run(0.02)
-    assert not b.px4.landed
+    # On the ground, but PX4's land detector has not said maybe-landed yet: denied.
+    assert not b.px4.land_detector.maybe_landed
+    assert b.command(MavCmd.COMPONENT_ARM_DISARM, 0.0) == MavResult.TEMPORARILY_REJECTED
+    while not b.px4.land_detector.maybe_landed and b.t < 40.0:
+        b.run(0.02)
+    assert b.px4.armed  # COM_DISARM_LAND < 0: no auto-disarm
     assert b.command(MavCmd.COMPONENT_ARM_DISARM, 0.0) == MavResult.ACCEPTED
+    assert not b.px4.armed
 
 
 def test_armed_without_takeoff_auto_disarms_after_com_disarm_prflt() -> None:
@@ -777,3 +796,238 @@ def test_control_channel_sets_timed_faults_and_reports_status() -> None:
             await service.stop()
 
     asyncio.run(scenario())
+
+
+# -- PX4 v1.15's rules: offboard check, EKF2 alignment, land detector, estimate, dialect ------
+
+
+def _stream_attitude(b: Bench, duration_s: float, hz: float = 20.0) -> None:
+    """MAVSDK's offboard stream: the same attitude setpoint every 1/hz s."""
+    end = b.t + duration_s
+    next_sp = b.t
+    while b.t < end - 1e-9:
+        b.t += DT
+        if b.t >= next_sp:
+            b.send(attitude_sp(0.3))
+            next_sp = b.t + 1.0 / hz
+        b.px4.step(b.t)
+
+
+@pytest.mark.parametrize(("stream_s", "expected"), [(0.5, MavResult.ACCEPTED), (0.0, None)])
+def test_mavsdk_offboard_start_half_a_second_after_the_first_setpoint_is_accepted(
+    stream_s: float, expected: MavResult | None
+) -> None:
+    b = make_bench()
+    b.ready_to_arm()
+    assert b.arm() == MavResult.ACCEPTED
+    if stream_s > 0.0:
+        _stream_attitude(b, stream_s)
+        assert b.set_mode(modes.OFFBOARD) == expected
+        assert b.px4.mode == modes.OFFBOARD
+    else:
+        # One setpoint and the switch in the same instant: commander's 10 Hz check has not seen
+        # it yet, so PX4 still has no offboard signal.
+        b.send(attitude_sp(0.3))
+        assert b.set_mode(modes.OFFBOARD) == MavResult.TEMPORARILY_REJECTED
+        _stream_attitude(b, 0.12)
+        assert b.set_mode(modes.OFFBOARD) == MavResult.ACCEPTED
+
+
+def test_offboard_unavailable_once_the_newest_setpoint_is_older_than_com_of_loss_t() -> None:
+    b = make_bench()
+    b.ready_to_arm()
+    assert b.arm() == MavResult.ACCEPTED
+    _stream_attitude(b, 0.3)
+    b.run(0.9)  # 0.9 s < COM_OF_LOSS_T = 1 s since the last setpoint
+    assert b.px4.offboard_available(b.t)
+    b.run(0.25)
+    assert not b.px4.offboard_available(b.t)
+    assert b.set_mode(modes.OFFBOARD) == MavResult.TEMPORARILY_REJECTED
+
+
+def test_cold_boot_alignment_refuses_arming_until_ekf2_fuses_and_converges() -> None:
+    b = make_bench(ekf2_fusion_delay_s=5.0, ev_alignment_s=2.0)
+    b.set_origin()
+    b.vision = True
+    b.run(0.2)
+    # PX4 says it is ready long before vision is fused.
+    assert any(text == "Ready for takeoff" for _, text in b.px4.events)
+    b.run(4.6)  # t = 4.8 s: no vision fused yet
+    assert not b.px4.ev_fused(b.t)
+    assert b.px4.counters["vision_before_ekf2_alignment"] > 100
+    assert not any(isinstance(o, LocalPositionOut) for o in b.px4.telemetry(b.t + 1.0))
+    assert b.arm() == MavResult.TEMPORARILY_REJECTED
+    texts = [text for _, text in b.px4.events]
+    assert "Preflight Fail: No valid local position estimate" in texts
+    assert texts[-2] == "Arming denied: Resolve system health failures first"
+    b.run(1.0)  # t = 5.8 s: fused since 5.0 s, not yet converged
+    assert b.px4.ev_fused(b.t)
+    assert b.arm() == MavResult.TEMPORARILY_REJECTED
+    assert "Preflight Fail: horizontal position unstable" in [text for _, text in b.px4.events]
+    b.run(1.3)  # t = 7.1 s >= 5 + 2
+    assert b.arm() == MavResult.ACCEPTED
+
+
+def _ld_params(trig_time_s: float = 1.0) -> LandDetectorParams:
+    return LandDetectorParams(
+        trig_time_s=trig_time_s,
+        z_vel_max_mps=0.25,
+        xy_vel_max_mps=1.5,
+        rot_max_radps=math.radians(20.0),
+        thr_min=0.08,
+        thr_hover=0.5,
+        manthr_min=0.08,
+    )
+
+
+def _ld_in(thrust: float, vz: float = 0.0, vz_sp_down: float = 0.7) -> LandDetectorInput:
+    return LandDetectorInput(
+        armed=True,
+        thrust=thrust,
+        climb_rate_control=True,
+        vz_sp_down_mps=vz_sp_down,
+        v_world_mps=(0.0, 0.0, vz),
+        w_body_radps=(0.0, 0.0, 0.0),
+    )
+
+
+def test_land_detector_stages_take_a_third_of_lndmc_trig_time_each() -> None:
+    ld = LandDetector()
+    p = _ld_params(1.5)
+    t = 0.0
+    # In flight: hover thrust, descending at 0.7 m/s -> every stage drops at once.
+    ld.update(t, _ld_in(0.5, vz=-0.7), p)
+    ld.update(t, _ld_in(0.5, vz=-0.7), p)  # each stage reads the one before as it was
+    assert not (ld.ground_contact or ld.maybe_landed or ld.landed)
+    stages: dict[str, float] = {}
+    while t < 3.0:
+        t += 0.02
+        # On the ground, commanded down, thrust at MPC_THR_MIN (what PX4's position control
+        # gives once ground contact is seen).
+        ld.update(t, _ld_in(0.08), p)
+        for name in ("ground_contact", "maybe_landed", "landed"):
+            if name not in stages and getattr(ld, name):
+                stages[name] = t
+    assert stages["ground_contact"] == pytest.approx(0.5, abs=0.03)
+    assert stages["maybe_landed"] == pytest.approx(1.0, abs=0.05)
+    assert stages["landed"] == pytest.approx(1.5, abs=0.07)
+    # Throttle up: no longer landed at once (PX4 takes that as a take-off).
+    ld.update(t + 0.02, _ld_in(0.4, vz_sp_down=math.nan), p)
+    ld.update(t + 0.04, _ld_in(0.4, vz_sp_down=math.nan), p)
+    assert not ld.landed and not ld.maybe_landed
+
+
+@pytest.mark.parametrize(
+    ("thrust", "vz", "vz_sp_down"),
+    [(0.25, 0.0, 0.7), (0.08, -0.3, 0.7), (0.08, 0.0, 0.2), (0.08, 0.0, math.nan)],
+)
+def test_land_detector_needs_low_thrust_no_movement_and_a_commanded_descent(
+    thrust: float, vz: float, vz_sp_down: float
+) -> None:
+    ld = LandDetector()
+    p = _ld_params()
+    ld.update(0.0, _ld_in(0.5, vz=-0.7), p)
+    for k in range(1, 200):
+        ld.update(0.02 * k, _ld_in(thrust, vz=vz, vz_sp_down=vz_sp_down), p)
+    assert not ld.ground_contact and not ld.landed
+
+
+def test_ekf2_estimate_lags_by_the_vision_latency_unless_ekf2_ev_delay_matches() -> None:
+    v = 1.0  # m/s along x
+    latency_s = 0.05
+
+    def run(ev_delay_s: float) -> float:
+        ekf = Ekf2Vision(0.0, 0.0, 0.0, 0.4, 0.0, (0.0, 0.0, 0.0), seed=0)
+        noise = Ekf2Noise(ev_delay_s, 0.01, 0.1, True, 0.35, False)
+        t, next_vision = 0.0, 0.0
+        while t < 10.0:
+            t += DT
+            ekf.predict(t, (0.0, 0.0, 0.0))
+            if t >= next_vision:
+                # The pose the mocap saw latency_s ago, arriving now.
+                sample = VisionSample(t, (v * (t - latency_s), 0.0, 0.0), None, None, None)
+                ekf.fuse(sample, noise, (v, 0.0, 0.0))
+                next_vision = t + 1.0 / 30.0
+        return ekf.estimate()[0][0] - v * t
+
+    lag_m = run(0.0)
+    assert lag_m == pytest.approx(-v * latency_s, abs=0.01)
+    assert abs(run(latency_s)) < 0.01
+
+
+def test_ekf2_noise_floor_and_message_covariance_slow_the_correction() -> None:
+    def after_step(evp_noise_m: float, std_m: float | None) -> float:
+        ekf = Ekf2Vision(0.0, 0.0, 0.0, 0.4, 0.0, (0.0, 0.0, 0.0), seed=0)
+        noise = Ekf2Noise(0.0, evp_noise_m, 0.1, True, 0.35, False)
+        t = 0.0
+        for k in range(40):  # 30 Hz vision: at 0 until 1 s, then a 0.1 m step; 0.3 s after
+            t = k / 30.0
+            ekf.predict(t, (0.0, 0.0, 0.0))
+            z = 0.1 if t >= 1.0 else 0.0
+            ekf.fuse(VisionSample(t, (z, 0.0, 0.0), None, std_m, None), noise, (0.0, 0.0, 0.0))
+        return ekf.estimate()[0][0]
+
+    fast = after_step(0.01, None)
+    slow = after_step(0.1, None)
+    assert fast > 0.07
+    assert slow < 0.7 * fast
+    # A message standard deviation above the floor is used (EKF2_EV_NOISE_MD = 0).
+    assert after_step(0.01, 0.1) == pytest.approx(slow, abs=1e-9)
+    a_small, _ = alpha_beta_gains(0.35, 0.1, 1.0 / 30.0)
+    a_big, _ = alpha_beta_gains(0.35, 0.01, 1.0 / 30.0)
+    assert 0.0 < a_small < a_big < 1.0
+
+
+@pytest.mark.parametrize("evp_noise", [0.1, 0.01])
+def test_px4_position_control_flies_on_the_estimate_not_the_truth(evp_noise: float) -> None:
+    b = make_bench(param_overrides=(("EKF2_EVP_NOISE", evp_noise),))
+    b.ready_to_arm()
+    target = (0.0, 0.0, 1.0)
+    b.setpoint = position_sp(b.px4.p_local_of_world(target))
+    b.run(0.3)
+    assert b.set_mode(modes.OFFBOARD) == MavResult.ACCEPTED
+    assert b.arm() == MavResult.ACCEPTED
+    b.run(15.0)
+    p_est, _ = b.px4.ekf2.estimate()
+    truth = b.px4.vehicle.state.p_world_m
+    # The controller brings the estimate to the target; the truth is off by the estimate's
+    # error (the unlearned accelerometer bias against the noise floor).
+    assert math.dist(p_est, target) < 0.03
+    offset = math.dist(truth, target)
+    if evp_noise == 0.1:
+        assert offset > 0.015
+    else:
+        assert offset < 0.01
+
+
+def test_foreign_dialect_messages_once_a_second_as_valid_mavlink2_frames() -> None:
+    b = make_bench()
+    ids: list[list[int]] = []
+    t = 0.0
+    while t < 5.0:
+        t += DT
+        due = b.px4.foreign_messages(t, 100, 50)
+        if due:
+            ids.append([m.msg_id for m in due])
+    assert len(ids) == pytest.approx(5, abs=1)
+    assert all(i == [8, 380, 411] for i in ids)
+    # The frame builder makes what pymavlink makes for a message it knows (HEARTBEAT, CRC
+    # extra 50), so the unknown ones are framed the same way.
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    known = tx.heartbeat_encode(2, 12, 0, 0, 3).pack(tx)
+    hb = ForeignMessage(0, "HEARTBEAT", 50, struct.pack("<IBBBBB", 0, 2, 12, 0, 3, 3))
+    assert frame(hb, 0, 1, 1) == known
+    rx = mavlink2.MAVLink(None)
+    rx.robust_parsing = True
+    for msg in b.px4.foreign_messages(10.0, 1, 1):
+        parsed = rx.parse_buffer(frame(msg, 7, 1, 1))
+        assert parsed is not None and len(parsed) == 1
+        assert isinstance(parsed[0], mavlink2.MAVLink_unknown)
+        raw = bytes(parsed[0].get_msgbuf())
+        assert int.from_bytes(raw[7:10], "little") == msg.msg_id
+        assert raw[1] == len(raw) - 12  # header 10 + CRC 2, unsigned
+
+
+def test_foreign_dialect_messages_can_be_switched_off() -> None:
+    b = make_bench(foreign_messages=False)
+    assert all(not b.px4.foreign_messages(t / 10.0, 0, 0) for t in range(1, 50))

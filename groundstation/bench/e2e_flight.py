@@ -42,6 +42,7 @@ from groundstation.edges.mcap_log import read_log
 from groundstation.edges.ports import free_port
 from groundstation.edges.realtime import set_policy_all_threads, to_normal_priority
 from groundstation.errors import BenchError
+from groundstation.mock.px4_config import MockPx4Config
 from groundstation.mock.service import MockConfig, MockHooks, MockVehicleService
 
 Progress = Callable[[str], None]
@@ -128,6 +129,8 @@ async def fly_once(
             params=cal.params,
             controllers=cal.controllers,
             mocap_config=load_mocap_config(cal_dir / "mocap.toml"),
+            # PX4's 30 s EKF2 alignment shortened: the bench measures flight, not boot.
+            px4=MockPx4Config(ekf2_fusion_delay_s=3.0, ev_alignment_s=1.0),
         ),
         hooks=MockHooks(on_mocap_published=rec.on_mocap, on_attitude_target=rec.on_target),
     )

@@ -41,13 +41,19 @@ from groundstation.live.operator import OneClickStart
 from groundstation.live.service import LiveService
 from groundstation.live.settings import LIVE_CONTROLLERS, LiveSettings
 
+DEMO_MOCK_ALIGNMENT = ("--ekf2-fusion-delay", "5", "--ev-alignment", "1")
+"""The demo's mock arms about 6 s after it starts (real PX4 with vision only: 30-40 s)."""
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add the ``demo`` command."""
     p = sub.add_parser(
         "demo",
         help="mock vehicle + live service + dashboard on the embedded defaults, ready to fly",
-        description=__doc__.split("\n\n")[1] if __doc__ else None,
+        description=(__doc__.split("\n\n")[1] if __doc__ else "")
+        + " The mock's EKF2 fuses vision 5 s after it starts and arming is accepted about 1 s "
+        "later (real PX4 with vision only takes 30-40 s; `groundstation mock` defaults to 30 s): "
+        "a take-off clicked earlier waits for it.",
     )
     p.add_argument(
         "--mission",
@@ -173,6 +179,8 @@ def run(args: argparse.Namespace) -> int:
         str(args.mock_control_port),
         "--calibration",
         str(cal_dir),
+        # PX4's EKF2 alignment after boot (30 s) shortened to 5 s + 1 s for the demo.
+        *DEMO_MOCK_ALIGNMENT,
     ]
     missions = sorted(str(p) for p in Path(args.mission).parent.glob("*.toml")) or [args.mission]
     # The service is built before the dashboard, which its views feed: late binding.

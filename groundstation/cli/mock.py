@@ -6,6 +6,12 @@ Examples::
     groundstation mock --ports 14581:14541 --control-port 14591
     groundstation mock --fault wind=0.2,0,0 --fault mocap-dropout@3 --duration 20
     groundstation mock --skip-preflight                 # arm without origin and vision (tests)
+    groundstation mock --ekf2-fusion-delay 3 --land-trigger-time 0.5   # shortened (CI, demo)
+    groundstation mock --param EKF2_EVP_NOISE=0.01      # any PX4 parameter the mock holds
+
+PX4 v1.15's time constants are the defaults: EKF2 fuses no vision until 30 s after boot (PX4 SIH
+with vision only: 28-40 s) and arms once vision has been fused for 2 s more; the land detector
+takes LNDMC_TRIG_TIME (1 s) to say landed and PX4 disarms COM_DISARM_LAND (2 s) later.
 
 SIGINT/SIGTERM stop it cleanly (sockets and the zenoh session closed).
 """
@@ -17,6 +23,7 @@ import asyncio
 import contextlib
 import json
 import logging
+import math
 import signal
 import sys
 from pathlib import Path
@@ -25,9 +32,11 @@ from typing import Any
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mocap_config import MocapConfig, load_mocap_config
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
+from groundstation.edges.mavlink.wire import ParamType
 from groundstation.edges.realtime import DEFAULT_PRIORITY, enable_realtime
 from groundstation.errors import UsageError
 from groundstation.mock.px4 import MockPx4Config
+from groundstation.mock.px4_config import DEFAULT_PARAMS
 from groundstation.mock.service import (
     ATTITUDE_LOOPS,
     FAULT_NAMES,
@@ -96,6 +105,51 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         help="arm without a global origin and fused vision (test mode; real PX4 refuses)",
     )
     p.add_argument(
+        "--ekf2-fusion-delay",
+        type=float,
+        default=MockPx4Config.ekf2_fusion_delay_s,
+        metavar="S",
+        help="EKF2 fuses no vision until S seconds after boot (default "
+        f"{MockPx4Config.ekf2_fusion_delay_s:g}: PX4 v1.15.2 SIH with vision only took 28-40 s; "
+        "tests and the demo shorten it)",
+    )
+    p.add_argument(
+        "--ev-alignment",
+        type=float,
+        default=MockPx4Config.ev_alignment_s,
+        metavar="S",
+        help="after fusion starts, arming waits until vision has been fused S seconds without "
+        f"a gap (EKF2's pre-flight checks; default {MockPx4Config.ev_alignment_s:g})",
+    )
+    p.add_argument(
+        "--land-trigger-time",
+        type=float,
+        default=None,
+        metavar="S",
+        help="LNDMC_TRIG_TIME: the land detector's three stages take S in all (PX4 default 1)",
+    )
+    p.add_argument(
+        "--disarm-land",
+        type=float,
+        default=None,
+        metavar="S",
+        help="COM_DISARM_LAND: PX4 disarms S after landing (PX4 default 2; <= 0: never)",
+    )
+    p.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a PX4 parameter at boot, repeatable (e.g. EKF2_EVP_NOISE=0.01, "
+        "COM_OF_LOSS_T=0.5)",
+    )
+    p.add_argument(
+        "--no-foreign-messages",
+        action="store_true",
+        help="do not send the messages outside the common dialect PX4 streams (ids 8, 380, "
+        "411, about once a second)",
+    )
+    p.add_argument(
         "--origin-z-jump",
         type=float,
         default=0.0,
@@ -153,6 +207,39 @@ def _start(text: str) -> tuple[float, float, float]:
     return (x, y, z)
 
 
+def _params(args: argparse.Namespace) -> tuple[tuple[str, float | int], ...]:
+    known = {d.name: d for d in DEFAULT_PARAMS}
+    out: list[tuple[str, float | int]] = []
+    for text in args.param:
+        name, sep, value = text.partition("=")
+        name = name.strip().upper()
+        if not sep or name not in known:
+            raise UsageError(
+                f"--param {text!r}: must be NAME=VALUE with a parameter the mock holds "
+                f"({', '.join(sorted(known))})"
+            )
+        try:
+            number = float(value)
+        except ValueError:
+            raise UsageError(f"--param {text!r}: {value!r} is not a number") from None
+        if not math.isfinite(number):
+            raise UsageError(f"--param {text!r}: must be finite")
+        is_int = known[name].param_type is ParamType.INT32
+        if is_int and number != int(number):
+            raise UsageError(f"--param {text!r}: {name} is an integer parameter")
+        out.append((name, int(number) if is_int else number))
+    for flag, name, value in (
+        ("--land-trigger-time", "LNDMC_TRIG_TIME", args.land_trigger_time),
+        ("--disarm-land", "COM_DISARM_LAND", args.disarm_land),
+    ):
+        if value is None:
+            continue
+        if not math.isfinite(value) or (name == "LNDMC_TRIG_TIME" and not 0.1 <= value <= 10.0):
+            raise UsageError(f"{flag} {value}: must be finite (LNDMC_TRIG_TIME in 0.1..10 s)")
+        out.append((name, float(value)))
+    return tuple(out)
+
+
 def build_config(args: argparse.Namespace) -> tuple[MockConfig, list[tuple[dict[str, Any], float]]]:
     """The mock's configuration and its timed faults from the command line."""
     bind, target = _ports(args.ports)
@@ -181,10 +268,21 @@ def build_config(args: argparse.Namespace) -> tuple[MockConfig, list[tuple[dict[
             faults = apply_fault_changes(faults, changes)
         else:
             timed.append((changes, duration))
+    for flag, value in (
+        ("--ekf2-fusion-delay", args.ekf2_fusion_delay),
+        ("--ev-alignment", args.ev_alignment),
+    ):
+        if not (math.isfinite(value) and 0.0 <= value <= 600.0):
+            raise UsageError(f"{flag} {value}: must be in 0..600 s")
     px4 = MockPx4Config(
         require_global_origin=not args.skip_preflight,
         require_vision=not args.skip_preflight,
         origin_z_jump_m=args.origin_z_jump,
+        ekf2_fusion_delay_s=args.ekf2_fusion_delay,
+        ev_alignment_s=args.ev_alignment,
+        foreign_messages=not args.no_foreign_messages,
+        param_overrides=_params(args),
+        seed=args.seed,
     )
     config = MockConfig(
         link=VehicleLinkConfig(bind_port=bind, target_host=args.target_host, target_port=target),

@@ -8,29 +8,39 @@ sim's model and attitude loop): OFFBOARD attitude setpoints go straight to the v
 loop; everything else (OFFBOARD position setpoints, hold, take-off, land) goes through
 :class:`Px4PositionControl`, a PX4-like cascade on the true state (the ``px4`` baseline).
 
-What is modelled after PX4 (v1.14/v1.15 commander and mavlink receiver):
+What is modelled after PX4 v1.15 (each rule cites its source beside it):
 
-* COMMAND_ACK results: arming and mode switches refused -> TEMPORARILY_REJECTED, a wrongly
-  addressed command -> FAILED, unknown commands -> UNSUPPORTED, termination while disarmed ->
-  DENIED; forced disarm with param2 = 21196; forced *arming* over MAVLink still runs the checks.
-* Arming needs a global origin (SET_GPS_GLOBAL_ORIGIN or MAV_CMD_DO_SET_GLOBAL_ORIGIN) and
-  external vision fused without a gap for ``ev_alignment_s``; vision is ODOMETRY with
-  estimator_type VISION/VIO/UNKNOWN (MOCAP-typed odometry goes to a topic EKF2 ignores) or
-  VISION_POSITION_ESTIMATE; fusion stops ``ev_timeout_s`` after the last sample; a sample far
-  from the truth (``ev_gate_m``) is rejected, as EKF2's innovation gate would.
-* Mode switches: always accepted while disarmed (even OFFBOARD without setpoints); while armed,
-  OFFBOARD needs setpoints streaming for more than ``offboard_engage_s``; AUTO.LAND is always
-  accepted. SET_ATTITUDE_TARGET without thrust, or addressed to another system, is ignored.
-* Offboard loss: ``COM_OF_LOSS_T`` without setpoints -> hold for ``COM_FAIL_ACT_T`` -> the
-  ``COM_OBL_RC_ACT`` action (lab default 4 = land).
-* Land detector: ground contact for ``land_detector_delay_s`` -> landed; disarm
-  ``COM_DISARM_LAND`` s later (or after ``COM_DISARM_PRFLT`` s without taking off).
-* Parameters with PX4's byte-wise integer encoding; TIMESYNC answered and sent.
+* COMMAND_ACK results (``Commander::handle_command``): arming and mode switches refused ->
+  TEMPORARILY_REJECTED, a wrongly addressed command -> FAILED (``mavlink_receiver.cpp``
+  evaluate_target_ok), unknown commands -> UNSUPPORTED, termination while disarmed -> DENIED;
+  forced disarm with param2 = 21196 always accepted; forced *arming* over MAVLink still runs the
+  checks.
+* Health and arming checks at 10 Hz (``Commander::run``): arming needs a global origin
+  (SET_GPS_GLOBAL_ORIGIN or MAV_CMD_DO_SET_GLOBAL_ORIGIN) and EKF2's vision estimate converged
+  (:mod:`~groundstation.mock.ekf2`: no vision fused for ``ekf2_fusion_delay_s`` after boot, then
+  ``ev_alignment_s`` of gap-free fusion); refusals say "Preflight Fail: ..." then "Arming
+  denied: Resolve system health failures first" as PX4's checks and commander do. "Ready for
+  takeoff" is said at the first check (PX4 says it before vision is fused: it is not a promise
+  that arming will be accepted). Vision is ODOMETRY with estimator_type VISION/VIO/UNKNOWN
+  (MOCAP-typed odometry goes to a topic EKF2 ignores) or VISION_POSITION_ESTIMATE.
+* Offboard (``offboardCheck.cpp``): available while the newest setpoint is younger than
+  COM_OF_LOSS_T (position setpoints also need a valid local position), as the last health check
+  saw it; no minimum stream time, so MAVSDK's set-then-start 0.5 s later is accepted. Mode
+  switches are free while disarmed; AUTO.LAND is always accepted. SET_ATTITUDE_TARGET without
+  thrust, or addressed to another system, is ignored.
+* Offboard loss: COM_OF_LOSS_T without setpoints -> hold for COM_FAIL_ACT_T -> the
+  COM_OBL_RC_ACT action (lab default 4 = land).
+* Land detector (:mod:`~groundstation.mock.land_detector`, MulticopterLandDetector.cpp, LNDMC_*);
+  a normal disarm is refused with "Disarming denied: not landed" unless it says landed or maybe
+  landed (``Commander::disarm``); auto-disarm COM_DISARM_LAND after landing, or COM_DISARM_PRFLT
+  after arming without taking off (``Commander::checkForAutoDisarm``).
+* Parameters with PX4's byte-wise integer encoding; TIMESYNC answered and sent; the messages
+  outside the common dialect PX4 streams (:mod:`~groundstation.mock.foreign_dialect`).
 
 Simplifications (stated): no RC, so manual modes (MANUAL, STABILIZED, ACRO, ALTCTL, POSCTL) fly
-as POSCTL with centred sticks (hold); RTL flies home at its current height, then lands; the
-local position estimate is the true state while vision is fused; body-rate-only attitude
-setpoints hold the last attitude setpoint.
+as POSCTL with centred sticks (hold); RTL flies home at its current height, then lands; attitude
+is not estimated (the controllers see the true attitude); body-rate-only attitude setpoints hold
+the last attitude setpoint.
 """
 
 from __future__ import annotations
@@ -82,6 +92,8 @@ from groundstation.edges.mavlink.wire import (
     Severity,
     message_name,
 )
+from groundstation.mock.ekf2 import Ekf2Vision
+from groundstation.mock.land_detector import LandDetector, LandDetectorInput, LandDetectorParams
 from groundstation.mock.params import ParamTable
 from groundstation.mock.position_control import Px4PositionControl
 from groundstation.mock.px4_config import DEFAULT_PARAMS, MockPx4Config
@@ -133,19 +145,29 @@ class MockPx4(Px4Inputs, Px4Telemetry):
         self._failsafe: str | None = None
         self._failsafe_action_t: float | None = None
         self._have_taken_off = False
+        self._next_check_t = vehicle.t_s
+        self._said_ready = False
         # Land detector
-        self._landed = vehicle.on_ground
-        self._ground_since: float | None = vehicle.t_s if vehicle.on_ground else None
+        self._land = LandDetector()
+        self._landed = True
         self._landed_since = vehicle.t_s
+        self._v_prev = vehicle.state.v_world_mps
         # Estimator
         self._origin: GlobalOrigin | None = None
         self._home: Home | None = None
-        self._ev_last_t: float | None = None
-        self._ev_run_start_t = 0.0
+        self._ekf = Ekf2Vision(
+            vehicle.t_s,
+            config.ekf2_fusion_delay_s,
+            config.ev_alignment_s,
+            config.ev_timeout_s,
+            config.imu_accel_noise_mps2,
+            config.imu_bias_mps2,
+            config.seed,
+        )
         self._ev_error_m = 0.0
         # Offboard
+        self._offboard_ok = False
         self._sp_last_t: float | None = None
-        self._sp_run_start_t = 0.0
         self._sp_kind: SetpointKind | None = None
         self._att_sp_q: Quat | None = None
         self._att_sp_thrust = 0.0
@@ -163,6 +185,9 @@ class MockPx4(Px4Inputs, Px4Telemetry):
         self._remaining_override: float | None = None
         # Timesync
         self._gcs_heartbeat_t: float | None = None
+        # Messages outside the dialect
+        self._next_foreign_t = vehicle.t_s + 1.0
+        self._event_sequence = 0
 
     # -- read-only views ----------------------------------------------------------------------
 
@@ -190,6 +215,16 @@ class MockPx4(Px4Inputs, Px4Telemetry):
     def landed(self) -> bool:
         """Land detector's verdict."""
         return self._landed
+
+    @property
+    def land_detector(self) -> LandDetector:
+        """The land detector's three stages."""
+        return self._land
+
+    @property
+    def ekf2(self) -> Ekf2Vision:
+        """The estimator (fusion state and the estimate)."""
+        return self._ekf
 
     @property
     def origin(self) -> GlobalOrigin | None:
@@ -287,6 +322,8 @@ class MockPx4(Px4Inputs, Px4Telemetry):
         self.events.append((t_s, text))
         if severity is not None:
             self._outbox.append(StatusTextOut(severity, text))
+            # PX4 sends each report as an event too; CURRENT_EVENT_SEQUENCE carries the newest.
+            self._event_sequence = (self._event_sequence + 1) & 0xFFFF
 
     def _addressed(self, target_system: int, target_component: int) -> bool:
         return target_system == self._c.system_id and target_component in (
@@ -437,7 +474,9 @@ class MockPx4(Px4Inputs, Px4Telemetry):
         if action == 0:
             if not self._armed:
                 return MavResult.ACCEPTED
-            if not forced and not (self._landed or self._vehicle.on_ground):
+            # Commander::disarm: a normal disarm needs the land detector's landed or maybe
+            # landed; forced (21196) is for emergencies and always goes through.
+            if not forced and not (self._land.landed or self._land.maybe_landed):
                 self._event(t_s, "Disarming denied: not landed", Severity.CRITICAL)
                 return MavResult.TEMPORARILY_REJECTED
             self._disarm(t_s, "command (forced)" if forced else "command")
@@ -447,12 +486,18 @@ class MockPx4(Px4Inputs, Px4Telemetry):
 
     def _arming_refusal(self, t_s: float) -> str | None:
         """Why arming is refused now (PX4's preflight and mode checks), or None."""
-        if self._c.require_global_origin and self._origin is None:
-            return "Preflight Fail: no global origin"
+        if self._c.require_vision and not self.ev_fused(t_s):
+            # modeCheck.cpp: position modes need a valid local position estimate.
+            return "Preflight Fail: No valid local position estimate"
         if self._c.require_vision and not self.ev_aligned(t_s):
-            return "Preflight Fail: vision not fused yet"
+            # estimatorCheck.cpp: EKF2's pre-flight innovation filter has not settled.
+            return "Preflight Fail: horizontal position unstable"
+        if self._c.require_global_origin and self._origin is None:
+            # With vision only there is no global position until an origin is set.
+            return "Preflight Fail: No valid global position estimate"
         if not self._mode_can_run(t_s, self._mode):
-            return f"Arming denied: {self._mode.name} not available"
+            # modeCheck.cpp, for OFFBOARD: "No offboard signal".
+            return "Preflight Fail: No offboard signal"
         return None
 
     def _arm(self, t_s: float) -> MavResult:
@@ -461,6 +506,10 @@ class MockPx4(Px4Inputs, Px4Telemetry):
         refusal = self._arming_refusal(t_s)
         if refusal is not None:
             self._event(t_s, refusal, Severity.CRITICAL)
+            # Commander::arm's own refusal after the checks' reason.
+            self._event(
+                t_s, "Arming denied: Resolve system health failures first", Severity.CRITICAL
+            )
             return MavResult.TEMPORARILY_REJECTED
         self._armed = True
         self._armed_t = t_s
@@ -542,7 +591,7 @@ class MockPx4(Px4Inputs, Px4Telemetry):
     def _enter_mode(self, t_s: float, mode: Px4Mode, *, user: bool) -> None:
         if user and mode not in _NOT_USER_INTENTIONS:
             self._user_mode = mode
-        s = self._vehicle.state
+        s = self._nav_state(t_s)
         if mode != self._mode:
             self._event(t_s, f"mode {self._mode.name} -> {mode.name}")
             self._pos_ctl.reset()
@@ -555,10 +604,18 @@ class MockPx4(Px4Inputs, Px4Telemetry):
     # -- stepping -----------------------------------------------------------------------------
 
     def step(self, t_s: float) -> None:
-        """Run PX4's logic at ``t_s`` (failsafes, land detector, battery), then fly the vehicle
-        to ``t_s`` with the resulting command."""
+        """Run PX4's logic at ``t_s`` (estimator, health checks, land detector, failsafes,
+        battery), then fly the vehicle to ``t_s`` with the resulting command."""
         dt = max(0.0, t_s - self._t_last_step)
         self._t_last_step = t_s
+        v = self._vehicle.state.v_world_mps
+        if dt > 0.0:
+            a_true = tuple((v[i] - self._v_prev[i]) / dt for i in range(3))
+            self._ekf.predict(t_s, (a_true[0], a_true[1], a_true[2]))
+        self._v_prev = v
+        if t_s >= self._next_check_t:
+            self._next_check_t = t_s + self._c.health_check_period_s
+            self._health_check(t_s)
         self._land_detector(t_s)
         self._auto_disarm(t_s)
         self._failsafes(t_s)
@@ -566,21 +623,59 @@ class MockPx4(Px4Inputs, Px4Telemetry):
         self._battery(dt)
         self._vehicle.advance_to(t_s, self._command)
 
+    def _health_check(self, t_s: float) -> None:
+        """Commander's 10 Hz health and arming checks: the offboard signal as offboardCheck.cpp
+        decides it, and the readiness message once."""
+        self._offboard_ok = self.offboard_signal_ok(t_s)
+        if not self._said_ready:
+            self._said_ready = True
+            self._event(t_s, "Ready for takeoff", Severity.INFO)
+
     def _land_detector(self, t_s: float) -> None:
-        if self._vehicle.on_ground:
-            if self._ground_since is None:
-                self._ground_since = t_s
-            if not self._landed and t_s - self._ground_since >= self._c.land_detector_delay_s:
-                self._landed = True
-                self._landed_since = t_s
-                self._event(t_s, "landed")
-        else:
-            self._ground_since = None
-            if self._landed:
-                self._landed = False
-                self._event(t_s, "takeoff detected")
-            if self._armed:
-                self._have_taken_off = True
+        s = self._vehicle.state
+        pos_ok = self.position_valid(t_s)
+        climb_rate_control = not (
+            self._mode == TERMINATION
+            or (self._mode == modes.OFFBOARD and self._sp_kind == "attitude")
+        )
+        self._land.update(
+            t_s,
+            LandDetectorInput(
+                armed=self._armed,
+                thrust=self._command.thrust_normalized,
+                climb_rate_control=climb_rate_control,
+                vz_sp_down_mps=self._vz_setpoint_down(),
+                v_world_mps=self._nav_state(t_s).v_world_mps if pos_ok else None,
+                w_body_radps=s.w_body_radps,
+            ),
+            LandDetectorParams(
+                trig_time_s=float(self.param("LNDMC_TRIG_TIME")),
+                z_vel_max_mps=float(self.param("LNDMC_Z_VEL_MAX")),
+                xy_vel_max_mps=float(self.param("LNDMC_XY_VEL_MAX")),
+                rot_max_radps=math.radians(float(self.param("LNDMC_ROT_MAX"))),
+                thr_min=float(self.param("MPC_THR_MIN")),
+                thr_hover=float(self.param("MPC_THR_HOVER")),
+                manthr_min=float(self.param("MPC_MANTHR_MIN")),
+            ),
+        )
+        if self._land.landed and not self._landed:
+            self._landed = True
+            self._landed_since = t_s
+            self._event(t_s, "landed")
+        elif not self._land.landed and self._landed:
+            self._landed = False
+            self._event(t_s, "takeoff detected")
+        if self._armed and not self._landed:
+            # Commander: _have_taken_off_since_arming once the land detector says not landed.
+            self._have_taken_off = True
+
+    def _vz_setpoint_down(self) -> float:
+        """The trajectory setpoint's vertical velocity, positive down (PX4's NED), m/s."""
+        if self._mode == modes.AUTO_LAND or (self._mode == AUTO_RTL and self._rtl_landing):
+            return float(self.param("MPC_LAND_SPEED"))
+        if self._mode == modes.OFFBOARD and self._sp_kind == "position" and self._pos_sp:
+            return -self._pos_sp.v_world_mps[2]
+        return math.nan
 
     def _auto_disarm(self, t_s: float) -> None:
         if not self._armed or not self._landed:

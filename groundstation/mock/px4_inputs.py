@@ -1,7 +1,10 @@
-"""What the mock PX4 takes in and flies: EKF2's vision intake (estimator type, frame and
-innovation gate, fusion timeout), the offboard setpoint stream (PX4's ``mavlink_receiver.cpp``
-and commander's offboard check), and the vehicle command of each mode (PX4's flight tasks on
-:class:`~groundstation.mock.position_control.Px4PositionControl`).
+"""What the mock PX4 takes in and flies: EKF2's vision intake (estimator type, frame, gate; the
+fusion itself in :mod:`~groundstation.mock.ekf2`), the offboard setpoint stream (PX4's
+``mavlink_receiver.cpp`` publishes offboard_control_mode with every setpoint; commander's
+``HealthAndArmingChecks/checks/offboardCheck.cpp`` calls offboard available while the newest is
+younger than COM_OF_LOSS_T, and a position setpoint also needs a valid local position), and the
+vehicle command of each mode (PX4's flight tasks on
+:class:`~groundstation.mock.position_control.Px4PositionControl`, flown on EKF2's estimate).
 
 A base class of :class:`~groundstation.mock.px4.MockPx4`, whose state it declares.
 """
@@ -12,7 +15,7 @@ import math
 from dataclasses import replace
 from typing import Literal
 
-from groundstation.core.rotations import Quat, Vec3, wrap_pi
+from groundstation.core.rotations import Quat, Vec3, wrap_pi, yaw_of_quat
 from groundstation.core.vehicle import (
     IDLE_COMMAND,
     RigidBodyState,
@@ -27,7 +30,13 @@ from groundstation.edges.mavlink.vehicle_messages import (
     VisionPoseIn,
 )
 from groundstation.edges.mavlink.wire import EstimatorType, Severity
-from groundstation.mock.position_control import Px4PositionControl, gains_from_params
+from groundstation.mock.ekf2 import Ekf2Noise, Ekf2Vision, VisionSample
+from groundstation.mock.land_detector import LandDetector
+from groundstation.mock.position_control import (
+    Px4PositionControl,
+    body_z_to_attitude,
+    gains_from_params,
+)
 from groundstation.mock.px4_config import MockPx4Config
 from groundstation.mock.px4_telemetry import Home
 
@@ -43,11 +52,11 @@ class Px4Inputs:
     _mode: Px4Mode
     _landed: bool
     _home: Home | None
-    _ev_last_t: float | None
-    _ev_run_start_t: float
+    _ekf: Ekf2Vision
+    _land: LandDetector
     _ev_error_m: float
+    _offboard_ok: bool
     _sp_last_t: float | None
-    _sp_run_start_t: float
     _sp_kind: SetpointKind | None
     _att_sp_q: Quat | None
     _att_sp_thrust: float
@@ -81,22 +90,41 @@ class Px4Inputs:
 
     def ev_fused(self, t_s: float) -> bool:
         """External vision is being fused at ``t_s``."""
-        return self._ev_last_t is not None and t_s - self._ev_last_t <= self._c.ev_timeout_s
+        return self._ekf.fused(t_s)
 
     def ev_aligned(self, t_s: float) -> bool:
-        """Vision fused without a gap for at least ``ev_alignment_s``."""
-        return self.ev_fused(t_s) and t_s - self._ev_run_start_t >= self._c.ev_alignment_s
+        """Vision fused and EKF2's estimate converged (its pre-flight checks pass)."""
+        return self._ekf.converged(t_s)
 
     def offboard_signal_ok(self, t_s: float) -> bool:
-        """Setpoints recent enough (COM_OF_LOSS_T), and of a kind PX4 can fly now."""
+        """offboardCheck.cpp: the newest setpoint is younger than COM_OF_LOSS_T, and a position
+        setpoint has a valid local position to fly on."""
         if self._sp_last_t is None or t_s - self._sp_last_t > float(self.param("COM_OF_LOSS_T")):
             return False
         return self._sp_kind != "position" or self.position_valid(t_s)
 
     def offboard_available(self, t_s: float) -> bool:
-        """Signal OK and streaming for longer than ``offboard_engage_s``."""
-        return (
-            self.offboard_signal_ok(t_s) and t_s - self._sp_run_start_t >= self._c.offboard_engage_s
+        """What commander's last health check (10 Hz) found: a mode switch to OFFBOARD or
+        arming in it needs this, and nothing more (no minimum stream time)."""
+        return self._offboard_ok
+
+    def _nav_state(self, t_s: float) -> RigidBodyState:
+        """The state PX4's controllers fly on: the true attitude and rates (attitude estimation
+        is not modelled) with EKF2's position and velocity."""
+        s = self._vehicle.state
+        if not self._c.require_vision:
+            return s
+        p, v = self._ekf.estimate()
+        return replace(s, p_world_m=p, v_world_mps=v)
+
+    def _ekf_noise(self) -> Ekf2Noise:
+        return Ekf2Noise(
+            ev_delay_s=float(self.param("EKF2_EV_DELAY")) * 1e-3,
+            evp_noise_m=float(self.param("EKF2_EVP_NOISE")),
+            evv_noise_mps=float(self.param("EKF2_EVV_NOISE")),
+            noise_from_message=int(self.param("EKF2_EV_NOISE_MD")) == 0,
+            acc_noise_mps2=float(self.param("EKF2_ACC_NOISE")),
+            fuse_velocity=bool(int(self.param("EKF2_EV_CTRL")) & 0b100),
         )
 
     def _on_attitude_target(self, t_s: float, msg: AttitudeTargetIn) -> None:
@@ -134,8 +162,8 @@ class Px4Inputs:
         self._setpoint_seen(t_s, "position")
 
     def _setpoint_seen(self, t_s: float, kind: SetpointKind) -> None:
-        if self._sp_last_t is None or t_s - self._sp_last_t > self._c.offboard_gap_s:
-            self._sp_run_start_t = t_s
+        # mavlink_receiver.cpp publishes offboard_control_mode (timestamp now) with every
+        # setpoint it accepts, whatever the current mode.
         self._sp_last_t = t_s
         self._sp_kind = kind
 
@@ -161,18 +189,25 @@ class Px4Inputs:
         # which may have jumped in z when the origin was set; EKF2 absorbs that offset.
         err = math.dist(self._vehicle.state.p_world_m, msg.p_vision_m)
         if self._c.ev_gate_m > 0.0 and err > self._c.ev_gate_m:
+            # Stands in for EKF2's innovation gate, which finds a wrong frame once the vehicle
+            # moves against its IMU; the mock's IMU is the truth, so it checks at once.
             self._count("vision_rejected_gate")
             return
-        if self._ev_last_t is None or t_s - self._ev_last_t > self._c.ev_timeout_s:
-            self._ev_run_start_t = t_s
-            self._event(t_s, "EV fusion started")
-        self._ev_last_t = t_s
+        sample = VisionSample(
+            t_s, msg.p_vision_m, msg.v_world_mps, msg.position_std_m, msg.velocity_std_mps
+        )
+        result = self._ekf.fuse(sample, self._ekf_noise(), self._vehicle.state.v_world_mps)
+        if result == "waiting":
+            self._count("vision_before_ekf2_alignment")
+            return
+        if result == "started":
+            self._event(t_s, "EV fusion started: position reset to vision", Severity.INFO)
         self._ev_error_m = err
 
     def _flight_command(self, t_s: float, dt: float) -> VehicleCommand:
         if not self._armed:
             return IDLE_COMMAND
-        s = self._vehicle.state
+        s = self._nav_state(t_s)
         mode = self._mode
         nan3: Vec3 = (math.nan, math.nan, math.nan)
         if mode == modes.OFFBOARD:
@@ -213,6 +248,13 @@ class Px4Inputs:
     def _fly_land(self, dt: float, s: RigidBodyState) -> VehicleCommand:
         if self._landed:
             return IDLE_COMMAND
+        if self._land.ground_contact or self._land.maybe_landed:
+            # MulticopterPositionControl: flying but ground contact -> an empty setpoint with a
+            # large downward acceleration (thrust to MPC_THR_MIN) and the integrators reset, so
+            # the land detector can see maybe-landed.
+            self._pos_ctl.reset()
+            level = body_z_to_attitude((0.0, 0.0, 1.0), yaw_of_quat(s.q_world_body))
+            return VehicleCommand(level, float(self.param("MPC_THR_MIN")))
         nan = math.nan
         return self._pos_ctl.update(
             dt,

@@ -12,7 +12,7 @@ import math
 from dataclasses import dataclass
 
 from groundstation.core.rotations import Vec3, yaw_of_quat
-from groundstation.core.vehicle import SimulatedVehicle, VehicleCommand
+from groundstation.core.vehicle import RigidBodyState, SimulatedVehicle, VehicleCommand
 from groundstation.edges.mavlink import px4_modes as modes
 from groundstation.edges.mavlink.px4_modes import AUTO_RTL, AUTO_TAKEOFF, Px4Mode
 from groundstation.edges.mavlink.vehicle_messages import (
@@ -38,6 +38,12 @@ from groundstation.edges.mavlink.wire import (
     MavResult,
     SystemStatus,
     message_name,
+)
+from groundstation.mock.foreign_dialect import (
+    ForeignMessage,
+    current_event_sequence,
+    link_node_status,
+    time_estimate_to_target,
 )
 from groundstation.mock.px4_config import MockPx4Config
 
@@ -83,6 +89,8 @@ class Px4Telemetry:
     _consumed_mah: float
     _current_a: float
     _remaining_override: float | None
+    _next_foreign_t: float
+    _event_sequence: int
 
     def position_valid(self, t_s: float) -> bool:
         raise NotImplementedError
@@ -92,6 +100,24 @@ class Px4Telemetry:
 
     def p_local_of_world(self, p_world_m: Vec3) -> Vec3:
         raise NotImplementedError
+
+    def _nav_state(self, t_s: float) -> RigidBodyState:
+        raise NotImplementedError
+
+    def foreign_messages(
+        self, t_s: float, messages_sent: int, messages_received: int
+    ) -> list[ForeignMessage]:
+        """The messages outside the common dialect due at ``t_s`` (about once a second, as PX4
+        v1.15 streams them on its onboard link); empty if ``foreign_messages`` is off."""
+        if not self._c.foreign_messages or t_s < self._next_foreign_t:
+            return []
+        self._next_foreign_t = max(self._next_foreign_t + 1.0, t_s + 0.5)
+        t_boot_ms = round((t_s - self._t_boot) * 1e3)
+        return [
+            link_node_status(t_boot_ms, messages_sent, messages_received),
+            time_estimate_to_target(),
+            current_event_sequence(self._event_sequence),
+        ]
 
     def _origin_message(self, t_s: float) -> GpsGlobalOriginOut:
         assert self._origin is not None
@@ -189,7 +215,9 @@ class Px4Telemetry:
     def _build(self, name: str, t_s: float, *, requested: bool) -> Outbound | None:
         """One message of stream ``name`` now, or None if PX4 would not have it to send."""
         tb = t_s - self._t_boot
-        s = self._vehicle.state
+        true_state = self._vehicle.state
+        # Position and velocity as EKF2 estimates them; attitude as the airframe has it.
+        s = self._nav_state(t_s)
         pos_ok = self.position_valid(t_s)
         p_local = self.p_local_of_world(s.p_world_m)
         if name == "HEARTBEAT":
@@ -213,7 +241,7 @@ class Px4Telemetry:
                 return None
             home_up = self._home.p_local_m[2] if self._home is not None else 0.0
             amsl = self._origin.alt_m + p_local[2] if self._origin is not None else math.nan
-            return AltitudeOut(tb, amsl, p_local[2], p_local[2] - home_up, s.p_world_m[2])
+            return AltitudeOut(tb, amsl, p_local[2], p_local[2] - home_up, true_state.p_world_m[2])
         if name == "EXTENDED_SYS_STATE":
             return ExtendedSysStateOut(self.landed_state())
         if name == "SYS_STATUS":

@@ -59,6 +59,7 @@ from groundstation.mock.faults import MockFaults as MockFaults
 from groundstation.mock.faults import RuntimeDisturbance
 from groundstation.mock.faults import apply_fault_changes as apply_fault_changes
 from groundstation.mock.faults import parse_fault_spec as parse_fault_spec
+from groundstation.mock.foreign_dialect import frame
 from groundstation.mock.px4 import MockPx4, MockPx4Config
 
 _log = logging.getLogger(__name__)
@@ -402,6 +403,7 @@ class MockVehicleService:
             self._history.append((t, s.p_world_m, s.q_world_body))
             for out in self._px4.telemetry(t):
                 self._link.send(out)
+            self._send_foreign(t)
             next_t += period
             delay = next_t - self._clock()
             if delay < -period:
@@ -410,6 +412,20 @@ class MockVehicleService:
                 next_t = self._clock() + period
                 delay = period
             await asyncio.sleep(max(0.0, delay))
+
+    def _send_foreign(self, t: float) -> None:
+        """PX4's messages outside the dialect, as raw frames (the codec cannot encode them);
+        a link that is down or losing packets drops them too."""
+        stats = self._link.stats()
+        due = self._px4.foreign_messages(t, stats.messages_out, stats.messages_in)
+        imp = self._link.impairment
+        for msg in due:
+            if imp.down or (imp.loss > 0.0 and self._rng.random() < imp.loss):
+                continue
+            mav = self._link.mav
+            data = frame(msg, mav.seq, mav.srcSystem, mav.srcComponent)
+            mav.seq = (mav.seq + 1) % 256
+            self._link.transmit(data, self._link.destinations())
 
     def _pose_at(self, t: float) -> tuple[Vec3, Quat]:
         """The newest recorded true pose at or before ``t`` (the oldest one if none is)."""

@@ -257,6 +257,10 @@ class Flight:
         return max_setpoint_gap_in_offboard(self.log())
 
 
+MOCK_ALIGNMENT_ARGS = ("--ekf2-fusion-delay", "3", "--ev-alignment", "1")
+"""The mock's shortened EKF2 alignment for the e2e flights (PX4: 30 s + 2 s)."""
+
+
 @dataclass
 class Lab:
     """One test's mock vehicle, ports and calibration; starts ``fly`` against it."""
@@ -296,6 +300,10 @@ class Lab:
                 str(self.control_port),
                 "--calibration",
                 str(self.cal_dir),
+                # PX4's 30 s EKF2 alignment shortened to 3 s (+ 1 s convergence) so a flight
+                # starts within the service's fixed arming wait; still nonzero, so every flight
+                # arms through PX4's refusals first. The land detector keeps PX4's timing.
+                *MOCK_ALIGNMENT_ARGS,
                 *extra,
             ],
         )

@@ -115,6 +115,12 @@ class VisionPoseIn:
     """MAV_ESTIMATOR_TYPE (ODOMETRY) or VISION for VISION_POSITION_ESTIMATE."""
     frame_supported: bool
     """False if ODOMETRY used a frame_id PX4 does not accept for vision (not LOCAL_NED/FRD)."""
+    v_world_mps: Vec3 | None = None
+    """ODOMETRY's velocity, world ENU, m/s, if finite (None: not given)."""
+    position_std_m: float | None = None
+    """Largest position standard deviation of ODOMETRY's pose_covariance, m (None: not given)."""
+    velocity_std_mps: float | None = None
+    """Likewise of its velocity_covariance, m/s (None: not given)."""
 
 
 @dataclass(frozen=True)

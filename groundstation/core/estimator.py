@@ -50,6 +50,12 @@ class PoseEstimator:
         return self._t is not None
 
     @property
+    def velocity_std_mps(self) -> float | None:
+        """1-sigma of the velocity estimate per axis (sqrt of the filter's P22), m/s; None
+        before the first pose."""
+        return None if self._t is None else float(np.sqrt(self._P22))
+
+    @property
     def last_pose_t_s(self) -> float | None:
         """Stamp of the newest pose taken, s."""
         return self._t

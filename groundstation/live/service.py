@@ -78,6 +78,7 @@ from groundstation.live.tick import (
     TickInputs,
 )
 from groundstation.live.views import live_snapshot
+from groundstation.live.vision import send_vision, vision_link_config
 
 _log = logging.getLogger(__name__)
 
@@ -174,7 +175,11 @@ class LiveService:
                 self._loop.add_signal_handler(sig, self.request_stop, int(sig))
         tasks: list[asyncio.Task[Any]] = []
         try:
-            link = self._link = Px4Link(s.link, clock=self._clock, on_message=self._on_mav_message)
+            link = self._link = Px4Link(
+                vision_link_config(s.link, s.calibration.controllers.estimator),
+                clock=self._clock,
+                on_message=self._on_mav_message,
+            )
             try:
                 await link.start()
             except OSError as exc:
@@ -274,7 +279,7 @@ class LiveService:
         self._estimator.update(pose)
         if self.scheduler.due_on_pose(now):
             self._run_tick(now, TickTrigger.MOCAP)
-        if self._link is not None and self._link.send_vision_pose(pose):
+        if self._link is not None and send_vision(self._link, self._estimator, pose):
             self._ev_sent.append(now)
         if self._log is not None:
             self._log.write(f"/mocap/{sample.body}/pose", now, pose_message(sample, now))

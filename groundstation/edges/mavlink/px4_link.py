@@ -389,17 +389,24 @@ class Px4Link:
 
     # ----------------------------------------------------------------- streams (sync)
 
-    def send_vision_pose(self, pose: PoseSample, v_world_mps: ArrayLike | None = None) -> bool:
+    def send_vision_pose(
+        self,
+        pose: PoseSample,
+        v_world_mps: ArrayLike | None = None,
+        *,
+        velocity_std_mps: float | None = None,
+    ) -> bool:
         """Forward one mocap pose as ODOMETRY (VISION, NED/FRD); True if it was sent.
 
         Not sent (and counted) when no vehicle is known, when ``pose.t_s`` is not newer than the
         last pose sent or older than ``vision.max_age_s``, when it comes sooner than the rate
         limit allows, or when it is not finite / not a unit quaternion. ``v_world_mps`` (ENU),
-        if given, is sent in body FRD (child_frame_id BODY_FRD); otherwise velocity is NaN.
+        if given, is sent in body FRD (child_frame_id BODY_FRD) with ``velocity_std_mps`` (or the
+        vision config's) as its per-axis 1-sigma; otherwise velocity is NaN.
         """
         if self._connected_vehicle() is None:
             return False
-        msg = self._vision.message(self._mav, pose, v_world_mps, self._clock())
+        msg = self._vision.message(self._mav, pose, v_world_mps, self._clock(), velocity_std_mps)
         if isinstance(msg, VisionSkip):
             name = _VISION_SKIP_COUNTER[msg]
             setattr(self._counts, name, getattr(self._counts, name) + 1)

@@ -84,11 +84,23 @@ class VisionForwarder:
         self._last_t_s: float | None = None
 
     def message(
-        self, mav: Any, pose: PoseSample, v_world_mps: ArrayLike | None, now_s: float
+        self,
+        mav: Any,
+        pose: PoseSample,
+        v_world_mps: ArrayLike | None,
+        now_s: float,
+        velocity_std_mps: float | None = None,
     ) -> Any | VisionSkip:
         """The ODOMETRY for ``pose`` at link time ``now_s`` (recorded as sent), or why not.
 
-        ``v_world_mps`` (ENU), if given, goes out in body FRD; otherwise velocity is NaN.
+        Frames as PX4 reads them (``mavlink_receiver.cpp``, ``handle_message_odometry``):
+        position and attitude in ``frame_id`` (MAV_FRAME_LOCAL_FRD or LOCAL_NED), velocity in
+        ``child_frame_id`` MAV_FRAME_BODY_FRD. ``v_world_mps`` (ENU), if given, goes out in body
+        FRD; otherwise velocity is NaN. Covariances are the 21-float upper triangles (row-major,
+        states x, y, z, roll, pitch, yaw and vx, vy, vz, rates) with the per-axis variances on the
+        diagonal: position and attitude from the config, velocity ``velocity_std_mps`` (or the
+        config's); an unknown block is NaN (first element NaN = the whole matrix unknown).
+        The velocity variance is per axis and equal on all three, so it holds in body FRD too.
         """
         vc = self._c
         last = self._last_t_s
@@ -125,7 +137,7 @@ class VisionForwarder:
             math.nan,
             math.nan,
             _covariance(vc.position_std_m, vc.angle_std_rad),
-            _covariance(vc.velocity_std_mps, None),
+            _covariance(None if v is None else (velocity_std_mps or vc.velocity_std_mps), None),
             0,
             EstimatorType.VISION,
             vc.quality,

@@ -2,9 +2,14 @@
 
 Real UDP, real time. The mock runs in this process's event loop on an ephemeral port and sends to
 a free port where MAVSDK listens (``udpin://``), so parallel tests do not clash with PX4 SITL's
-14540/14580. Nothing is relaxed for the test: the mock runs with its lab configuration, so
-MAVSDK must set the global origin and feed vision (VISION_POSITION_ESTIMATE, NED) before arming
-is accepted, exactly as against PX4 with vision as the only position source.
+14540/14580. The sequence is the one PX4 v1.15.2 accepts: MAVSDK sets the global origin and
+feeds vision through its Mocap plugin (VISION_POSITION_ESTIMATE, NED), arms (retrying while
+PX4's EKF2 has not aligned: refused, then accepted), sets an attitude setpoint and calls
+``offboard.start()`` 0.5 s later while it streams it at 20 Hz, climbs, has a normal disarm in the
+air refused ("Disarming denied: not landed"), lands, and PX4's land detector disarms it (no
+forced disarm). One thing is shortened, and only that: EKF2's alignment after boot (PX4: 30 s,
+here 3 s + 1 s of convergence, still nonzero, so the refusals are seen). The mock also streams
+PX4's messages outside the common dialect (8, 380, 411), which MAVSDK must take in its stride.
 
 MAVSDK 4 is the native binding: ``Mavsdk(Configuration)`` + ``add_any_connection`` +
 ``first_autopilot`` replace 3.x's ``System().connect(...)``; plugins are built on the system
@@ -38,6 +43,7 @@ from groundstation.core.rotations import quat_to_euler
 from groundstation.edges.mavlink import px4_modes as modes
 from groundstation.edges.mavlink.frames import enu_to_ned, q_enu_flu_to_ned_frd
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
+from groundstation.mock.px4_config import MockPx4Config
 from groundstation.mock.service import MockConfig, MockMocapConfig, MockVehicleService
 
 pytestmark = [pytest.mark.e2e, pytest.mark.timeout(90)]
@@ -45,6 +51,10 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(90)]
 T = TypeVar("T")
 
 LAB_ORIGIN = (47.397742, 8.545594, 488.0)
+FUSION_DELAY_S = 3.0
+"""EKF2 alignment after boot, shortened from PX4's 30 s (see the module docstring)."""
+CONVERGENCE_S = 1.0
+"""Gap-free vision fusion before EKF2's pre-flight checks pass, shortened from 2 s."""
 YAW_DEG = 90.0
 """Heading of the setpoints: east, where the mock's vehicle points at start (ENU yaw 0)."""
 
@@ -115,6 +125,7 @@ async def _conformance_flight() -> None:
     config = MockConfig(
         link=VehicleLinkConfig(bind_host="127.0.0.1", bind_port=0, target_port=port),
         mocap=MockMocapConfig(enabled=False),
+        px4=MockPx4Config(ekf2_fusion_delay_s=FUSION_DELAY_S, ev_alignment_s=CONVERGENCE_S),
     )
     service = MockVehicleService(config)
     await service.start()
@@ -150,15 +161,29 @@ async def _conformance_flight() -> None:
         await asyncio.wait_for(action.set_gps_global_origin(*LAB_ORIGIN), 10.0)
         assert service.px4.origin is not None
         vision = asyncio.get_running_loop().create_task(_feed_vision(service, mocap))
-        arm_wait_s = await _retry(action.arm, deadline_s=8.0)
-        # EKF2-like alignment: the mock needs vision fused for ev_alignment_s (2 s) first.
-        assert arm_wait_s >= 1.5
+        refused_before = 0
+        while True:
+            try:
+                await action.arm()
+                break
+            except ActionError:
+                refused_before += 1
+                assert service.now() < FUSION_DELAY_S + CONVERGENCE_S + 8.0
+                await asyncio.sleep(0.25)
+        # EKF2-like alignment: refused until vision has been fused (from FUSION_DELAY_S after
+        # the mock's boot) and converged (CONVERGENCE_S more), accepted after.
+        assert refused_before >= 3
+        assert service.now() >= FUSION_DELAY_S + CONVERGENCE_S
+        texts = [text for _, text in service.px4.events]
+        assert "Preflight Fail: No valid local position estimate" in texts
+        assert "Ready for takeoff" in texts
         assert await _until(telemetry.subscribe_armed, bool, 3.0)
         ground = await _latest(telemetry.subscribe_position_velocity_ned)
 
-        # Offboard with attitude setpoints: stream first (> 1 s), then switch while armed.
+        # MAVSDK's standard offboard sequence: set a setpoint (MAVSDK streams it at 20 Hz), then
+        # start 0.5 s later; PX4 v1.15 accepts it (offboardCheck: a fresh setpoint suffices).
         await offboard.set_attitude(Attitude(0.0, 0.0, YAW_DEG, 0.3))
-        await asyncio.sleep(1.3)
+        await asyncio.sleep(0.5)
         await offboard.start()
         assert service.px4.mode == modes.OFFBOARD
         await _until(telemetry.subscribe_flight_mode, lambda m: m == FlightMode.OFFBOARD, 3.0)
@@ -188,16 +213,25 @@ async def _conformance_flight() -> None:
         q = await _latest(telemetry.subscribe_attitude_quaternion)
         assert math.isclose(math.hypot(q.w, q.x, q.y, q.z), 1.0, abs_tol=1e-3)
 
-        # Land: PX4's AUTO.LAND takes over from offboard, descends, detects the touchdown and
-        # disarms by itself (land detector + COM_DISARM_LAND).
+        # A normal disarm in the air: PX4's commander refuses it (land detector: not landed).
+        with pytest.raises(ActionError):
+            await action.disarm()
+        assert service.px4.armed
+        assert "Disarming denied: not landed" in [text for _, text in service.px4.events]
+
+        # Land: PX4's AUTO.LAND takes over from offboard, descends; its land detector goes
+        # through ground contact, maybe landed and landed, and PX4 disarms by itself
+        # COM_DISARM_LAND later. Nobody forces a disarm.
         await action.land()
         await _until(telemetry.subscribe_flight_mode, lambda m: m == FlightMode.LAND, 3.0)
         await _until(telemetry.subscribe_landed_state, lambda s: s == LandedState.LANDING, 3.0)
-        await _until(telemetry.subscribe_armed, lambda armed: not armed, 25.0)
+        await _until(telemetry.subscribe_armed, lambda armed: not armed, 30.0)
         assert await _latest(telemetry.subscribe_landed_state) == LandedState.ON_GROUND
         assert service.px4.vehicle.on_ground
         assert not service.px4.armed
-        assert any("Disarmed by landing" in text for _, text in service.px4.events)
+        events = [text for _, text in service.px4.events]
+        assert "landed" in events and "Disarmed by landing" in events
+        assert not any("forced" in text for text in events)
         # Nothing MAVSDK sent was undecodable or crashed a handler.
         stats = service.link.stats()
         assert stats.bad_data == 0 and stats.truncated_datagrams == 0

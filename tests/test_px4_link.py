@@ -9,6 +9,7 @@ TIMESYNC answers. Expected NED/FRD values are derived from the axis definitions 
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import struct
 import time
@@ -939,7 +940,9 @@ def test_garbage_and_foreign_messages_are_counted_never_fatal() -> None:
             c = link.counters()
             assert c.bad_data >= 2
             assert c.truncated_datagrams >= 1
-            assert c.unknown_messages == 1
+            # An id outside the dialect from the vehicle is counted per id, not as bad input.
+            assert c.undecoded_messages == 1 and c.unknown_messages == 0
+            assert link.undecoded_ids() == {60000: 1}
             assert c.other_vehicle == 1
             assert c.datagrams_in == 8
             # The link still works.
@@ -1028,3 +1031,55 @@ def test_arbitrary_datagrams_never_raise(datagrams: list[bytes]) -> None:
     assert c.messages_in >= c.before_discovery + c.other_system + c.wrongly_targeted
     assert observed.count("BAD_DATA") == c.bad_data + c.truncated_datagrams
     assert c.callback_errors == 0
+
+
+# --------------------------------------------------------------------------- dialect
+
+
+def _frame_with_id(msg_id: int, sysid: int, seq: int = 0) -> bytes:
+    """A well-formed MAVLink 2 frame with message id ``msg_id`` (payload and CRC arbitrary:
+    an id the dialect lacks is reported before its CRC could be checked)."""
+    payload = b"\x01\x02\x03\x04"
+    header = bytes([0xFD, len(payload), 0, 0, seq, sysid, 1]) + msg_id.to_bytes(3, "little")
+    return header + payload + b"\x00\x00"
+
+
+def test_messages_outside_the_dialect_are_named_by_their_id_and_counted_once_each(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    """PX4 v1.15.2 sends ids 8, 380 and 411, which pymavlink's dialect lacks: from the vehicle
+    they are counted per id (not as bad input) and logged once per id with the real id;
+    from another system they are bad input."""
+
+    async def body() -> None:
+        async with connected() as (link, fake):
+            with caplog.at_level(logging.INFO, logger="groundstation.edges.mavlink.px4_link"):
+                for k in range(5):
+                    for msg_id in (8, 380, 411):
+                        fake.send_raw(_frame_with_id(msg_id, sysid=1, seq=k))
+                fake.send_raw(_frame_with_id(380, sysid=77))
+                await until(lambda: link.counters().undecoded_messages == 15)
+                await until(lambda: link.counters().unknown_messages == 1)
+            assert link.undecoded_ids() == {8: 5, 380: 5, 411: 5}
+            said = [r.getMessage() for r in caplog.records if "not in the" in r.getMessage()]
+            from_vehicle = [m for m in said if m.startswith("vehicle sends")]
+            assert sorted(from_vehicle) == sorted(
+                f"vehicle sends MAVLink message id {i}, not in the development dialect: "
+                "counted, not decoded"
+                for i in (8, 380, 411)
+            )
+            assert not any("-2" in m for m in said)
+            assert any("message id 380" in m and "sysid 77" in m for m in said)
+
+    run(body())
+
+
+def test_unknown_message_id_reads_the_real_id() -> None:
+    from groundstation.edges.mavlink.wire import frame_sender, unknown_message_id
+
+    parser = mavlink2.MAVLink(None)
+    parser.robust_parsing = True
+    (msg,) = parser.parse_buffer(_frame_with_id(411, sysid=9))
+    assert msg.get_msgId() == -2  # pymavlink's placeholder, which the link must not report
+    assert unknown_message_id(msg) == 411
+    assert frame_sender(bytes(msg.get_msgbuf())) == (9, 1)

@@ -451,17 +451,10 @@ class LiveService:
         link = self._link
         to_normalized = self.s.calibration.params.thrust_n_to_normalized
         pose = self._last_pose
+        tag = None
         if self.s.tag_setpoints and pose is not None and pose.seq is not None:
-            # The bench's pairing tag rides in time_boot_ms, which the guarded call does not
-            # take: the same age rule is applied here before the tagged send.
-            if self._clock() - sp.t_s > link.config.setpoint_max_age_s:
-                self.stats.setpoints_refused += 1
-                return
-            link.send_attitude_target(
-                sp.q_world_body, to_normalized(sp.thrust_n), time_boot_ms=pose.seq
-            )
-            return
-        if not link.send_attitude_setpoint(sp, to_normalized):
+            tag = pose.seq  # the bench's pairing tag (PX4 ignores time_boot_ms)
+        if not link.send_attitude_setpoint(sp, to_normalized, time_boot_ms=tag):
             stale = link.counters().setpoints_stale
             if stale > self.stats.setpoints_refused:
                 self.stats.setpoints_refused = stale

@@ -32,8 +32,11 @@ BAD_MOCAP_COUNTERS = (
     "stale",
     "future",
     "jump",
+    "out_of_range",
+    "callback_errors",
 )
-"""Mocap gate counters that count rejected poses."""
+"""Mocap gate counters that count rejected poses (``callback_errors``: exceptions in the zenoh
+callback, each a pose lost)."""
 
 
 @dataclass

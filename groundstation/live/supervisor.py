@@ -11,6 +11,7 @@ from typing import Any
 from groundstation.core.mocap_gate import MocapSample
 from groundstation.edges.mavlink.px4_link import Px4Link
 from groundstation.edges.mavlink.telemetry import GlobalOrigin
+from groundstation.edges.mavlink.wire import DIALECT_NAME
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.mocap_zenoh import MocapSubscriber
 from groundstation.live.events import Event
@@ -42,6 +43,7 @@ class Supervisor:
         self._clock = clock
         self._on_event = on_event
         self._watch = GrowthWatch()
+        self._undecoded_said: set[int] = set()
         self.origin_sent = False
         """PX4 acknowledged the global origin."""
         self.params_done = False
@@ -123,6 +125,17 @@ class Supervisor:
         """Link and mocap-gate counters as telemetry records; growth of a bad-input counter is
         also an event, so bad input is both counted and logged."""
         link = asdict(self._link.counters())
+        undecoded = self._link.undecoded_ids()
+        link["undecoded_ids"] = {str(k): n for k, n in sorted(undecoded.items())}
+        for msg_id in sorted(set(undecoded) - self._undecoded_said):
+            self._undecoded_said.add(msg_id)
+            self._on_event(
+                Event(
+                    "undecoded_message",
+                    f"PX4 sends MAVLink message id {msg_id}, not in the {DIALECT_NAME} dialect: "
+                    "counted (LINK_COUNTERS undecoded_ids), not decoded",
+                )
+            )
         self._log.write(
             "/vehicle/telemetry",
             now,

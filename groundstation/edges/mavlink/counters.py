@@ -24,6 +24,9 @@ class LinkCounters(EndpointCounts):
     """Messages that arrived before any vehicle was found and were not a vehicle HEARTBEAT."""
     peer_changes: int = 0
     """Times the vehicle's address was re-learned after the link had timed out (udpin)."""
+    undecoded_messages: int = 0
+    """Messages from the vehicle whose id the dialect lacks (PX4 sends newer ones than
+    pymavlink knows): counted per id (``Px4Link.undecoded_ids()``), not bad input."""
     unmatched_acks: int = 0
     """COMMAND_ACKs for no command in flight."""
     commands_sent: int = 0

@@ -68,7 +68,12 @@ from groundstation.edges.mavlink.telemetry import (
 from groundstation.edges.mavlink.timesync import TimesyncEstimate, TimesyncTracker
 from groundstation.edges.mavlink.udp import Address, MavlinkUdpEndpoint, RateLimitedLog
 from groundstation.edges.mavlink.vehicle_filter import VehicleFilter
-from groundstation.edges.mavlink.wire import ARM_DISARM_FORCE_MAGIC, GlobalOrigin, MavCmd
+from groundstation.edges.mavlink.wire import (
+    ARM_DISARM_FORCE_MAGIC,
+    DIALECT_NAME,
+    GlobalOrigin,
+    MavCmd,
+)
 from groundstation.edges.mavlink.wire import dialect as mavlink2
 
 __all__ = [
@@ -128,8 +133,10 @@ class Px4Link:
             clock=clock,
             log_bad=self._log_bad,
             counts=self._counts,
+            on_unknown=self._on_unknown,
         )
         self._mav = self._endpoint.mav
+        self._undecoded_ids: dict[int, int] = {}
         self._tasks: list[asyncio.Task[None]] = []
         self._vehicle_found: asyncio.Event | None = None
         self._filter = VehicleFilter(
@@ -236,6 +243,10 @@ class Px4Link:
     def counters(self) -> LinkCounters:
         """A copy of the counters."""
         return replace(self._counts)
+
+    def undecoded_ids(self) -> dict[int, int]:
+        """Message ids the vehicle sent that the dialect lacks -> how many (a copy)."""
+        return dict(self._undecoded_ids)
 
     def timesync(self) -> TimesyncEstimate | None:
         """The clock-offset estimate, or None before the first accepted round trip."""
@@ -441,12 +452,17 @@ class Px4Link:
         return True
 
     def send_attitude_setpoint(
-        self, setpoint: AttitudeSetpoint, thrust_n_to_normalized: Callable[[float], float]
+        self,
+        setpoint: AttitudeSetpoint,
+        thrust_n_to_normalized: Callable[[float], float],
+        *,
+        time_boot_ms: int | None = None,
     ) -> bool:
         """The control tick's output as SET_ATTITUDE_TARGET; thrust N -> normalized here.
 
         ``thrust_n_to_normalized`` is the calibration, e.g.
-        ``VehicleParams.thrust_n_to_normalized``.
+        ``VehicleParams.thrust_n_to_normalized``; ``time_boot_ms`` as in
+        :meth:`send_attitude_target` (the bench's pairing tag).
         Not sent (False, counted) if ``setpoint.t_s`` is older than ``setpoint_max_age_s`` on the
         link clock: only fresh control ticks reach the vehicle.
         """
@@ -454,7 +470,9 @@ class Px4Link:
             self._counts.setpoints_stale += 1
             return False
         return self.send_attitude_target(
-            setpoint.q_world_body, thrust_to_normalized(setpoint.thrust_n, thrust_n_to_normalized)
+            setpoint.q_world_body,
+            thrust_to_normalized(setpoint.thrust_n, thrust_n_to_normalized),
+            time_boot_ms=time_boot_ms,
         )
 
     def send_position_target(
@@ -571,6 +589,28 @@ class Px4Link:
     def _on_bad_data(self, reason: str, data: bytes, source: Address) -> None:
         if self._on_message is not None:
             self._notify_message("in", "BAD_DATA", {"reason": reason, "data": data.hex()})
+
+    def _on_unknown(self, msg_id: int, sysid: int, addr: Address) -> None:
+        vehicle = self._filter.vehicle
+        if vehicle is None or sysid != vehicle.system_id or addr != self._filter.peer:
+            self._counts.unknown_messages += 1
+            self._log_bad(
+                "unknown",
+                "MAVLink message id %d (not in the dialect) from sysid %d at %s",
+                msg_id,
+                sysid,
+                addr,
+            )
+            return
+        self._counts.undecoded_messages += 1
+        n = self._undecoded_ids.get(msg_id, 0)
+        self._undecoded_ids[msg_id] = n + 1
+        if n == 0:
+            log.info(
+                "vehicle sends MAVLink message id %d, not in the %s dialect: counted, not decoded",
+                msg_id,
+                DIALECT_NAME,
+            )
 
     def _on_messages(self, msgs: list[Any], addr: Address, t_s: float) -> None:
         for msg in msgs:

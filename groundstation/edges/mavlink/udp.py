@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any, cast
 
 from groundstation.edges.mavlink.wire import dialect as mavlink2
+from groundstation.edges.mavlink.wire import frame_sender, unknown_message_id
 
 Address = tuple[str, int]
 """(host, port) of a UDP peer."""
@@ -26,6 +27,8 @@ MessagesHandler = Callable[[list[Any], Address, float], None]
 """``on_messages(messages, source, t_rx_s)``: the valid pymavlink messages of one datagram."""
 BadDataHandler = Callable[[str, bytes, Address], None]
 """``on_bad(reason, data, source)``: one run of bytes that was not a valid message."""
+UnknownHandler = Callable[[int, int, Address], None]
+"""``on_unknown(msg_id, sysid, source)``: a well-formed frame whose id the dialect lacks."""
 
 _LOG_EVERY = 100
 """A repeating bad-input kind is logged on its 1st, 101st, 201st, ... occurrence."""
@@ -46,7 +49,8 @@ class EndpointCounts:
     truncated_datagrams: int = 0
     """Datagrams that ended inside a MAVLink frame."""
     unknown_messages: int = 0
-    """Well-formed frames with a message id unknown to the dialect."""
+    """Well-formed frames with a message id unknown to the dialect (from anyone but the
+    vehicle, where the owner tells the two apart)."""
     foreign_address: int = 0
     """Messages from another UDP address than the peer's."""
     socket_errors: int = 0
@@ -88,6 +92,7 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
         on_bad: BadDataHandler | None = None,
         log_bad: RateLimitedLog | None = None,
         counts: EndpointCounts | None = None,
+        on_unknown: UnknownHandler | None = None,
     ) -> None:
         self.counts = counts if counts is not None else EndpointCounts()
         """Live counters; an owner may pass a subclass carrying its own counts too."""
@@ -97,6 +102,7 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
         """Rate-limited logging of bad input (shared with the owner's own checks)."""
         self._on_messages = on_messages
         self._on_bad = on_bad
+        self._on_unknown = on_unknown
         self._clock = clock
         self._parser = self._new_parser()
         self._transport: asyncio.DatagramTransport | None = None
@@ -179,10 +185,19 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
                 self.log_bad("bad_data", "bad MAVLink data from %s: %s", source, msg.reason)
                 self._bad(str(msg.reason), bytes(msg.data), source)
             elif isinstance(msg, mavlink2.MAVLink_unknown):
-                c.unknown_messages += 1
-                self.log_bad(
-                    "unknown", "unknown MAVLink message %d from %s", msg.get_msgId(), source
-                )
+                msg_id = unknown_message_id(msg)
+                if self._on_unknown is not None:
+                    # The owner counts it: it knows whether the sender is its peer.
+                    sysid = frame_sender(bytes(msg.get_msgbuf()))[0]
+                    self.guarded("on_unknown", self._on_unknown, msg_id, sysid, source)
+                else:
+                    c.unknown_messages += 1
+                    self.log_bad(
+                        "unknown",
+                        "MAVLink message id %d (not in the dialect) from %s",
+                        msg_id,
+                        source,
+                    )
             else:
                 c.messages_in += 1
                 valid.append(msg)

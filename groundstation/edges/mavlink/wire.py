@@ -2,7 +2,11 @@
 vehicle side the mock speaks (``px4_vehicle_side``).
 
 Enum values come from pymavlink's ``development`` dialect (``common`` plus
-MAV_CMD_DO_SET_GLOBAL_ORIGIN, 611); nothing here retypes a number the dialect has. What the
+MAV_CMD_DO_SET_GLOBAL_ORIGIN, 611): PX4 builds its MAVLink with the development dialect
+(CONFIG_MAVLINK_DIALECT in its board files). pymavlink's ``all`` adds only other autopilots'
+messages; neither knows the newer ids PX4 v1.15.2 sends (8, 380, 411, from PX4's newer
+message set), which arrive as undecoded frames named by :func:`unknown_message_id`. Nothing
+here retypes a number the dialect has. What the
 dialect lacks and PX4 defines (the force-arming magic, the byte-wise parameter encoding) is
 written once here, with the PX4 source it comes from.
 """
@@ -17,6 +21,8 @@ from pymavlink.dialects.v20 import development as mavlink2
 
 dialect = mavlink2
 """The pymavlink dialect module every MAVLink user in this package encodes and decodes with."""
+DIALECT_NAME = "development"
+"""Its name, for messages."""
 
 
 class MavResult(IntEnum):
@@ -136,6 +142,21 @@ def message_id(name: str) -> int | None:
     """MAVLink message id of ``name`` ("ATTITUDE_QUATERNION"), or None if the dialect lacks it."""
     value = getattr(mavlink2, f"MAVLINK_MSG_ID_{name}", None)
     return int(value) if isinstance(value, int) else None
+
+
+def unknown_message_id(msg: object) -> int:
+    """The real message id of a frame the dialect does not know (pymavlink's
+    ``MAVLink_unknown``, whose ``get_msgId()`` is the placeholder -2; its type is
+    ``UNKNOWN_<id>``)."""
+    name = str(msg.get_type())  # type: ignore[attr-defined]
+    return int(name.removeprefix("UNKNOWN_"))
+
+
+def frame_sender(frame: bytes) -> tuple[int, int]:
+    """(system id, component id) in a raw MAVLink 1 or 2 frame's header."""
+    if frame[:1] == b"\xfd":
+        return frame[5], frame[6]
+    return frame[3], frame[4]
 
 
 def message_name(msg_id: int) -> str | None:

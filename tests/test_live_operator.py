@@ -141,3 +141,12 @@ def test_an_unknown_px4_request_raises() -> None:
     with pytest.raises(ValueError):
         reqs.issue("land_now")  # type: ignore[arg-type]
     assert Px4Request("px4_land") is Px4Request.PX4_LAND
+
+
+def test_the_readme_timeout_table_is_the_state_machines() -> None:
+    from groundstation.core.flight_fsm import FsmConfig
+    from groundstation.live.timeouts import timeout_table
+
+    text = (REPO / "README.md").read_text()
+    table = text.split("<!-- timeout-table -->\n")[1].split("\n<!-- /timeout-table -->")[0]
+    assert table == timeout_table(FsmConfig(), LiveSettings.auto_arm_timeout_s)

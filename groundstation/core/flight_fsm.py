@@ -38,7 +38,7 @@ not leave the vehicle with us for ever). A disarm that PX4 did not carry out is 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from enum import StrEnum
 
 
@@ -225,12 +225,12 @@ class StateTimeout:
     states: tuple[FlightState, ...]
     """The state(s) the row is about."""
     waits_for: str
-    """What ends the state normally."""
+    """What ends the state normally (``{field}`` placeholders: :class:`FsmConfig` values)."""
     limit: str
     """The :class:`FsmConfig` field holding the timeout ('' for the trial: the mission's
     duration)."""
     response: str
-    """What the machine does when the time is up."""
+    """What the machine does when the time is up (placeholders as in ``waits_for``)."""
 
 
 STATE_TIMEOUTS = (
@@ -245,20 +245,20 @@ STATE_TIMEOUTS = (
     ),
     StateTimeout(
         (FlightState.TAKEOFF,),
-        "takeoff_hold_s within arrive_tolerance_m of the start point",
+        "{takeoff_hold_s:g} s within {arrive_tolerance_m:g} m of the start point",
         "takeoff_timeout_s",
-        "warning; the trial starts at the first tick within takeoff_wide_tolerance_m",
+        "warning; the trial starts at the first tick within {takeoff_wide_tolerance_m:g} m",
     ),
     StateTimeout(
         (FlightState.TAKEOFF,),
-        "(late take-off) within takeoff_wide_tolerance_m",
+        "(late take-off) within {takeoff_wide_tolerance_m:g} m",
         "takeoff_land_timeout_s",
         "land (our landing, no trial)",
     ),
     StateTimeout((FlightState.TRIAL,), "the mission's end", "", "land"),
     StateTimeout(
         (FlightState.LANDING,),
-        "touchdown_hold_s on the ground",
+        "{touchdown_hold_s:g} s on the ground",
         "landing_timeout_s",
         "hand to PX4 land",
     ),
@@ -292,7 +292,8 @@ def timeout_rows(c: FsmConfig) -> list[tuple[str, str, str, str]]:
         states = ", ".join(str(s) for s in t.states)
         if set(t.states) <= set(RESTING_STATES):
             states += " (PX4 still armed)"
-        rows.append((states, t.waits_for, limit, t.response))
+        values = asdict(c)
+        rows.append((states, t.waits_for.format(**values), limit, t.response.format(**values)))
     return rows
 
 

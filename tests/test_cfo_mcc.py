@@ -18,6 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from groundstation.config.attitude_config import load_cfo_mcc_config
+from groundstation.config.calibration_dir import PAPER_CFO_MCC_TORQUE_LIMIT_NM
 from groundstation.config.fields import load_table, parse_table
 from groundstation.core.attitude.base import AttitudeController
 from groundstation.core.attitude.cfo_mcc import (
@@ -34,9 +35,11 @@ from groundstation.errors import ControllerConfigError
 Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
 J = PAPER_VEHICLE.inertia_kgm2
+PAPER_CFO = replace(DEFAULT_CFO_MCC, torque_limit_nm=PAPER_CFO_MCC_TORQUE_LIMIT_NM)
+"""The paper airframe's CFO-MCC (its clamp from calibration/vehicle.toml's [cfo_mcc])."""
 CONFIGS = {
-    "250Hz": DEFAULT_CFO_MCC,
-    "500Hz": replace(DEFAULT_CFO_MCC, rate_hz=500.0),
+    "250Hz": PAPER_CFO,
+    "500Hz": replace(PAPER_CFO, rate_hz=500.0),
 }
 REPO_CONTROLLERS = Path(__file__).resolve().parents[1] / "calibration" / "controllers.toml"
 
@@ -129,16 +132,16 @@ def simulate(
 
 
 def _check_limits(run: Run, cfg: CfoMccConfig) -> None:
-    assert np.all(np.abs(run.tau) <= np.array(cfg.torque_limit_nm) + 1e-15)
+    assert np.all(np.abs(run.tau) <= np.array(cfg.torque_limit_for(PAPER_VEHICLE)) + 1e-15)
 
 
 # ---------------------------------------------------------------------------------- protocol
 
 
 def test_fits_the_attitude_slot() -> None:
-    ctrl: AttitudeController = CfoMccAttitude(DEFAULT_CFO_MCC, PAPER_VEHICLE)
+    ctrl: AttitudeController = CfoMccAttitude(PAPER_CFO, PAPER_VEHICLE)
     assert ctrl.name == "cfo-mcc"
-    assert ctrl.rate_hz == DEFAULT_CFO_MCC.rate_hz
+    assert ctrl.rate_hz == PAPER_CFO.rate_hz
     out = ctrl.update(0.0, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0))
     assert len(out) == 3 and all(isinstance(c, float) for c in out)
 
@@ -163,9 +166,9 @@ def test_fast_euler_agrees_with_rotations(v: tuple[float, ...]) -> None:
 @settings(max_examples=100, deadline=None)
 @given(unit_quats, unit_quats, st.tuples(*[st.floats(-20.0, 20.0) for _ in range(3)]))
 def test_torque_never_exceeds_limits(v: tuple[float, ...], s: tuple[float, ...], w: Vec3) -> None:
-    ctrl = CfoMccAttitude(DEFAULT_CFO_MCC, PAPER_VEHICLE)
+    ctrl = CfoMccAttitude(PAPER_CFO, PAPER_VEHICLE)
     q, q_sp = _normalize(v), _normalize(s)
-    lim = DEFAULT_CFO_MCC.torque_limit_nm
+    lim = PAPER_CFO.torque_limit_nm
     for k in range(5):
         tau = ctrl.update(k / ctrl.rate_hz, q, w, q_sp)
         assert all(abs(c) <= m for c, m in zip(tau, lim, strict=True))
@@ -200,7 +203,7 @@ def test_tracks_a_sinusoid_on_every_axis() -> None:
             wrap_pi(2.8 + amp[2] * math.sin(2 * math.pi * freq_hz[2] * t)),
         )
 
-    cfg = DEFAULT_CFO_MCC
+    cfg = PAPER_CFO
     start = tuple(float(c) for c in euler_to_quat(*sp(0.0)))
     run = simulate(CfoMccAttitude(cfg, PAPER_VEHICLE), sp, 4.0, q0=start)  # type: ignore[arg-type]
     _check_limits(run, cfg)
@@ -220,13 +223,13 @@ def test_tracks_a_sinusoid_on_every_axis() -> None:
 
 
 def test_yaw_takes_the_short_way_across_pi() -> None:
-    ctrl = CfoMccAttitude(DEFAULT_CFO_MCC, PAPER_VEHICLE)
+    ctrl = CfoMccAttitude(PAPER_CFO, PAPER_VEHICLE)
     q = tuple(float(c) for c in euler_to_quat(0.0, 0.0, -math.pi + 0.05))
     q_sp = tuple(float(c) for c in euler_to_quat(0.0, 0.0, math.pi - 0.05))
     tau = ctrl.update(0.0, q, (0.0, 0.0, 0.0), q_sp)  # type: ignore[arg-type]
     assert tau[2] < 0.0  # -pi + 0.05 -> pi - 0.05 is 0.1 rad clockwise, not 6.18 counter
     run = simulate(
-        CfoMccAttitude(DEFAULT_CFO_MCC, PAPER_VEHICLE),
+        CfoMccAttitude(PAPER_CFO, PAPER_VEHICLE),
         lambda t: (0.0, 0.0, math.pi - 0.05),
         3.0,
         q0=q,  # type: ignore[arg-type]
@@ -271,8 +274,8 @@ def test_rejects_a_constant_disturbance_torque(cfg: CfoMccConfig) -> None:
 
 
 def test_reset_forgets_the_observers() -> None:
-    ctrl = CfoMccAttitude(DEFAULT_CFO_MCC, PAPER_VEHICLE)
-    fresh = CfoMccAttitude(DEFAULT_CFO_MCC, PAPER_VEHICLE)
+    ctrl = CfoMccAttitude(PAPER_CFO, PAPER_VEHICLE)
+    fresh = CfoMccAttitude(PAPER_CFO, PAPER_VEHICLE)
     q0 = (1.0, 0.0, 0.0, 0.0)
     q_sp = tuple(float(c) for c in euler_to_quat(0.2, -0.1, 0.3))
     simulate(ctrl, lambda t: (0.2, -0.1, 0.3), 0.5, d_body_nm=(0.01, 0.0, 0.0))
@@ -341,13 +344,13 @@ def test_hod_derivatives_converge_on_a_sinusoid(cfg: CfoMccConfig) -> None:
 
 def test_paper_hod_gains_only_ring() -> None:
     """l_h = (a, a^2, a^3) puts two poles on the imaginary axis: a setpoint jump never dies out."""
-    cfg = replace(DEFAULT_CFO_MCC, hod_form="paper")
+    cfg = replace(PAPER_CFO, hod_form="paper")
     t, est, true = _hod_run(cfg, lambda t: (0.0, 0.0, 0.0), 3.0)
     err = np.abs(est[:, 0] - true[:, 0])
     early = err[t < 0.5].max()
     late = err[t >= 2.5].max()
     assert late > 0.5 * early
-    _, est_b, true_b = _hod_run(DEFAULT_CFO_MCC, lambda t: (0.0, 0.0, 0.0), 3.0)
+    _, est_b, true_b = _hod_run(PAPER_CFO, lambda t: (0.0, 0.0, 0.0), 3.0)
     assert np.abs(est_b[-1, 0] - true_b[-1, 0]) < 1e-6 * early
 
 
@@ -550,3 +553,48 @@ def test_loader_errors_name_file_field_value(edit, says: str) -> None:
     assert "\n" not in msg
     assert msg.startswith("controllers.toml: ")
     assert says in msg
+
+
+def test_without_a_clamp_of_its_own_the_loop_clamps_at_the_airframes_torque() -> None:
+    assert DEFAULT_CFO_MCC.torque_limit_nm is None
+    vehicle = replace(PAPER_VEHICLE, max_torque_nm=(0.5, 0.4, 0.05))
+    ctrl = CfoMccAttitude(DEFAULT_CFO_MCC, vehicle)
+    tipped = tuple(float(c) for c in euler_to_quat(1.0, -1.0, 1.0))
+    tau = ctrl.update(0.0, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), tipped)  # type: ignore[arg-type]
+    assert tau == pytest.approx((0.5, -0.4, 0.05), abs=1e-12)  # saturated on every axis
+    own = CfoMccAttitude(PAPER_CFO, vehicle)
+    tau = own.update(0.0, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), tipped)  # type: ignore[arg-type]
+    assert tau == pytest.approx((0.1, -0.1, 0.03), abs=1e-12)
+
+
+def _lagged_roll_step(lag_s: float, model_lag: bool) -> np.ndarray:
+    """Roll error after a 0.3 rad step on one axis whose torque lags by ``lag_s`` (exact)."""
+    jx = 0.025
+    axis = CfoMccAxis(
+        DEFAULT_CFO_MCC, jx, 2.0, wrap=True, torque_time_constant_s=lag_s if model_lag else 0.0
+    )
+    t = DEFAULT_CFO_MCC.period_s
+    a = math.exp(-t / lag_s)
+    phi = rate = applied = 0.0
+    axis.start(0.0, 0.0, 0.0)
+    errors = []
+    for _ in range(round(3.0 / t)):
+        u = axis.step(phi, 0.3)
+        for _ in range(20):  # the plant: phi'' = applied / J, applied' = (u - applied) / lag
+            h = t / 20
+            applied = u + (applied - u) * a ** (1 / 20)
+            rate += h * applied / jx
+            phi += h * rate
+        errors.append(0.3 - phi)
+    return np.array(errors)
+
+
+def test_a_torque_lag_the_cfo_models_does_not_make_the_loop_ring() -> None:
+    # PX4 SIH's motors lag 50 ms (SIH_T_TAU): beyond the ~25 ms the plain CFO tolerates, its
+    # f_hat takes the lag and the law feeds it back (measured: |error| up to 0.16 rad after
+    # 2 s); predicting with the lagged torque settles it (measured: 1.0e-5 rad after 2 s).
+    tail = slice(round(2.0 / DEFAULT_CFO_MCC.period_s), None)
+    modelled = _lagged_roll_step(0.05, model_lag=True)
+    plain = _lagged_roll_step(0.05, model_lag=False)
+    assert np.max(np.abs(modelled[tail])) < 0.01
+    assert np.max(np.abs(plain[tail])) > 10 * np.max(np.abs(modelled[tail]))

@@ -99,7 +99,7 @@ def test_torque_and_rate_setpoint_limits(q: Quat, q_sp: Quat, w: Vec3) -> None:
     att = Px4LikeAttitude(CFG, P)
     for k in range(20):
         tau = att.update(k / CFG.rate_hz, q, w, q_sp)
-        assert all(abs(t) <= m + 1e-15 for t, m in zip(tau, CFG.max_torque_nm, strict=True))
+        assert all(abs(t) <= m + 1e-15 for t, m in zip(tau, CFG.torque_limit_nm(P), strict=True))
 
 
 def test_rate_setpoint_is_clipped() -> None:

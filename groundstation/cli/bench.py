@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.errors import UsageError
@@ -66,6 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calibration", default=None, help="calibration directory")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(func=run)
+    add_airframe_option(p)
 
 
 def bench_sim_speed(repeats: int, calibration: str | None, log_dir: Path | None) -> dict[str, Any]:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import Calibration, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.axis_model import discretize_axis
@@ -91,6 +92,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--json", action="store_true", help="print all metrics as JSON")
     p.set_defaults(func=run)
+    add_airframe_option(p)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from groundstation.cli import sim as cmd_sim
+from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration, resolve_calibration_dir
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
@@ -111,6 +112,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="fly the mission in the fast simulator instead and print metrics",
     )
     p.set_defaults(func=run)
+    add_airframe_option(p)
 
 
 def _realtime_priority(args: argparse.Namespace) -> int | None:
@@ -178,7 +180,7 @@ def run(args: argparse.Namespace) -> int:
         "--control-port",
         str(args.mock_control_port),
         "--calibration",
-        str(cal_dir),
+        cal.argument or str(cal_dir),
         # PX4's EKF2 alignment after boot (30 s) shortened to 5 s + 1 s for the demo.
         *DEMO_MOCK_ALIGNMENT,
     ]

@@ -14,6 +14,7 @@ import logging
 from collections.abc import Callable
 from pathlib import Path
 
+from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration, resolve_calibration_dir
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
@@ -103,6 +104,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         "28-40 s after PX4 boots before it fuses vision, so a cold boot fits)",
     )
     p.set_defaults(func=run)
+    add_airframe_option(p)
 
 
 def settings_from_args(args: argparse.Namespace) -> LiveSettings:

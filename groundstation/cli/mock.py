@@ -29,6 +29,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mocap_config import MocapConfig, load_mocap_config
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
@@ -184,6 +185,7 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
     )
     p.add_argument("--json", action="store_true", help="print the final status as JSON")
     p.set_defaults(func=run)
+    add_airframe_option(p)
 
 
 def _ports(text: str) -> tuple[int, int]:

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.analysis.replay import Player, counterfactual, plot_counterfactual
+from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.core.controllers.registry import CONTROLLERS
 from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.edges.mcap_log import read_log
@@ -59,6 +60,7 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument("--plot", default=None, help="with --controller: overlay PNG of the commands")
     p.set_defaults(func=run)
+    add_airframe_option(p)
 
 
 class ConsoleView:

@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.analysis.trial import analyze_log
+from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.registry import CONTROLLERS
@@ -51,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=run)
+    add_airframe_option(p)
 
 
 def run(args: argparse.Namespace) -> int:

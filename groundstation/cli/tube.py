@@ -19,7 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.config.calibration_dir import resolve_calibration_dir
+from groundstation.cli.calibration_options import add_airframe_option
+from groundstation.config.calibration_dir import resolve_calibration_dir, vehicle_file
 from groundstation.config.calibration_loader import load_vehicle
 from groundstation.config.controller_config import load_disturbance, load_tube_mpc_config
 from groundstation.config.fields import load_table
@@ -66,6 +67,7 @@ def register(subparsers: Any) -> None:
         help=f"position-control rate the tube is designed for (default {DEFAULT_RATE_HZ:g})",
     )
     p.set_defaults(func=run)
+    add_airframe_option(p)
 
 
 def _inputs(
@@ -95,7 +97,7 @@ def _inputs(
     else:
         disturbance = PAPER_DISTURBANCE
         notes.append(f"disturbance: no {dist_path}, the paper's bound [-0.5, 0.6] m/s^2")
-    vehicle_path = d / "vehicle.toml"
+    vehicle_path = vehicle_file(calibration, d)
     if vehicle_path.is_file():
         vehicle = load_vehicle(vehicle_path)[0]
         notes.append(f"vehicle: {vehicle_path}")

@@ -7,7 +7,8 @@
     k_p_per_s2 = 225.0          # law angle gain, 1/s^2
     k_d_per_s = 30.0            # law rate gain, 1/s
     rate_hz = 250.0             # attitude-loop rate, Hz
-    torque_limit_nm = [0.1, 0.1, 0.03]   # |torque| per body axis x, y, z, N m
+    torque_limit_nm = [0.1, 0.1, 0.03]   # optional: |torque| per body axis x, y, z, N m
+                                # (default: the airframe's vehicle max_torque_nm)
     hod_form = "binomial"       # optional: "binomial" (default) or "paper" (marginally stable)
 """
 
@@ -25,7 +26,7 @@ CFO_MCC_MIN_RATE_HZ = 100.0
 def load_cfo_mcc_config(table: Table) -> CfoMccConfig:
     """The ``[cfo_mcc]`` table (already selected, e.g. ``root.table("cfo_mcc")``) -> config.
 
-    Every field but ``hod_form`` is required; unknown keys are errors. Cross-field checks (the
+    Every field but ``hod_form`` and ``torque_limit_nm`` is required; unknown keys are errors. Cross-field checks (the
     sampled loop's stability at ``rate_hz``) come from :class:`CfoMccConfig` and are re-raised
     with the file name, still one line.
     """
@@ -41,10 +42,10 @@ def load_cfo_mcc_config(table: Table) -> CfoMccConfig:
             f"must divide the sim physics rate {lim.SIM_PHYSICS_HZ:g} Hz and be >= "
             f"{CFO_MCC_MIN_RATE_HZ:g} Hz (allowed: {lim.physics_rate_divisors(CFO_MCC_MIN_RATE_HZ)})",
         )
-    limit = table.vec3("torque_limit_nm")
-    if not all(c > 0.0 for c in limit):
+    limit = table.vec3("torque_limit_nm") if table.has("torque_limit_nm") else None
+    if limit is not None and not all(c > 0.0 for c in limit):
         raise table.error("torque_limit_nm", list(limit), "every component must be > 0 (N m)")
-    if not all(lim.TORQUE_NM.contains(c) for c in limit):
+    if limit is not None and not all(lim.TORQUE_NM.contains(c) for c in limit):
         raise table.error(
             "torque_limit_nm", list(limit), f"every component {lim.TORQUE_NM.allowed}"
         )

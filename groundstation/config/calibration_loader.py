@@ -5,10 +5,11 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from groundstation.config.fields import Table, load_table, parse_table
 from groundstation.core import limits as lim
-from groundstation.core.params import PAPER_VEHICLE, VehicleParams
+from groundstation.core.params import DEFAULT_AIRFRAME, PAPER_VEHICLE, VehicleParams
 from groundstation.errors import CalibrationError
 
 
@@ -32,21 +33,64 @@ def read_provenance(t: Table) -> Provenance:
     return p
 
 
-def load_vehicle(path: str | Path) -> tuple[VehicleParams, Provenance]:
-    """Read calibration/vehicle.toml; every field is required (no silent physical defaults).
+AIRFRAME_LOOP_TABLES = ("px4_attitude", "cfo_mcc")
+"""controllers.toml tables an airframe file may also carry: that airframe's own settings of the
+vehicle-side attitude loops, key by key over controllers.toml's."""
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """One vehicle file: the airframe's parameters and its own attitude-loop settings."""
+
+    params: VehicleParams
+    """The ``[vehicle]`` table."""
+    provenance: Provenance
+    """The ``[source]`` table."""
+    loop_tables: dict[str, dict[str, Any]]
+    """Raw ``[px4_attitude]`` / ``[cfo_mcc]`` tables present in the file (validated when merged
+    into controllers.toml's, see ``config/controllers_loader.py``)."""
+
+
+def load_airframe(path: str | Path, airframe: str = DEFAULT_AIRFRAME) -> Airframe:
+    """Read a vehicle file (calibration/vehicle.toml or airframes/<name>.toml); every
+    ``[vehicle]`` field is required (no silent physical defaults). ``airframe`` is the name
+    the parameters carry.
 
     Every value has a documented bound (``core/limits.py``), and drag over inertia (or mass) is
     at most ``MAX_DECAY_RATE_PER_S``, so the 1200 Hz physics step resolves every decay.
     """
-    return _vehicle_from(load_table(path, CalibrationError))
+    return _airframe_from(load_table(path, CalibrationError), airframe)
 
 
-def parse_vehicle(text: str, source: str) -> tuple[VehicleParams, Provenance]:
+def load_vehicle(
+    path: str | Path, airframe: str = DEFAULT_AIRFRAME
+) -> tuple[VehicleParams, Provenance]:
+    """:func:`load_airframe`'s parameters and provenance."""
+    a = load_airframe(path, airframe)
+    return a.params, a.provenance
+
+
+def parse_vehicle(
+    text: str, source: str, airframe: str = DEFAULT_AIRFRAME
+) -> tuple[VehicleParams, Provenance]:
     """Validate vehicle TOML text (``source`` names it in errors)."""
-    return _vehicle_from(parse_table(text, source, CalibrationError))
+    a = _airframe_from(parse_table(text, source, CalibrationError), airframe)
+    return a.params, a.provenance
 
 
-def _vehicle_from(t: Table) -> tuple[VehicleParams, Provenance]:
+def _airframe_from(t: Table, airframe: str) -> Airframe:
+    params, prov = _vehicle_from(t, airframe)
+    loops: dict[str, dict[str, Any]] = {}
+    for name in AIRFRAME_LOOP_TABLES:
+        table = t.optional_table(name)
+        if table is not None:
+            keys = table.keys()
+            loops[name] = {k: table.raw(k) for k in keys}
+    t.done()
+    return Airframe(params=params, provenance=prov, loop_tables=loops)
+
+
+def _vehicle_from(t: Table, airframe: str) -> tuple[VehicleParams, Provenance]:
     v = t.table("vehicle")
     mass = v.number("mass_kg", positive=True, bound=lim.MASS_KG)
     j = v.vec3("inertia_kgm2")
@@ -64,6 +108,9 @@ def _vehicle_from(t: Table) -> tuple[VehicleParams, Provenance]:
             raise v.error(key, list(vec), "drag coefficients must be >= 0")
         if not all(bound.contains(c) for c in vec):
             raise v.error(key, list(vec), f"every coefficient {bound.allowed}")
+    torque = v.vec3("max_torque_nm")
+    if not all(lim.AIRFRAME_TORQUE_NM.contains(c) for c in torque):
+        raise v.error("max_torque_nm", list(torque), f"every axis {lim.AIRFRAME_TORQUE_NM.allowed}")
     fastest = lim.MAX_DECAY_RATE_PER_S
     if any(k / mass > fastest for k in kd):
         raise v.error(
@@ -94,6 +141,8 @@ def _vehicle_from(t: Table) -> tuple[VehicleParams, Provenance]:
         ),
         min_thrust_n=v.number("min_thrust_n", nonnegative=True, bound=lim.THRUST_N),
         max_thrust_n=v.number("max_thrust_n", positive=True, bound=lim.THRUST_N),
+        max_torque_nm=torque,
+        airframe=airframe,
     )
     v.done()
     if params.max_thrust_n > params.full_throttle_thrust_n:
@@ -113,9 +162,7 @@ def _vehicle_from(t: Table) -> tuple[VehicleParams, Provenance]:
             params.min_thrust_n,
             f"must be below m g = {params.hover_thrust_n:.3f} N (or the vehicle cannot descend)",
         )
-    prov = read_provenance(t)
-    t.done()
-    return params, prov
+    return params, read_provenance(t)
 
 
 def default_vehicle() -> VehicleParams:

@@ -5,7 +5,9 @@ paper's values where the paper gives them), a present one is validated key by ke
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 from groundstation.config.attitude_config import load_cfo_mcc_config
 from groundstation.config.controller_config import load_mpc_config, load_tube_mpc_config
@@ -95,7 +97,9 @@ def _px4_attitude(t: Table) -> Px4AttitudeConfig:
         rate_d=_vec3(t, "rate_d", d.rate_d),
         integrator_limit=_vec3(t, "integrator_limit", d.integrator_limit),
         max_rate_radps=_vec3(t, "max_rate_radps", d.max_rate_radps, lim.RATE_LIMIT_RADPS),
-        max_torque_nm=_vec3(t, "max_torque_nm", d.max_torque_nm, lim.TORQUE_NM),
+        max_torque_nm=(
+            t.vec3("max_torque_nm", bound=lim.TORQUE_NM) if t.has("max_torque_nm") else None
+        ),
     )
     t.done()
     _validate(t, c.validate)
@@ -110,10 +114,11 @@ def _validate(t: Table, check: object) -> None:
         raise ControllerConfigError(f"{t.source}: {exc}") from None
 
 
-def _from_table(t: Table, text: str) -> ControllersConfig:
+def _from_table(t: Table, text: str, merged: Mapping[str, Table]) -> ControllersConfig:
+    """``merged``: tables replaced by an airframe's (see :func:`load_controllers`)."""
     d = ControllersConfig()
     pid, lqr, est, att, cfo, mpc, tube = (
-        t.optional_table(n)
+        merged[n] if n in merged else t.optional_table(n)
         for n in ("pid", "lqr", "estimator", "px4_attitude", "cfo_mcc", "mpc", "tube_mpc")
     )
     cfg = ControllersConfig(
@@ -130,12 +135,34 @@ def _from_table(t: Table, text: str) -> ControllersConfig:
     return cfg
 
 
-def load_controllers(path: str | Path) -> ControllersConfig:
-    """Read and validate calibration/controllers.toml."""
+def load_controllers(
+    path: str | Path,
+    airframe_tables: Mapping[str, Mapping[str, Any]] | None = None,
+    airframe_source: str = "",
+) -> ControllersConfig:
+    """Read and validate calibration/controllers.toml.
+
+    ``airframe_tables`` are the airframe file's own ``[px4_attitude]`` / ``[cfo_mcc]`` tables
+    (``config/calibration_loader.Airframe.loop_tables``, from ``airframe_source``): their keys
+    replace this file's, then the merged tables are validated as one (errors name both files).
+    """
     text = read_text(path, ControllerConfigError)
-    return _from_table(parse_table(text, str(path), ControllerConfigError), text)
+    return parse_controllers(text, str(path), airframe_tables, airframe_source)
 
 
-def parse_controllers(text: str, source: str) -> ControllersConfig:
-    """Validate controllers TOML text."""
-    return _from_table(parse_table(text, source, ControllerConfigError), text)
+def parse_controllers(
+    text: str,
+    source: str,
+    airframe_tables: Mapping[str, Mapping[str, Any]] | None = None,
+    airframe_source: str = "",
+) -> ControllersConfig:
+    """Validate controllers TOML text (``airframe_tables`` as for :func:`load_controllers`)."""
+    t = parse_table(text, source, ControllerConfigError)
+    merged: dict[str, Table] = {}
+    for name, overrides in (airframe_tables or {}).items():
+        base = t.raw(name) if t.has(name) else {}
+        data = {**(base if isinstance(base, dict) else {}), **overrides}
+        merged[name] = Table(
+            data, f"{source} with {airframe_source}", f"{name}.", ControllerConfigError
+        )
+    return _from_table(t, text, merged)

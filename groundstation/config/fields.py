@@ -138,6 +138,10 @@ class Table:
         """Keys present in the table."""
         return list(self._data)
 
+    def raw(self, key: str) -> Any:
+        """The value of ``key`` as parsed, unchecked (for a table merged into another file's)."""
+        return self._get(key, _MISSING)
+
     def _get(self, key: str, default: Any) -> Any:
         self._used.add(key)
         if key in self._data:

@@ -93,6 +93,8 @@ MAX_DECAY_RATE_PER_S = 1000.0
 LAG_S = Bound(0.002, 1.0, "s", "the physics step must resolve the lag", zero_ok=True)
 TILT_DEG = Bound(1.0, 80.0, "deg")
 THRUST_N = Bound(0.0, 5000.0, "N")
+AIRFRAME_TORQUE_NM = Bound(1e-4, 100.0, "N m", "per body axis, a small to medium multirotor")
+"""The torque an airframe's motors give about one body axis (vehicle ``max_torque_nm``)."""
 
 # ---- controller and loop configurations
 GAIN = Bound(0.0, 1e4, "", "a finite gain")

@@ -7,6 +7,12 @@ from dataclasses import dataclass
 GRAVITY_MPS2 = 9.81
 """Standard gravity used throughout, m/s^2 (the paper's g)."""
 
+PAPER_MAX_TORQUE_NM = (0.15, 0.15, 0.03)
+"""Torque the paper's quadrotor's motors give about each body axis, N m (lab estimate)."""
+
+DEFAULT_AIRFRAME = "default"
+"""Name of the airframe in a calibration directory's vehicle.toml (as shipped: the paper's)."""
+
 
 @dataclass(frozen=True)
 class VehicleParams:
@@ -37,6 +43,14 @@ class VehicleParams:
     """Smallest collective thrust the mapping commands (keeps attitude authority), N."""
     max_thrust_n: float
     """Largest collective thrust the mapping commands, N (must not exceed full throttle)."""
+    max_torque_nm: tuple[float, float, float] = PAPER_MAX_TORQUE_NM
+    """Torque the motors give about each body axis (roll x, pitch y, yaw z, FLU), N m: the
+    attitude loops' clamp unless controllers.toml sets one. Every vehicle file states it; the
+    default is the paper's, so a vehicle record without it (logs written before it was
+    recorded) reads back as the vehicle it flew."""
+    airframe: str = DEFAULT_AIRFRAME
+    """Which airframe calibration these values came from: ``default`` (vehicle.toml) or the
+    name of ``airframes/<name>.toml`` in the calibration directory; recorded in log metadata."""
 
     @property
     def hover_thrust_n(self) -> float:

@@ -29,6 +29,7 @@ from groundstation.analysis.trial import analyze_log
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.suite import ControllersConfig
+from groundstation.core.params import DEFAULT_AIRFRAME
 from groundstation.edges.mcap_log import read_log
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
@@ -82,7 +83,7 @@ class RunSpec:
     attitude: str
     """Vehicle attitude loop."""
     calibration: str | None
-    """Calibration directory."""
+    """The ``--calibration`` argument: a directory, or an airframe file (config/calibration_dir)."""
     log_path: str
     """Where the run's log goes."""
     variant: str = ""
@@ -193,6 +194,7 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
     m["trial"] = mission.name
     m["controller"] = variant_label(spec.controller, spec.variant)
     m["variant"] = spec.variant
+    m["airframe"] = cal.params.airframe
     m["fallbacks"] = res.fallback_count
     if spec.controller == "tube-mpc":
         m.update(_tube_counts(spec.log_path))
@@ -247,6 +249,7 @@ def write_csv(results: list[dict[str, Any]], path: Path) -> None:
     cols = [
         "trial",
         "controller",
+        "airframe",
         "seed",
         "log",
         *METRICS,
@@ -298,7 +301,8 @@ def write_report(
 ) -> Path:
     """The Markdown report; returns its path."""
     table = summarize(results)
-    lines = [f"# Campaign report\n\n{header}\n"]
+    airframes = sorted({str(r.get("airframe", DEFAULT_AIRFRAME)) for r in results})
+    lines = [f"# Campaign report\n\nAirframe: {', '.join(airframes)}. {header}\n"]
     for trial in [t for t in TRIALS if t in table] + [t for t in table if t not in TRIALS]:
         lines.append(f"\n## {trial}\n")
         lines.append("| controller | " + " | ".join(METRICS) + " |")

@@ -96,8 +96,10 @@ class CfoMccConfig:
     """Rate gain k_d of the law, 1/s (> 0); k_d = 2 w_c for a critically damped w_c."""
     rate_hz: float
     """Attitude-loop rate, Hz (> 0); the observers are discretized at T = 1 / rate_hz."""
-    torque_limit_nm: tuple[float, float, float]
-    """Largest |torque| per body axis (roll x, pitch y, yaw z), N m (> 0)."""
+    torque_limit_nm: tuple[float, float, float] | None
+    """Largest |torque| per body axis (roll x, pitch y, yaw z), N m (> 0); None = the airframe's
+    (``VehicleParams.max_torque_nm``). The law is scaled by J (b = 1 / J), so the clamp is the
+    only airframe-specific value of this loop."""
     hod_form: str = "binomial"
     """HOD gain form: "binomial" (3a_h, 3a_h^2, a_h^3), or "paper" (a_h, a_h^2, a_h^3, marginal)."""
 
@@ -109,7 +111,7 @@ class CfoMccConfig:
             if v <= 0.0:
                 raise _config_error(key, v, "must be > 0")
         lim = self.torque_limit_nm
-        if (
+        if lim is not None and (
             not isinstance(lim, tuple)
             or len(lim) != 3
             or any(isinstance(c, bool) or not isinstance(c, int | float) for c in lim)
@@ -127,6 +129,11 @@ class CfoMccConfig:
                 f"{self.rate_hz!r} is unstable (spectral radius {rho:.4f} >= 1; need "
                 "k_p T / 2 < k_d < 2 / T: lower the gains or raise the rate)",
             )
+
+    def torque_limit_for(self, vehicle: VehicleParams) -> tuple[float, float, float]:
+        """The clamp this loop applies on the airframe ``vehicle``, N m per body axis."""
+        lim = self.torque_limit_nm
+        return lim if lim is not None else vehicle.max_torque_nm
 
     @property
     def period_s(self) -> float:
@@ -209,7 +216,7 @@ DEFAULT_CFO_MCC = CfoMccConfig(
     k_p_per_s2=225.0,
     k_d_per_s=30.0,
     rate_hz=300.0,
-    torque_limit_nm=(0.1, 0.1, 0.03),
+    torque_limit_nm=None,
 )
 """Defaults: a critically damped law at w_c = 15 rad/s (k_p = w_c^2, k_d = 2 w_c), CFO at 4 w_c
 (its estimates settle well inside the loop's response), HOD at 2 w_c (smooths the position
@@ -255,6 +262,9 @@ class CfoMccAxis:
         "_inertia",
         "_kd",
         "_kp",
+        "_lag_a",
+        "_lag_mean",
+        "_lagged",
         "_lc1",
         "_lc2",
         "_lc3",
@@ -265,6 +275,7 @@ class CfoMccAxis:
         "_t",
         "_wrap",
         "u",
+        "u_applied",
         "v1",
         "v2",
         "v3",
@@ -280,8 +291,15 @@ class CfoMccAxis:
         torque_limit_nm: float,
         *,
         wrap: bool,
+        torque_time_constant_s: float = 0.0,
     ) -> None:
-        """``wrap``: the angle is periodic (roll, yaw): innovations and error wrap to (-pi, pi]."""
+        """``wrap``: the angle is periodic (roll, yaw): innovations and error wrap to (-pi, pi].
+
+        ``torque_time_constant_s`` is the airframe's first-order torque lag (0 = none): the CFO
+        then predicts with the torque the motors deliver over the period (the lag applied to the
+        commanded torque), not the command. Without it, a lag beyond ~25 ms (PX4 SIH's motors:
+        50 ms) lands in f_hat, which the law feeds straight back, and the loop rings.
+        """
         if not (math.isfinite(inertia_kgm2) and inertia_kgm2 > 0.0):
             raise ControllerConfigError(
                 f"vehicle.inertia_kgm2 = {inertia_kgm2!r}: must be > 0 (b = 1 / J)"
@@ -300,6 +318,13 @@ class CfoMccAxis:
         self.v1 = self.v2 = self.v3 = 0.0
         self.z1 = self.z2 = self.z3 = 0.0
         self.u = 0.0
+        self.u_applied = 0.0
+        tau = float(torque_time_constant_s)
+        self._lagged = tau > 0.0
+        # Over a period with the command u held, y' = (u - y) / tau gives
+        # y(T) = u + (y0 - u) a and a period mean u + (y0 - u) tau (1 - a) / T, a = exp(-T / tau).
+        self._lag_a = math.exp(-t / tau) if self._lagged else 0.0
+        self._lag_mean = tau * (1.0 - self._lag_a) / t if self._lagged else 0.0
 
     @property
     def hod_gains(self) -> tuple[float, float, float]:
@@ -326,6 +351,7 @@ class CfoMccAxis:
         self.v1, self.v2, self.v3 = phi_d_rad, 0.0, 0.0
         self.z1, self.z2, self.z3 = phi_rad - self._t * phi_dot_radps, phi_dot_radps, 0.0
         self.u = 0.0
+        self.u_applied = 0.0
 
     def step(self, phi_rad: float, phi_d_rad: float) -> float:
         """One tick: predict, correct with this tick's samples, apply the law; torque in N m."""
@@ -346,7 +372,12 @@ class CfoMccAxis:
         # CFO: predict with the torque applied over the last period, correct with phi.
         z2 = self.z2
         z3 = self.z3
-        acc = z3 + self._b * self.u
+        if self._lagged:
+            du = self.u_applied - self.u
+            acc = z3 + self._b * (self.u + du * self._lag_mean)
+            self.u_applied = self.u + du * self._lag_a
+        else:
+            acc = z3 + self._b * self.u
         z1 = self.z1 + t * z2 + h2 * acc
         z2 += t * acc
         e = phi_rad - z1
@@ -423,14 +454,17 @@ class CfoMccAttitude:
     name = "cfo-mcc"
 
     def __init__(self, config: CfoMccConfig, vehicle: VehicleParams) -> None:
-        """``vehicle.inertia_kgm2`` gives b = 1 / J per axis."""
+        """``vehicle.inertia_kgm2`` gives b = 1 / J per axis, ``vehicle.torque_time_constant_s``
+        the torque lag the CFO models, ``vehicle.max_torque_nm`` the clamp unless the config
+        sets one."""
         self.config = config
         self.rate_hz = config.rate_hz
         jx, jy, jz = vehicle.inertia_kgm2
-        lx, ly, lz = config.torque_limit_nm
-        self.roll = CfoMccAxis(config, jx, lx, wrap=True)
-        self.pitch = CfoMccAxis(config, jy, ly, wrap=False)
-        self.yaw = CfoMccAxis(config, jz, lz, wrap=True)
+        lx, ly, lz = config.torque_limit_for(vehicle)
+        lag = vehicle.torque_time_constant_s
+        self.roll = CfoMccAxis(config, jx, lx, wrap=True, torque_time_constant_s=lag)
+        self.pitch = CfoMccAxis(config, jy, ly, wrap=False, torque_time_constant_s=lag)
+        self.yaw = CfoMccAxis(config, jz, lz, wrap=True, torque_time_constant_s=lag)
         self._started = False
 
     def reset(self) -> None:

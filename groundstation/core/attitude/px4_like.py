@@ -37,8 +37,14 @@ class Px4AttitudeConfig:
     """Clamp of the rate integrators, rad/s^2 equivalent."""
     max_rate_radps: Vec3 = (3.8, 3.8, 1.5)
     """Body-rate setpoint limits, rad/s (PX4 MC_*RATE_MAX ~ 220 deg/s)."""
-    max_torque_nm: Vec3 = (0.15, 0.15, 0.03)
-    """Torque the motors can give about each body axis, N m."""
+    max_torque_nm: Vec3 | None = None
+    """Torque clamp per body axis, N m; None = the airframe's (``VehicleParams.max_torque_nm``),
+    which is what the motors can give. The rate gains are scaled by J already, so the clamp is
+    the only airframe-specific value of this loop."""
+
+    def torque_limit_nm(self, params: VehicleParams) -> Vec3:
+        """The clamp this loop applies on the airframe ``params``, N m per body axis."""
+        return self.max_torque_nm if self.max_torque_nm is not None else params.max_torque_nm
 
     def validate(self) -> None:
         """Raise ControllerConfigError for a non-physical setting."""
@@ -46,7 +52,7 @@ class Px4AttitudeConfig:
             raise ControllerConfigError(f"px4 attitude: rate_hz = {self.rate_hz}: must be > 0")
         for name in ("angle_p", "rate_p", "rate_i", "rate_d", "max_rate_radps", "max_torque_nm"):
             v = getattr(self, name)
-            if any(c < 0.0 for c in v):
+            if v is not None and any(c < 0.0 for c in v):
                 raise ControllerConfigError(f"px4 attitude: {name} = {v}: must be >= 0")
 
 
@@ -68,7 +74,7 @@ def pack_gains(config: Px4AttitudeConfig, params: VehicleParams) -> FloatArray:
             *config.rate_d,
             *config.integrator_limit,
             *config.max_rate_radps,
-            *config.max_torque_nm,
+            *config.torque_limit_nm(params),
             *params.inertia_kgm2,
             1.0 / config.rate_hz,
         ]

@@ -47,7 +47,7 @@ def test_a_cut_log_gives_the_first_rows_of_every_field(
     (d / "full.mcap").write_bytes(data)
     full = load_log(d / "full.mcap")
     p = d / "cut.mcap"
-    p.write_bytes(data[: max(8, int(len(data) * frac))])
+    p.write_bytes(data[: min(len(data) - 1, max(8, int(len(data) * frac)))])  # always cut
     try:
         cut = load_log(p)
     except LogError as exc:

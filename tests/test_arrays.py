@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from groundstation.analysis.arrays import load_log
@@ -39,6 +39,7 @@ def sim_log_bytes() -> bytes:
 
 @settings(max_examples=30, deadline=None)
 @given(st.floats(0.0, 1.0))
+@example(1.0)  # cut inside the closing magic: unclosed, not damaged
 def test_a_cut_log_gives_the_first_rows_of_every_field(
     tmp_path_factory: pytest.TempPathFactory, frac: float
 ) -> None:

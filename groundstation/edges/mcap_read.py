@@ -412,7 +412,10 @@ class _Reading:
             end = stream.tell()
             if not data_end:
                 self.problems.append("no data section end: the data section cannot be checked")
-            if end + MAGIC_SIZE != len(self.buf) or not _has_magic(self.buf, end):
+            tail = self.buf[end:]
+            if len(tail) < MAGIC_SIZE and tail == self.buf[: len(tail)]:
+                closed = False  # cut inside the closing magic: every record is there, unclosed
+            elif end + MAGIC_SIZE != len(self.buf) or not _has_magic(self.buf, end):
                 self.problems.append(f"bytes {end}-{len(self.buf)} after the footer: damaged")
         return closed
 

@@ -52,6 +52,7 @@ from groundstation.core.params import VehicleParams
 from groundstation.core.signals import Estimate, Preview
 from groundstation.core.tick_record import TickLog, TickRecord
 from groundstation.edges.mcap_log import LogData, LogWriter, read_log
+from groundstation.edges.run_metadata import jsonable
 from groundstation.errors import LogError
 
 MessageSink = Callable[[str, float, dict[str, Any]], None]
@@ -455,7 +456,7 @@ def counterfactual(
     meta["run"] = run
     meta["controller"] = {
         "name": controller,
-        "config": json.dumps(_jsonable(getattr(cfg, controller.replace("-", "_"), None))),
+        "config": json.dumps(jsonable(getattr(cfg, controller.replace("-", "_"), None))),
         "file_text": cfg.text,
     }
     diffs: list[float] = []
@@ -541,20 +542,6 @@ def _body_of(raw: LogData) -> str:
     for m in raw.topic("/tf"):
         return str(m["transforms"][0]["child_frame_id"])
     return "body"
-
-
-def _jsonable(o: Any) -> Any:
-    import dataclasses
-
-    if dataclasses.is_dataclass(o) and not isinstance(o, type):
-        return {
-            f.name: _jsonable(getattr(o, f.name)) for f in dataclasses.fields(o) if f.name != "text"
-        }
-    if isinstance(o, tuple | list):
-        return [_jsonable(v) for v in o]
-    if isinstance(o, float | int | str | bool) or o is None:
-        return o
-    return repr(o)
 
 
 def plot_counterfactual(original: str | Path, replayed: str | Path, png: str | Path) -> Path:

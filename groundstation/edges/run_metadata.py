@@ -33,14 +33,20 @@ def git_commit() -> str:
     return out.stdout.strip() if out.returncode == 0 and out.stdout.strip() else "unknown"
 
 
-def _jsonable(o: Any) -> Any:
+def jsonable(o: Any) -> Any:
+    """``o`` as JSON-ready data: dataclasses as dicts (their long ``text`` fields left out),
+    tuples as lists; anything JSON cannot hold as its repr."""
     if dataclasses.is_dataclass(o) and not isinstance(o, type):
         return {
-            f.name: _jsonable(getattr(o, f.name)) for f in dataclasses.fields(o) if f.name != "text"
+            f.name: jsonable(getattr(o, f.name)) for f in dataclasses.fields(o) if f.name != "text"
         }
     if isinstance(o, tuple | list):
-        return [_jsonable(v) for v in o]
-    return o
+        return [jsonable(v) for v in o]
+    if isinstance(o, dict):
+        return {str(k): jsonable(v) for k, v in o.items()}
+    if isinstance(o, float | int | str | bool) or o is None:
+        return o
+    return repr(o)
 
 
 def build_metadata(
@@ -77,10 +83,10 @@ def build_metadata(
             "rate_hz": repr(mission.rate_hz),
             "text": mission.text,
         },
-        "calibration": {"vehicle": json.dumps(_jsonable(params))},
+        "calibration": {"vehicle": json.dumps(jsonable(params))},
         "controller": {
             "name": controller,
-            "config": json.dumps(_jsonable(controller_config)),
+            "config": json.dumps(jsonable(controller_config)),
             "file_text": controllers_text,
         },
     }

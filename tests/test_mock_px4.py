@@ -1031,3 +1031,27 @@ def test_foreign_dialect_messages_once_a_second_as_valid_mavlink2_frames() -> No
 def test_foreign_dialect_messages_can_be_switched_off() -> None:
     b = make_bench(foreign_messages=False)
     assert all(not b.px4.foreign_messages(t / 10.0, 0, 0) for t in range(1, 50))
+
+
+def test_land_detector_without_a_velocity_estimate_needs_8_s_of_minimum_thrust() -> None:
+    ld = LandDetector()
+    p = _ld_params()
+    blind = LandDetectorInput(
+        armed=True,
+        thrust=0.08,
+        climb_rate_control=True,
+        vz_sp_down_mps=0.7,
+        v_world_mps=None,
+        w_body_radps=(0.0, 0.0, 0.0),
+    )
+    ld.update(0.0, _ld_in(0.5, vz=-0.7), p)
+    ld.update(0.0, _ld_in(0.5, vz=-0.7), p)
+    t, landed_t = 0.0, None
+    while t < 12.0:
+        t += 0.02
+        ld.update(t, blind, p)
+        if landed_t is None and ld.landed:
+            landed_t = t
+    assert not ld.ground_contact  # vertical movement unknown counts as moving
+    # 8 s of minimum thrust, then maybe landed and landed a third of LNDMC_TRIG_TIME each.
+    assert landed_t == pytest.approx(8.0 + 2.0 / 3.0, abs=0.1)  # + one 0.02 s update a stage

@@ -8,14 +8,15 @@ on and drops at once when it fails (``_set_hysteresis_factor(1)``: no distance s
   vertical movement (|v_z| <= LNDMC_Z_VEL_MAX, widened 2.5x once landed), no horizontal movement
   (|v_xy| <= LNDMC_XY_VEL_MAX); with climb-rate control (position modes, AUTO) also a commanded
   descent faster than 1.1 LNDMC_Z_VEL_MAX until maybe-landed;
-* **maybe landed**: ground contact, thrust at most 10 % of that range (MPC_MANTHR_MIN + 0.01
-  without climb-rate control, e.g. attitude offboard), body x/y rate <= LNDMC_ROT_MAX (widened
-  2.5x once landed);
+* **maybe landed**: thrust at most 10 % of that range (MPC_MANTHR_MIN + 0.01 without climb-rate
+  control, e.g. attitude offboard), body x/y rate <= LNDMC_ROT_MAX (widened 2.5x once landed),
+  and ground contact; without a vertical velocity estimate (vision lost) that minimum thrust
+  held for 8 s instead;
 * **landed**: maybe landed for another third.
 
 Disarmed, every stage is true. Velocities are the estimator's (what PX4's land detector reads
 from vehicle_local_position); without a valid estimate vertical movement counts as present.
-Not modelled: free fall, ground effect, the 8 s minimum-thrust path without a vertical estimate.
+Not modelled: free fall, ground effect.
 """
 
 from __future__ import annotations
@@ -65,6 +66,11 @@ class LandDetectorInput:
     """Body rates, FLU, rad/s."""
 
 
+_MINIMUM_THRUST_TIME_S = 8.0
+"""MulticopterLandDetector's _minimum_thrust_8s_hysteresis: maybe landed without a vertical
+velocity estimate, s."""
+
+
 class _Hysteresis:
     """PX4's ``systemlib::Hysteresis`` with a delay only on false -> true."""
 
@@ -90,6 +96,7 @@ class LandDetector:
         self._ground_contact = _Hysteresis(True)
         self._maybe_landed = _Hysteresis(True)
         self._landed = _Hysteresis(True)
+        self._minimum_thrust_8s = _Hysteresis(False)
 
     @property
     def ground_contact(self) -> bool:
@@ -129,12 +136,13 @@ class LandDetector:
             min_thrust = p.manthr_min + 0.01
         rot_max = p.rot_max_radps * (2.5 if landed else 1.0)
         rotating = math.hypot(i.w_body_radps[0], i.w_body_radps[1]) > rot_max
-        maybe = not i.armed or (
-            i.thrust <= min_thrust
-            and not rotating
-            and i.v_world_mps is not None
-            and self._ground_contact.state
-        )
+        minimum_thrust_now = i.thrust <= min_thrust
+        self._minimum_thrust_8s.update(minimum_thrust_now, t_s, _MINIMUM_THRUST_TIME_S)
+        if i.v_world_mps is not None:
+            settled = self._ground_contact.state
+        else:
+            settled = self._minimum_thrust_8s.state
+        maybe = not i.armed or (minimum_thrust_now and not rotating and settled)
         # Every condition reads the stages as they were (LandDetector::Run), then all update.
         landed_now = not i.armed or self._maybe_landed.state
         self._ground_contact.update(contact, t_s, delay)

@@ -93,7 +93,6 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="bench: carry the mocap sequence number of the pose each attitude setpoint was "
         "computed from in SET_ATTITUDE_TARGET.time_boot_ms (PX4 ignores the field)",
     )
-    p.add_argument("--json", action="store_true", help="print timing figures as JSON at the end")
     p.add_argument(
         "--arm-timeout",
         type=float,
@@ -103,6 +102,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         f"(default {LiveSettings.auto_arm_timeout_s:g} s: EKF2 on external vision alone takes "
         "28-40 s after PX4 boots before it fuses vision, so a cold boot fits)",
     )
+    p.add_argument("--json", action="store_true", help="print timing figures as JSON at the end")
     p.set_defaults(func=run)
     add_airframe_option(p)
 
@@ -138,9 +138,9 @@ def settings_from_args(args: argparse.Namespace) -> LiveSettings:
         auto=not args.operator,
         tick_source=TickSource(getattr(args, "tick_source", "mocap")),
         tag_setpoints=bool(getattr(args, "tag_setpoints", False)),
+        auto_arm_timeout_s=float(getattr(args, "arm_timeout", LiveSettings.auto_arm_timeout_s)),
     )
 
-        auto_arm_timeout_s=float(getattr(args, "arm_timeout", LiveSettings.auto_arm_timeout_s)),
 
 def run(args: argparse.Namespace) -> int:
     """Fly; returns 0 after a landed flight (see the module docstring for the others)."""

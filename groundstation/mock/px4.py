@@ -93,10 +93,11 @@ from groundstation.edges.mavlink.wire import (
     message_name,
 )
 from groundstation.mock.ekf2 import Ekf2Vision
-from groundstation.mock.land_detector import LandDetector, LandDetectorInput, LandDetectorParams
+from groundstation.mock.land_detector import LandDetector
 from groundstation.mock.params import ParamTable
 from groundstation.mock.position_control import Px4PositionControl
 from groundstation.mock.px4_config import DEFAULT_PARAMS, MockPx4Config
+from groundstation.mock.px4_ground import Px4Ground
 from groundstation.mock.px4_inputs import Px4Inputs, SetpointKind
 from groundstation.mock.px4_telemetry import EARTH_RADIUS_M, Home, Px4Telemetry, _Stream
 
@@ -115,7 +116,7 @@ def _int_param(value: float) -> int:
     return round(value) if math.isfinite(value) else 0
 
 
-class MockPx4(Px4Inputs, Px4Telemetry):
+class MockPx4(Px4Ground, Px4Inputs, Px4Telemetry):
     """The PX4 look-alike: feed it with :meth:`handle`, run it with :meth:`step`, read
     :meth:`telemetry`. All times are seconds on one clock (the vehicle's)."""
 
@@ -630,64 +631,6 @@ class MockPx4(Px4Inputs, Px4Telemetry):
         if not self._said_ready:
             self._said_ready = True
             self._event(t_s, "Ready for takeoff", Severity.INFO)
-
-    def _land_detector(self, t_s: float) -> None:
-        s = self._vehicle.state
-        pos_ok = self.position_valid(t_s)
-        climb_rate_control = not (
-            self._mode == TERMINATION
-            or (self._mode == modes.OFFBOARD and self._sp_kind == "attitude")
-        )
-        self._land.update(
-            t_s,
-            LandDetectorInput(
-                armed=self._armed,
-                thrust=self._command.thrust_normalized,
-                climb_rate_control=climb_rate_control,
-                vz_sp_down_mps=self._vz_setpoint_down(),
-                v_world_mps=self._nav_state(t_s).v_world_mps if pos_ok else None,
-                w_body_radps=s.w_body_radps,
-            ),
-            LandDetectorParams(
-                trig_time_s=float(self.param("LNDMC_TRIG_TIME")),
-                z_vel_max_mps=float(self.param("LNDMC_Z_VEL_MAX")),
-                xy_vel_max_mps=float(self.param("LNDMC_XY_VEL_MAX")),
-                rot_max_radps=math.radians(float(self.param("LNDMC_ROT_MAX"))),
-                thr_min=float(self.param("MPC_THR_MIN")),
-                thr_hover=float(self.param("MPC_THR_HOVER")),
-                manthr_min=float(self.param("MPC_MANTHR_MIN")),
-            ),
-        )
-        if self._land.landed and not self._landed:
-            self._landed = True
-            self._landed_since = t_s
-            self._event(t_s, "landed")
-        elif not self._land.landed and self._landed:
-            self._landed = False
-            self._event(t_s, "takeoff detected")
-        if self._armed and not self._landed:
-            # Commander: _have_taken_off_since_arming once the land detector says not landed.
-            self._have_taken_off = True
-
-    def _vz_setpoint_down(self) -> float:
-        """The trajectory setpoint's vertical velocity, positive down (PX4's NED), m/s."""
-        if self._mode == modes.AUTO_LAND or (self._mode == AUTO_RTL and self._rtl_landing):
-            return float(self.param("MPC_LAND_SPEED"))
-        if self._mode == modes.OFFBOARD and self._sp_kind == "position" and self._pos_sp:
-            return -self._pos_sp.v_world_mps[2]
-        return math.nan
-
-    def _auto_disarm(self, t_s: float) -> None:
-        if not self._armed or not self._landed:
-            return
-        if self._have_taken_off:
-            delay = float(self.param("COM_DISARM_LAND"))
-            if delay > 0.0 and t_s - self._landed_since >= delay:
-                self._disarm(t_s, "landing")
-        else:
-            delay = float(self.param("COM_DISARM_PRFLT"))
-            if delay > 0.0 and t_s - self._armed_t >= delay:
-                self._disarm(t_s, "auto preflight disarming")
 
     def _failsafes(self, t_s: float) -> None:
         if not self._armed:

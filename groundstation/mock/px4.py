@@ -116,7 +116,7 @@ def _int_param(value: float) -> int:
     return round(value) if math.isfinite(value) else 0
 
 
-class MockPx4(Px4Ground, Px4Inputs, Px4Telemetry):
+class MockPx4(Px4Inputs, Px4Ground, Px4Telemetry):
     """The PX4 look-alike: feed it with :meth:`handle`, run it with :meth:`step`, read
     :meth:`telemetry`. All times are seconds on one clock (the vehicle's)."""
 

@@ -20,6 +20,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import development as mavlink2
 
 from groundstation.core.attitude.px4_like import Px4AttitudeConfig, Px4LikeAttitude
+from groundstation.core.ekf2 import Ekf2Noise, Ekf2Vision, VisionSample, alpha_beta_gains
 from groundstation.core.params import PAPER_VEHICLE
 from groundstation.core.rotations import euler_to_quat, quat_to_euler
 from groundstation.core.vehicle import SimulatedVehicle
@@ -60,7 +61,6 @@ from groundstation.edges.mavlink.wire import (
     pack_param_value,
     unpack_param_value,
 )
-from groundstation.mock.ekf2 import Ekf2Noise, Ekf2Vision, VisionSample, alpha_beta_gains
 from groundstation.mock.foreign_dialect import ForeignMessage, frame
 from groundstation.mock.land_detector import LandDetector, LandDetectorInput, LandDetectorParams
 from groundstation.mock.px4 import FORCE_MAGIC, MockPx4, MockPx4Config

@@ -17,7 +17,7 @@ What is modelled after PX4 v1.15 (each rule cites its source beside it):
   checks.
 * Health and arming checks at 10 Hz (``Commander::run``): arming needs a global origin
   (SET_GPS_GLOBAL_ORIGIN or MAV_CMD_DO_SET_GLOBAL_ORIGIN) and EKF2's vision estimate converged
-  (:mod:`~groundstation.mock.ekf2`: no vision fused for ``ekf2_fusion_delay_s`` after boot, then
+  (:mod:`~groundstation.core.ekf2`: no vision fused for ``ekf2_fusion_delay_s`` after boot, then
   ``ev_alignment_s`` of gap-free fusion); refusals say "Preflight Fail: ..." then "Arming
   denied: Resolve system health failures first" as PX4's checks and commander do. "Ready for
   takeoff" is said at the first check (PX4 says it before vision is fused: it is not a promise
@@ -47,6 +47,8 @@ from __future__ import annotations
 
 import math
 
+from groundstation.core.controllers.px4_position import Px4PositionControl
+from groundstation.core.ekf2 import Ekf2Vision
 from groundstation.core.rotations import Quat, Vec3, yaw_of_quat
 from groundstation.core.vehicle import (
     IDLE_COMMAND,
@@ -92,10 +94,8 @@ from groundstation.edges.mavlink.wire import (
     Severity,
     message_name,
 )
-from groundstation.mock.ekf2 import Ekf2Vision
 from groundstation.mock.land_detector import LandDetector
 from groundstation.mock.params import ParamTable
-from groundstation.mock.position_control import Px4PositionControl
 from groundstation.mock.px4_config import DEFAULT_PARAMS, MockPx4Config
 from groundstation.mock.px4_ground import Px4Ground
 from groundstation.mock.px4_inputs import Px4Inputs, SetpointKind

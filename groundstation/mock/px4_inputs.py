@@ -1,10 +1,10 @@
 """What the mock PX4 takes in and flies: EKF2's vision intake (estimator type, frame, gate; the
-fusion itself in :mod:`~groundstation.mock.ekf2`), the offboard setpoint stream (PX4's
+fusion itself in :mod:`~groundstation.core.ekf2`), the offboard setpoint stream (PX4's
 ``mavlink_receiver.cpp`` publishes offboard_control_mode with every setpoint; commander's
 ``HealthAndArmingChecks/checks/offboardCheck.cpp`` calls offboard available while the newest is
 younger than COM_OF_LOSS_T, and a position setpoint also needs a valid local position), and the
 vehicle command of each mode (PX4's flight tasks on
-:class:`~groundstation.mock.position_control.Px4PositionControl`, flown on EKF2's estimate).
+:class:`~groundstation.core.controllers.px4_position.Px4PositionControl`, flown on EKF2's estimate).
 
 A base class of :class:`~groundstation.mock.px4.MockPx4`, whose state it declares.
 """
@@ -15,6 +15,12 @@ import math
 from dataclasses import replace
 from typing import Literal
 
+from groundstation.core.controllers.px4_position import (
+    Px4PositionControl,
+    body_z_to_attitude,
+    gains_from_params,
+)
+from groundstation.core.ekf2 import Ekf2Noise, Ekf2Vision, VisionSample
 from groundstation.core.rotations import Quat, Vec3, wrap_pi, yaw_of_quat
 from groundstation.core.vehicle import (
     IDLE_COMMAND,
@@ -30,13 +36,7 @@ from groundstation.edges.mavlink.vehicle_messages import (
     VisionPoseIn,
 )
 from groundstation.edges.mavlink.wire import EstimatorType, Severity
-from groundstation.mock.ekf2 import Ekf2Noise, Ekf2Vision, VisionSample
 from groundstation.mock.land_detector import LandDetector
-from groundstation.mock.position_control import (
-    Px4PositionControl,
-    body_z_to_attitude,
-    gains_from_params,
-)
 from groundstation.mock.px4_config import MockPx4Config
 from groundstation.mock.px4_telemetry import Home
 
@@ -226,7 +226,14 @@ class Px4Inputs:
                 self._rtl_landing = True
                 self._hold_p_world = s.p_world_m
             return self._pos_ctl.update(
-                dt, s, target, nan3, nan3, self._hold_yaw, gains_from_params(self.param)
+                dt,
+                s.p_world_m,
+                s.v_world_mps,
+                target,
+                nan3,
+                nan3,
+                self._hold_yaw,
+                gains_from_params(self.param),
             )
         if mode == AUTO_TAKEOFF:
             home_up = self.p_world_of_local(self._home.p_local_m)[2] if self._home else 0.0
@@ -237,12 +244,21 @@ class Px4Inputs:
             target = (self._hold_p_world[0], self._hold_p_world[1], z_target)
             if abs(s.p_world_m[2] - z_target) < 0.1:
                 self._enter_mode(t_s, modes.AUTO_LOITER, user=True)
-            return self._pos_ctl.update(dt, s, target, nan3, nan3, self._hold_yaw, gains)
+            return self._pos_ctl.update(
+                dt, s.p_world_m, s.v_world_mps, target, nan3, nan3, self._hold_yaw, gains
+            )
         # Hold: LOITER and, with no RC, every manual mode.
         if self._landed:
             return IDLE_COMMAND
         return self._pos_ctl.update(
-            dt, s, self._hold_p_world, nan3, nan3, self._hold_yaw, gains_from_params(self.param)
+            dt,
+            s.p_world_m,
+            s.v_world_mps,
+            self._hold_p_world,
+            nan3,
+            nan3,
+            self._hold_yaw,
+            gains_from_params(self.param),
         )
 
     def _fly_land(self, dt: float, s: RigidBodyState) -> VehicleCommand:
@@ -258,7 +274,8 @@ class Px4Inputs:
         nan = math.nan
         return self._pos_ctl.update(
             dt,
-            s,
+            s.p_world_m,
+            s.v_world_mps,
             (self._hold_p_world[0], self._hold_p_world[1], nan),
             (nan, nan, -float(self.param("MPC_LAND_SPEED"))),
             (nan, nan, nan),
@@ -276,7 +293,8 @@ class Px4Inputs:
             self._yaw_sp = wrap_pi(self._yaw_sp + sp.yaw_rate_radps * dt)
         return self._pos_ctl.update(
             dt,
-            s,
+            s.p_world_m,
+            s.v_world_mps,
             p_world,
             sp.v_world_mps,
             sp.a_world_mps2,

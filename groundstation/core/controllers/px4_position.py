@@ -1,19 +1,55 @@
-"""PX4's multicopter position control as the mock flies it (the ``px4`` baseline, hold, take-off,
-land): P on position, PI on velocity, tilt-limited thrust vector, after PX4's
+"""PX4's multicopter position control (the ``px4`` baseline, and the mock's hold, take-off and
+land): P on position, PI on velocity, a tilt-limited thrust vector, after PX4 v1.15's
 ``src/modules/mc_pos_control/PositionControl/PositionControl.cpp`` and ``ControlMath.cpp``.
+
+One implementation for every driver: the mock PX4 flies it on its EKF2-like estimate at its
+loop rate, the fast sim at :data:`PX4_POSITION_RATE_HZ` on the same estimate
+(``core/ekf2.py``), replay re-runs it open loop on a log's estimates.
+
+Per axis i (world ENU, gravity g along -z)::
+
+    v_sp_i = P_i (p_sp_i - p_i) + v_ff_i           (position axis given; else v_ff_i)
+    a_sp_i = P_v,i (v_sp_i - v_i) + I_v,i int(v_sp_i - v_i) dt + a_ff_i
+    T = (a_sp_x, a_sp_y, a_sp_z + g) with |T_xy| <= T_z tan(MPC_TILTMAX_AIR)
+    thrust = MPC_THR_HOVER |T| / g, clipped to [MPC_THR_MIN, MPC_THR_MAX]; body z = T / |T|
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, replace
+from types import MappingProxyType
 
 import numpy as np
 
 from groundstation.core.params import GRAVITY_MPS2
 from groundstation.core.rotations import Quat, Vec3, matrix_to_quat
-from groundstation.core.vehicle import RigidBodyState, VehicleCommand
+from groundstation.core.vehicle import VehicleCommand
+
+PX4_POSITION_RATE_HZ = 50.0
+"""Rate of PX4's position control, Hz: MulticopterPositionControl::init() limits its
+vehicle_local_position callback to every other update (SCHEDULE_INTERVAL_US = 20 ms)."""
+
+MPC_DEFAULTS: Mapping[str, float] = MappingProxyType(
+    {
+        "MPC_XY_P": 0.95,
+        "MPC_Z_P": 1.0,
+        "MPC_XY_VEL_P_ACC": 1.8,
+        "MPC_XY_VEL_I_ACC": 0.4,
+        "MPC_Z_VEL_P_ACC": 4.0,
+        "MPC_Z_VEL_I_ACC": 2.0,
+        "MPC_XY_VEL_MAX": 3.0,
+        "MPC_Z_VEL_MAX_UP": 1.5,
+        "MPC_Z_VEL_MAX_DN": 1.0,
+        "MPC_TILTMAX_AIR": 35.0,
+        "MPC_THR_HOVER": 0.5,
+        "MPC_THR_MIN": 0.08,
+        "MPC_THR_MAX": 1.0,
+    }
+)
+"""PX4 v1.15's defaults of the MPC_* parameters the cascade reads
+(``src/modules/mc_pos_control/multicopter_*_control_params.c``); MPC_TILTMAX_AIR in degrees."""
 
 
 @dataclass(frozen=True)
@@ -48,6 +84,35 @@ class PositionGains:
     """MPC_THR_MAX, normalized."""
 
 
+def gains_from_params(param: Callable[[str], float | int]) -> PositionGains:
+    """The gains from PX4's MPC_* parameters (``param(name)`` reads one)."""
+
+    def f(name: str) -> float:
+        return float(param(name))
+
+    return PositionGains(
+        xy_p=f("MPC_XY_P"),
+        z_p=f("MPC_Z_P"),
+        xy_vel_p=f("MPC_XY_VEL_P_ACC"),
+        xy_vel_i=f("MPC_XY_VEL_I_ACC"),
+        z_vel_p=f("MPC_Z_VEL_P_ACC"),
+        z_vel_i=f("MPC_Z_VEL_I_ACC"),
+        xy_vel_max_mps=f("MPC_XY_VEL_MAX"),
+        z_vel_max_up_mps=f("MPC_Z_VEL_MAX_UP"),
+        z_vel_max_dn_mps=f("MPC_Z_VEL_MAX_DN"),
+        tilt_max_rad=math.radians(f("MPC_TILTMAX_AIR")),
+        thr_hover=f("MPC_THR_HOVER"),
+        thr_min=f("MPC_THR_MIN"),
+        thr_max=f("MPC_THR_MAX"),
+    )
+
+
+def default_gains(hover_throttle: float) -> PositionGains:
+    """PX4's default gains (:data:`MPC_DEFAULTS`) with MPC_THR_HOVER set to the airframe's
+    hover throttle (a lab calibrates it, as the mock sets it from its airframe)."""
+    return replace(gains_from_params(MPC_DEFAULTS.__getitem__), thr_hover=hover_throttle)
+
+
 def body_z_to_attitude(z_b: Vec3, yaw_rad: float) -> Quat:
     """Attitude whose body z is ``z_b`` (unit, world ENU) and whose heading is ``yaw_rad``.
 
@@ -73,22 +138,31 @@ class Px4PositionControl:
 
     def __init__(self) -> None:
         self._integral = [0.0, 0.0, 0.0]
+        self._acc_sp: Vec3 = (0.0, 0.0, 0.0)
 
     def reset(self) -> None:
         """Zero the velocity integrators."""
         self._integral = [0.0, 0.0, 0.0]
 
+    @property
+    def acceleration_sp_world_mps2(self) -> Vec3:
+        """The last step's acceleration setpoint after the tilt limit, gravity excluded (world
+        ENU, m/s^2): what the thrust vector asks of the vehicle beyond hovering."""
+        return self._acc_sp
+
     def update(
         self,
         dt_s: float,
-        state: RigidBodyState,
+        state_p_world_m: Vec3,
+        state_v_world_mps: Vec3,
         p_sp_world_m: Vec3,
         v_ff_world_mps: Vec3,
         a_ff_world_mps2: Vec3,
         yaw_sp_rad: float,
         gains: PositionGains,
     ) -> VehicleCommand:
-        """One step: the attitude setpoint and normalized thrust for the vehicle."""
+        """One step on the estimate (``state_*``, world ENU) over ``dt_s`` since the last: the
+        attitude setpoint and normalized thrust for the vehicle's attitude loop."""
         g = gains
         pos_p = (g.xy_p, g.xy_p, g.z_p)
         vel_p = (g.xy_vel_p, g.xy_vel_p, g.z_vel_p)
@@ -97,7 +171,7 @@ class Px4PositionControl:
         for i in range(3):
             if math.isfinite(p_sp_world_m[i]):
                 ff = v_ff_world_mps[i] if math.isfinite(v_ff_world_mps[i]) else 0.0
-                vel_sp[i] = pos_p[i] * (p_sp_world_m[i] - state.p_world_m[i]) + ff
+                vel_sp[i] = pos_p[i] * (p_sp_world_m[i] - state_p_world_m[i]) + ff
             elif math.isfinite(v_ff_world_mps[i]):
                 vel_sp[i] = v_ff_world_mps[i]
         if math.isfinite(vel_sp[0]) and math.isfinite(vel_sp[1]):
@@ -112,7 +186,7 @@ class Px4PositionControl:
         for i in range(3):
             ff = a_ff_world_mps2[i] if math.isfinite(a_ff_world_mps2[i]) else 0.0
             if math.isfinite(vel_sp[i]):
-                err[i] = vel_sp[i] - state.v_world_mps[i]
+                err[i] = vel_sp[i] - state_v_world_mps[i]
                 acc[i] = vel_p[i] * err[i] + vel_i[i] * self._integral[i] + ff
             else:
                 acc[i] = ff
@@ -141,28 +215,6 @@ class Px4PositionControl:
             self._integral[i] += err[i] * dt_s
             lim = GRAVITY_MPS2 / max(vel_i[i], 1e-6)
             self._integral[i] = min(lim, max(-lim, self._integral[i]))
+        self._acc_sp = (ax, ay, az - GRAVITY_MPS2)
         q = body_z_to_attitude((ax / norm, ay / norm, az / norm), yaw_sp_rad)
         return VehicleCommand(q_world_body_sp=q, thrust_normalized=thrust)
-
-
-def gains_from_params(param: Callable[[str], float | int]) -> PositionGains:
-    """The gains from PX4's MPC_* parameters (``param(name)`` reads one)."""
-
-    def f(name: str) -> float:
-        return float(param(name))
-
-    return PositionGains(
-        xy_p=f("MPC_XY_P"),
-        z_p=f("MPC_Z_P"),
-        xy_vel_p=f("MPC_XY_VEL_P_ACC"),
-        xy_vel_i=f("MPC_XY_VEL_I_ACC"),
-        z_vel_p=f("MPC_Z_VEL_P_ACC"),
-        z_vel_i=f("MPC_Z_VEL_I_ACC"),
-        xy_vel_max_mps=f("MPC_XY_VEL_MAX"),
-        z_vel_max_up_mps=f("MPC_Z_VEL_MAX_UP"),
-        z_vel_max_dn_mps=f("MPC_Z_VEL_MAX_DN"),
-        tilt_max_rad=math.radians(f("MPC_TILTMAX_AIR")),
-        thr_hover=f("MPC_THR_HOVER"),
-        thr_min=f("MPC_THR_MIN"),
-        thr_max=f("MPC_THR_MAX"),
-    )

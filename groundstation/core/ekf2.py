@@ -1,6 +1,7 @@
-"""EKF2 with external vision as the only aiding source, as the mock plays it: when vision is
-fused, when the estimate has converged, and the position/velocity estimate PX4's own controllers
-and telemetry use (after PX4 v1.15 ``src/modules/ekf2/``).
+"""EKF2 with external vision as the only aiding source, as the mock PX4 and the fast sim's
+``px4`` baseline play it: when vision is fused, when the estimate has converged, and the
+position/velocity estimate PX4's own controllers and telemetry use (after PX4 v1.15
+``src/modules/ekf2/``).
 
 * **Fusion start** (``EKF2/ev_control.cpp``): no vision is fused until ``ekf2_fusion_delay_s``
   after boot (EKF2 first aligns tilt and heading; PX4 v1.15.2 SIH, vision only: 28-40 s
@@ -38,7 +39,7 @@ class VisionSample:
     """One external-vision sample as EKF2 gets it."""
 
     t_arrival_s: float
-    """When it arrived, s (the mock's clock)."""
+    """When it arrived, s (the driver's clock)."""
     p_world_m: Vec3
     """Position, lab world ENU, m."""
     v_world_mps: Vec3 | None
@@ -89,7 +90,7 @@ def random_walk_gain(sigma_a: float, sigma_v: float, period_s: float) -> float:
 
 
 class Ekf2Vision:
-    """Fusion state and estimate; time is an argument (the mock's clock)."""
+    """Fusion state and estimate; time is an argument (the driver's clock)."""
 
     def __init__(
         self,
@@ -117,7 +118,7 @@ class Ekf2Vision:
 
     @property
     def fusion_allowed_t_s(self) -> float:
-        """When EKF2 will first fuse vision, s (the mock's clock)."""
+        """When EKF2 will first fuse vision, s (the driver's clock)."""
         return self._t_fusion_allowed
 
     def fused(self, t_s: float) -> bool:

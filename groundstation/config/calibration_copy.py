@@ -11,8 +11,8 @@ from groundstation.errors import UsageError
 
 
 def make_calibration_dir(dst: Path, *, zenoh_port: int, source: Path | None = None) -> Path:
-    """Copy ``source``/*.toml (default ./calibration) to ``dst`` with mocap.toml's zenoh
-    ``listen`` endpoint moved to 127.0.0.1:``zenoh_port``; returns ``dst``."""
+    """Copy ``source``/*.toml and its airframes/ (default ./calibration) to ``dst`` with
+    mocap.toml's zenoh ``listen`` endpoint moved to 127.0.0.1:``zenoh_port``; returns ``dst``."""
     src = source if source is not None else Path("calibration")
     mocap = src / "mocap.toml"
     if not mocap.exists():
@@ -20,6 +20,10 @@ def make_calibration_dir(dst: Path, *, zenoh_port: int, source: Path | None = No
     dst.mkdir(parents=True, exist_ok=True)
     for f in src.glob("*.toml"):
         shutil.copy(f, dst / f.name)
+    if (src / "airframes").is_dir():
+        (dst / "airframes").mkdir(exist_ok=True)
+        for f in (src / "airframes").glob("*.toml"):
+            shutil.copy(f, dst / "airframes" / f.name)
     text = mocap.read_text()
     section = re.search(r"^\[zenoh\]\s*$(.*?)(?=^\[|\Z)", text, flags=re.M | re.S)
     if section is None:

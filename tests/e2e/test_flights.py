@@ -16,6 +16,7 @@ physics at 250 Hz on the wall clock, and mocap noise and fan gusts are other ran
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -178,3 +179,22 @@ def test_the_end_to_end_bench_pairs_each_setpoint_with_the_pose_that_caused_it()
     stages = sum(v for v in run["stages_p50_ms"].values() if v is not None)
     assert stages == pytest.approx(run["latency_p50_ms"], rel=0.5)
     assert r["highest_rate_without_missed_ticks_hz"] in (None, 30.0)
+
+
+@pytest.mark.parametrize("kind", ["point_to_point", "circle"])
+def test_the_sih_airframe_flies_like_the_fast_sim(new_lab: Callable[[str], Lab], kind: str) -> None:
+    """PX4 SIH's quadrotor (``--airframe sih``: 1 kg, 2 N m of roll torque, 50 ms motor lag) on
+    the mock and in the fast sim, with the same tolerances as the paper's airframe."""
+    flights = {}
+    for controller in LIVE_CONTROLLERS:
+        lab = new_lab(f"sih-{controller}")
+        lab.cal_dir = lab.cal_dir / "airframes" / "sih.toml"  # what --airframe sih resolves to
+        lab.start_mock()
+        flights[controller] = (lab, lab.fly(lab.mission(kind), controller))
+    for controller, (_lab, flight) in flights.items():
+        code = flight.wait(110.0)
+        assert code == 0, f"sih/{controller}: exit {code}\n" + flight.proc.stderr()[-3000:]
+        vehicle = json.loads(flight.log().metadata["calibration"]["vehicle"])
+        assert vehicle["airframe"] == "sih" and vehicle["mass_kg"] == 1.0, vehicle
+    for controller, (lab, flight) in flights.items():
+        check_against_sim(lab, flight, kind, controller)

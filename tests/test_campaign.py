@@ -3,6 +3,8 @@ defaults, the paper-form rows are always present, and the notes are computed fro
 
 from __future__ import annotations
 
+import argparse
+import csv
 import dataclasses
 from pathlib import Path
 from typing import Any
@@ -11,9 +13,11 @@ import pytest
 
 from groundstation.cli.main import main
 from groundstation.core.controllers.mpc_config import TubeMpcConfig
+from groundstation.core.controllers.registry import SIM_CONTROLLERS
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.errors import ControllerConfigError
 from groundstation.sim.campaign import (
+    TRIALS,
     VARIANTS,
     _run_one,
     comparison_notes,
@@ -180,3 +184,30 @@ def test_cli_rejects_an_unknown_variant_in_one_line(capsys: pytest.CaptureFixtur
     err = capsys.readouterr().err.strip()
     assert code == 2 and len(err.splitlines()) == 1 and "--variants 'pi'" in err
     assert all(v in err for v in VARIANTS)
+
+
+@pytest.mark.parametrize("airframe", ["default", "sih"])
+def test_the_campaign_has_a_px4_row_on_every_trial(airframe: str, tmp_path: Path) -> None:
+    out = tmp_path / "campaign"
+    argv = ["campaign", "--controllers", "px4", "--seeds", "1", "--variants", "none"]
+    argv += ["--jobs", "1", "--missions", str(REPO / "missions"), "--out", str(out)]
+    argv += ["--calibration", str(REPO / "calibration"), "--airframe", airframe]
+    assert main(argv) == 0
+    with (out / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert sorted(r["trial"] for r in rows) == sorted(TRIALS)
+    assert {r["controller"] for r in rows} == {"px4"} and {r["airframe"] for r in rows} == {
+        airframe
+    }
+    assert all(0.0 < float(r["rmse_m"]) < 0.6 for r in rows)
+    report = (out / "report.md").read_text()
+    assert report.count("| px4 |") == len(TRIALS)
+
+
+def test_the_campaign_flies_px4_by_default() -> None:
+    from groundstation.cli.campaign import register
+
+    parser = argparse.ArgumentParser()
+    register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["campaign", "--out", "x"])
+    assert args.controllers.split(",") == list(SIM_CONTROLLERS) and "px4" in SIM_CONTROLLERS

@@ -13,11 +13,13 @@ import pytest
 
 from groundstation.analysis.arrays import load_log
 from groundstation.analysis.replay import Player, counterfactual
-from groundstation.analysis.segment import trial_metrics
+from groundstation.analysis.segment import mission_of_log, trial_metrics
 from groundstation.cli import replay as cmd_replay
 from groundstation.config.mission_loader import parse_mission
+from groundstation.core.controllers.px4_position import Px4PositionControl, default_gains
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.live_view import LiveSnapshot, MissionView
+from groundstation.core.missions import Reference
 from groundstation.core.params import PAPER_VEHICLE
 from groundstation.edges.mcap_log import read_log
 from groundstation.errors import LogError
@@ -212,3 +214,51 @@ def test_cmd_replay_plays_and_reruns(
     text = capsys.readouterr().out
     assert "re-ran lqr (flown: pid)" in text and out.exists()
     assert png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_counterfactual_px4_is_px4_s_cascade_on_the_logged_ticks(log: Path, tmp_path: Path) -> None:
+    res = counterfactual(log, "px4", tmp_path / "cf.mcap")
+    src, out = read_log(log), read_log(res.out_path)
+    assert res.controller == "px4" and res.original_controller == "pid" and res.fallbacks == 0
+    assert res.ticks == len(src.topic("/estimate")) and res.accel_diff_rms_mps2 > 0.01
+    diag = out.topic("/control/diagnostics")
+    assert {d["controller"] for d in diag} == {"px4"} and {d["status"] for d in diag} == {"px4"}
+    assert out.topic("/control/nominal") == [] and out.topic("/control/tube") == []
+    assert out.metadata["controller"]["name"] == "px4"
+    # Tick by tick, PX4's cascade on the logged estimate with the reference at the tick as its
+    # position target (integrators carried over the log's tick spacing).
+    mission = mission_of_log(load_log(log))
+    cascade, gains = Px4PositionControl(), default_gains(PAPER_VEHICLE.hover_throttle)
+    ref = Reference(mission)
+    last_t = None
+    for e, r, sp in zip(
+        src.topic("/estimate"), src.topic("/reference"), out.topic("/control/setpoint"), strict=True
+    ):
+        t = float(e["t_s"])
+        dt = 1.0 / mission.rate_hz if last_t is None else t - last_t
+        last_t = t
+        x = ref.sample(float(r["mission_t_s"]))
+        cmd = cascade.update(
+            dt,
+            tuple(e["p_world_m"]),
+            tuple(e["v_world_mps"]),
+            tuple(x.p_world_m.tolist()),
+            tuple(x.v_world_mps.tolist()),
+            tuple(x.a_world_mps2.tolist()),
+            x.yaw_rad,
+            gains,
+        )
+        assert sp["thrust_normalized"] == pytest.approx(cmd.thrust_normalized, abs=1e-9)
+        assert sp["q_world_body"] == pytest.approx(list(cmd.q_world_body_sp), abs=1e-9)
+        assert sp["a_world_mps2"] == pytest.approx(
+            list(cascade.acceleration_sp_world_mps2), abs=1e-9
+        )
+
+
+def test_cmd_replay_accepts_px4(
+    log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "cf.mcap"
+    args = parse(["replay", str(log), "--controller", "px4", "--out", str(out)])
+    assert args.func(args) == 0
+    assert "re-ran px4 (flown: pid)" in capsys.readouterr().out and out.exists()

@@ -253,3 +253,31 @@ def test_cli_sim_then_analyze_gives_the_api_numbers(
     (rec,) = json.loads(capsys.readouterr().out)
     api = runs.get("takeoff", "pid", seed=0).metrics
     assert _without_path(rec) == _without_path(api)
+
+
+def test_cli_sim_flies_px4_as_the_api_does(
+    runs: Runs, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    log = tmp_path / "px4.mcap"
+    argv = ["sim", str(MISSIONS / "point_to_point.toml"), "--controller", "px4", "--seed", "0"]
+    argv += ["--log", str(log), "--calibration", str(REPO / "calibration"), "--json"]
+    assert main(argv) == 0
+    rec = json.loads(capsys.readouterr().out)
+    assert rec.pop("realtime_factor") > 1.0
+    api = runs.get("point_to_point", "px4", seed=0).metrics
+    assert _without_path(rec) == _without_path(api)
+    assert runs.get("point_to_point", "px4", seed=1).metrics["rmse_m"] != api["rmse_m"]
+
+
+def test_px4_circle_stays_fast(tmp_path: Path) -> None:
+    # Measured 117x real time with its log (135x without) on a shared 2-core machine; the bound
+    # only catches a gross slow-down (the cost of EKF2 and PX4's 50 Hz cascade).
+    setup = SimSetup(
+        mission=load_mission(MISSIONS / "circle.toml"),
+        controller="px4",
+        seed=0,
+        params=CAL.params,
+        controllers=CAL.controllers,
+    )
+    run_sim(setup, None)
+    assert run_sim(setup, tmp_path / "px4.mcap").realtime_factor > 40.0

@@ -7,8 +7,9 @@ service's view contract, so the viser dashboard is one). Snapshots go out at ``s
 wall time (>= 10 Hz, as the live service's). The clock and the sleep are arguments, so tests
 run on virtual time.
 
-:func:`counterfactual` re-runs a controller (``registry.make_controller``) on the logged
-estimates and references, tick by tick in log order, and logs what it would have commanded to
+:func:`counterfactual` re-runs a controller (``registry.make_controller``, or for ``px4`` PX4's
+cascade fed with the reference at the tick as the live service's position target) on the
+logged estimates and references, tick by tick in log order, and logs what it would have commanded to
 a new MCAP through the tick record every driver logs (``core/tick_record.py``): the logged
 ``/estimate`` and ``/reference``, the recomputed ``/control/setpoint``, ``/control/diagnostics``
 (and ``/control/nominal``, ``/control/tube`` where the controller has them) and the Foxglove
@@ -44,12 +45,18 @@ from groundstation.analysis.arrays import LogArrays
 from groundstation.analysis.segment import first_trial_span, mission_of_log, params_of_log
 from groundstation.config.controllers_loader import parse_controllers
 from groundstation.core.attitude_mapping import map_acceleration
-from groundstation.core.controllers.registry import make_controller
+from groundstation.core.controllers.base import ControlOutput, PositionController
+from groundstation.core.controllers.px4_position import (
+    Px4PositionControl,
+    default_gains,
+    px4_tick_result,
+)
+from groundstation.core.controllers.registry import PX4_CONTROLLER, make_controller
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import VehicleParams
-from groundstation.core.signals import Estimate, Preview
+from groundstation.core.signals import AttitudeSetpoint, Estimate, FloatArray, Preview
 from groundstation.core.tick_record import TickLog, TickRecord
 from groundstation.edges.mcap_log import LogData, LogWriter, read_log
 from groundstation.edges.run_metadata import jsonable
@@ -102,7 +109,7 @@ def mission_view(mission: Mission, samples: int = 300) -> MissionView:
     )
 
 
-def _vec3(v: Sequence[float]) -> tuple[float, float, float]:
+def _vec3(v: Sequence[float] | FloatArray) -> tuple[float, float, float]:
     return (float(v[0]), float(v[1]), float(v[2]))
 
 
@@ -433,9 +440,12 @@ def counterfactual(
     mission = first_trial_span(LogArrays(raw)).mission
     prm = params if params is not None else params_of(raw)
     cfg = controllers if controllers is not None else controllers_of(raw)
-    ctrl = make_controller(controller, cfg, prm, mission)
     reference = Reference(mission)
-    steps = max(ctrl.horizon_steps, 0)
+    stepper = (
+        _Px4Stepper(prm, reference, 1.0 / mission.rate_hz)
+        if controller == PX4_CONTROLLER
+        else _ControllerStepper(make_controller(controller, cfg, prm, mission), prm, reference)
+    )
     # A tick's messages share its time; keys in microseconds absorb float noise.
     estimates = {_tick(m["t_s"]): m for m in raw.topic("/estimate")}
     logged = {_tick(m["t_s"]): m for m in raw.topic("/control/setpoint")}
@@ -456,7 +466,7 @@ def counterfactual(
     meta["run"] = run
     meta["controller"] = {
         "name": controller,
-        "config": json.dumps(jsonable(getattr(cfg, controller.replace("-", "_"), None))),
+        "config": json.dumps(jsonable(stepper.config(cfg))),
         "file_text": cfg.text,
     }
     diffs: list[float] = []
@@ -482,13 +492,11 @@ def counterfactual(
                 q_world_body=np.array(e["q_world_body"], dtype=float),
             )
             mission_t = float(r["mission_t_s"])
-            preview = reference.preview(mission_t, ctrl.period_s, steps)
             w0 = time.perf_counter()
-            res = ctrl.step(t, est, preview)
-            sp = map_acceleration(t, res.a_world_mps2, float(preview.yaw_rad[0]), prm)
+            res, sp = stepper.step(t, est, mission_t)
             lat = time.perf_counter() - w0
             ticks += 1
-            fallbacks += int(res.diagnostics.status != "ok")
+            fallbacks += int(stepper.is_fallback(res))
             old = logged.get(_tick(t))
             if old is not None:
                 diffs.append(
@@ -503,7 +511,7 @@ def counterfactual(
                 setpoint=sp,
                 thrust_normalized=prm.thrust_n_to_normalized(sp.thrust_n),
                 step_latency_s=lat,
-                controller=ctrl.name,
+                controller=stepper.name,
                 phase=r.get("phase"),
             )
             for topic, t_s, msg in tick_log.messages(rec):
@@ -520,6 +528,81 @@ def counterfactual(
         accel_diff_max_mps2=float(np.max(a)),
         fallbacks=fallbacks,
     )
+
+
+class _ControllerStepper:
+    """One of the ground station's controllers, then the attitude mapping, on a logged tick."""
+
+    def __init__(
+        self, ctrl: PositionController, params: VehicleParams, reference: Reference
+    ) -> None:
+        self._ctrl = ctrl
+        self._params = params
+        self._reference = reference
+        self._steps = max(ctrl.horizon_steps, 0)
+        self.name = ctrl.name
+
+    def config(self, cfg: ControllersConfig) -> object:
+        """The controller's configuration (log metadata)."""
+        return getattr(cfg, self.name.replace("-", "_"), None)
+
+    def step(
+        self, t_s: float, est: Estimate, mission_t_s: float
+    ) -> tuple[ControlOutput, AttitudeSetpoint]:
+        """The controller's output and setpoint at ``t_s``."""
+        preview = self._reference.preview(mission_t_s, self._ctrl.period_s, self._steps)
+        res = self._ctrl.step(t_s, est, preview)
+        sp = map_acceleration(t_s, res.a_world_mps2, float(preview.yaw_rad[0]), self._params)
+        return res, sp
+
+    def is_fallback(self, res: ControlOutput) -> bool:
+        """The step is not the controller's nominal answer."""
+        return res.diagnostics.status != "ok"
+
+
+class _Px4Stepper:
+    """PX4's cascade (the ``px4`` baseline) on a logged tick: the reference at the tick as the
+    position target the live service sends, flown on the logged estimate (the ground station's,
+    not EKF2's) at the log's tick rate, integrators carried from tick to tick."""
+
+    name = PX4_CONTROLLER
+
+    def __init__(self, params: VehicleParams, reference: Reference, period_s: float) -> None:
+        self._params = params
+        self._reference = reference
+        self._period_s = period_s
+        self._gains = default_gains(params.hover_throttle)
+        self._cascade = Px4PositionControl()
+        self._last_t_s: float | None = None
+
+    def config(self, cfg: ControllersConfig) -> object:
+        """PX4's gains (log metadata)."""
+        return self._gains
+
+    def step(
+        self, t_s: float, est: Estimate, mission_t_s: float
+    ) -> tuple[ControlOutput, AttitudeSetpoint]:
+        """PX4's acceleration setpoint and attitude/thrust at ``t_s``."""
+        preview = self._reference.preview(mission_t_s, self._period_s, 0)
+        r = preview.now
+        dt = self._period_s if self._last_t_s is None else max(0.0, t_s - self._last_t_s)
+        self._last_t_s = t_s
+        command = self._cascade.update(
+            dt,
+            _vec3(est.p_world_m),
+            _vec3(est.v_world_mps),
+            _vec3(r.p_world_m),
+            _vec3(r.v_world_mps),
+            _vec3(r.a_world_mps2),
+            r.yaw_rad,
+            self._gains,
+        )
+        res = px4_tick_result(t_s, est, preview, self._cascade, command, self._params)
+        return res.output, res.setpoint
+
+    def is_fallback(self, res: ControlOutput) -> bool:
+        """PX4's cascade has no fallback."""
+        return False
 
 
 def _logged_reference(r: dict[str, Any]) -> Preview:

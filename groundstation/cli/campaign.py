@@ -14,7 +14,7 @@ from groundstation.config.calibration_dir import Calibration, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.axis_model import discretize_axis
 from groundstation.core.controllers.mpc import drag_per_s_of
-from groundstation.core.controllers.registry import CONTROLLERS
+from groundstation.core.controllers.registry import SIM_CONTROLLERS
 from groundstation.core.lqr_design import dlqr
 from groundstation.errors import UsageError
 from groundstation.sim.campaign import (
@@ -58,8 +58,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--controllers",
-        default=",".join(CONTROLLERS),
-        help=f"comma list (default {','.join(CONTROLLERS)})",
+        default=",".join(SIM_CONTROLLERS),
+        help=f"comma list (default {','.join(SIM_CONTROLLERS)})",
     )
     p.add_argument(
         "--trials", default=",".join(TRIALS), help=f"comma list (default {','.join(TRIALS)})"
@@ -97,7 +97,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the campaign and write the report."""
-    controllers = _names(args.controllers, CONTROLLERS, "--controllers")
+    controllers = _names(args.controllers, SIM_CONTROLLERS, "--controllers")
     trials = _names(args.trials, TRIALS, "--trials")
     if args.seeds < 1:
         raise UsageError(f"--seeds {args.seeds}: must be >= 1")

@@ -24,7 +24,7 @@ from typing import Any
 
 from groundstation.analysis.replay import Player, counterfactual, plot_counterfactual
 from groundstation.cli.calibration_options import add_airframe_option
-from groundstation.core.controllers.registry import CONTROLLERS
+from groundstation.core.controllers.registry import SIM_CONTROLLERS
 from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.edges.mcap_log import read_log
 from groundstation.errors import UsageError
@@ -50,7 +50,7 @@ def register(subparsers: Any) -> None:
     p.add_argument(
         "--controller",
         default=None,
-        help=f"re-run this controller open loop ({', '.join(CONTROLLERS)})",
+        help=f"re-run this controller open loop ({', '.join(SIM_CONTROLLERS)})",
     )
     p.add_argument("--out", default=None, help="counterfactual log (default LOG-cf-NAME.mcap)")
     p.add_argument(
@@ -139,9 +139,9 @@ def _keys(player: Player) -> Iterator[None]:
 
 
 def _counterfactual(args: argparse.Namespace) -> int:
-    if args.controller not in CONTROLLERS:
+    if args.controller not in SIM_CONTROLLERS:
         raise UsageError(
-            f"--controller {args.controller!r}: unknown controller (allowed: {', '.join(CONTROLLERS)})"
+            f"--controller {args.controller!r}: unknown controller (allowed: {', '.join(SIM_CONTROLLERS)})"
         )
     src = Path(args.log)
     out = Path(args.out) if args.out else src.with_name(f"{src.stem}-cf-{args.controller}.mcap")

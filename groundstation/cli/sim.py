@@ -12,7 +12,7 @@ from groundstation.analysis.trial import analyze_log
 from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
-from groundstation.core.controllers.registry import CONTROLLERS
+from groundstation.core.controllers.registry import SIM_CONTROLLERS
 from groundstation.errors import UsageError
 from groundstation.sim.fast_sim import ATTITUDE_LOOPS, SimSetup, run_sim
 
@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--controller",
         default="tube-mpc",
-        help=f"one of {', '.join(CONTROLLERS)} (default tube-mpc)",
+        help=f"one of {', '.join(SIM_CONTROLLERS)} (default tube-mpc)",
     )
     p.add_argument(
         "--seed", type=int, default=0, help="seed of disturbance and mocap noise (default 0)"
@@ -59,9 +59,9 @@ def run(args: argparse.Namespace) -> int:
     """Run one simulation and print its metrics."""
     mission = load_mission(args.mission)
     cal = load_calibration(args.calibration)
-    if args.controller not in CONTROLLERS:
+    if args.controller not in SIM_CONTROLLERS:
         raise UsageError(
-            f"--controller {args.controller!r}: unknown controller (allowed: {', '.join(CONTROLLERS)})"
+            f"--controller {args.controller!r}: unknown controller (allowed: {', '.join(SIM_CONTROLLERS)})"
         )
     if args.attitude not in ATTITUDE_LOOPS:
         raise UsageError(

@@ -200,8 +200,12 @@ class Ekf2Vision:
         # predictor); the stored past moves with it so the next innovation is not counted twice.
         self._p = self._p + dp
         self._v = self._v + dv
-        for k, (tk, pk, vk) in enumerate(self._history):
-            if tk >= t_meas:
-                self._history[k] = (tk, pk + dp, vk + dv)
+        # The history is in time order: only its tail is at or after the measurement.
+        history = self._history
+        for k in range(len(history) - 1, -1, -1):
+            tk, pk, vk = history[k]
+            if tk < t_meas:
+                break
+            history[k] = (tk, pk + dp, vk + dv)
         self._last_t = t
         return "fused"

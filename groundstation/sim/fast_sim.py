@@ -16,7 +16,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -24,21 +24,23 @@ import numpy as np
 from groundstation.core.attitude.base import AttitudeController
 from groundstation.core.attitude.cfo_mcc import CfoMccAttitude
 from groundstation.core.attitude.px4_like import Px4LikeAttitude
-from groundstation.core.controllers.registry import make_controller
+from groundstation.core.controllers.px4_position import default_gains, px4_tick_result
+from groundstation.core.controllers.registry import PX4_CONTROLLER, make_controller
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.disturbance import Disturbance, Fan, PaperSigma, SumOfDisturbances
 from groundstation.core.estimator import PoseEstimator
 from groundstation.core.log_time import stamp
 from groundstation.core.missions import Mission, Reference, TakeoffTrial
 from groundstation.core.params import VehicleParams
-from groundstation.core.pipeline import ControlPipeline
-from groundstation.core.rotations import euler_to_quat, quat_mul
-from groundstation.core.signals import PoseSample
+from groundstation.core.pipeline import ControlPipeline, TickResult
+from groundstation.core.rotations import Vec3, euler_to_quat, quat_mul
+from groundstation.core.signals import FloatArray, PoseSample
 from groundstation.core.tick_record import TickLog, TickRecord
 from groundstation.core.vehicle import RigidBodyState, SimulatedVehicle, VehicleCommand
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import UsageError
+from groundstation.sim.px4_onboard import Px4Onboard, Px4OnboardConfig
 
 ATTITUDE_LOOPS = ("px4", "cfo-mcc")
 
@@ -81,6 +83,8 @@ class SimSetup:
     """RK4 rate, Hz (mocap, attitude and control periods are rounded to its grid)."""
     preroll_s: float = 0.5
     """Closed-loop time before the trial starts, s."""
+    px4: Px4OnboardConfig = field(default_factory=Px4OnboardConfig)
+    """PX4's estimator and position-control rate (the ``px4`` controller only)."""
 
 
 @dataclass(frozen=True)
@@ -168,12 +172,31 @@ def run_sim(
     log_path: Path | None,
     progress: Callable[[float], None] | None = None,
 ) -> SimResult:
-    """Fly ``setup`` on virtual time; write the log to ``log_path`` (closed on every exit)."""
+    """Fly ``setup`` on virtual time; write the log to ``log_path`` (closed on every exit).
+
+    With ``px4`` (:data:`PX4_CONTROLLER`) the ground station's tick sends the reference as a
+    position target and PX4's side (:class:`~groundstation.sim.px4_onboard.Px4Onboard`: EKF2 on
+    the forwarded poses, PX4's cascade at its own rate) commands the attitude loop; poses then
+    reach the estimator and EKF2 as they arrive, as the live service forwards them.
+    """
     mission = setup.mission
     reference = Reference(mission)
-    controller = make_controller(setup.controller, setup.controllers, setup.params, mission)
     estimator = PoseEstimator(setup.controllers.estimator)
-    pipeline = ControlPipeline(reference, controller, estimator, setup.params)
+    onboard: Px4Onboard | None = None
+    pipeline: ControlPipeline | None = None
+    if setup.controller == PX4_CONTROLLER:
+        onboard = Px4Onboard(
+            setup.px4,
+            setup.params,
+            ev_delay_s=setup.mocap.latency_s,
+            position_std_m=setup.controllers.estimator.position_std_m,
+            seed=setup.seed,
+        )
+        controller_name = PX4_CONTROLLER
+    else:
+        controller = make_controller(setup.controller, setup.controllers, setup.params, mission)
+        pipeline = ControlPipeline(reference, controller, estimator, setup.params)
+        controller_name = controller.name
     attitude = make_attitude(setup.attitude, setup)
     dist = make_disturbance(mission, setup.params, setup.seed)
     shift = setup.preroll_s
@@ -188,13 +211,22 @@ def run_sim(
     hz = setup.physics_hz
     mocap_every = max(1, round(hz / setup.mocap.rate_hz))
     control_every = max(1, round(hz / mission.rate_hz))
+    px4_every = max(1, round(hz / setup.px4.rate_hz))
     latency_ticks = max(0, round(setup.mocap.latency_s * hz))
     end_tick = round((shift + mission.duration_s) * hz)
+    never = end_tick + 1
     dt = 1.0 / hz
     topic_pose = f"/mocap/{setup.mocap.body}/pose"
 
     log: LogWriter | None = None
     if log_path is not None:
+        extra = {
+            "mission_start_t_s": repr(shift),
+            "mocap_latency_s": repr(setup.mocap.latency_s),
+        }
+        if onboard is not None:
+            extra["px4_position_rate_hz"] = repr(setup.px4.rate_hz)
+            extra["px4_ekf2_evp_noise_m"] = repr(setup.px4.evp_noise_m)
         log = LogWriter(
             log_path,
             build_metadata(
@@ -202,16 +234,15 @@ def run_sim(
                 mission=mission,
                 params=setup.params,
                 controller=setup.controller,
-                controller_config=getattr(
-                    setup.controllers, setup.controller.replace("-", "_"), None
+                controller_config=(
+                    default_gains(setup.params.hover_throttle)
+                    if onboard is not None
+                    else getattr(setup.controllers, setup.controller.replace("-", "_"), None)
                 ),
                 controllers_text=setup.controllers.text,
                 seed=setup.seed,
                 attitude=setup.attitude,
-                extra={
-                    "mission_start_t_s": repr(shift),
-                    "mocap_latency_s": repr(setup.mocap.latency_s),
-                },
+                extra=extra,
             ),
         )
     pose_log = _PoseLog(log, topic_pose) if log is not None else None
@@ -228,10 +259,13 @@ def run_sim(
         if log is not None:
             log.event(0.0, "sim_start", f"fast sim: {mission.name} with {setup.controller}")
         next_sample, next_control = 0, 0
+        next_px4 = 0 if onboard is not None else never
         trial_started = False
         noise = _NoiseBlocks(rng)
         while True:
-            k = min(next_sample, next_control)
+            k = min(next_sample, next_control, next_px4)
+            if onboard is not None and pending and pending[0][0] < k:
+                k = pending[0][0]
             if k > end_tick:
                 break
             t = k * dt
@@ -243,31 +277,57 @@ def run_sim(
                     (k + latency_ticks, _mocap_sample(pose_t, p_true, q_true, setup.mocap, noise))
                 )
                 next_sample += mocap_every
-            if k == next_control:
-                # Poses reach the estimator after the mocap latency: deliver those that have.
+            if onboard is not None:
+                # Each pose as it arrives: to the estimator, then on to EKF2 with its velocity.
                 while pending and pending[0][0] <= k:
                     arrival, pose = pending.popleft()
-                    pipeline.on_pose(pose)
+                    estimator.update(pose)
+                    est_pose = estimator.estimate(pose.t_s)
+                    onboard.on_vision(
+                        arrival * dt,
+                        pose,
+                        None if est_pose is None else _vec3(est_pose.v_world_mps),
+                        estimator.velocity_std_mps,
+                        vehicle.state.v_world_mps,
+                    )
                     if pose_log is not None:
                         pose_log.write(arrival * dt, pose)
+                if k == next_px4:
+                    px4_command = onboard.step(t, vehicle.state)
+                    if px4_command is not None:
+                        command = px4_command
+                    next_px4 += px4_every
+            if k == next_control:
+                if onboard is None:
+                    # Poses reach the estimator after the mocap latency: deliver those that have.
+                    while pending and pending[0][0] <= k:
+                        arrival, pose = pending.popleft()
+                        estimator.update(pose)
+                        if pose_log is not None:
+                            pose_log.write(arrival * dt, pose)
                 mission_t = t - shift
                 if not trial_started and mission_t >= 0.0:
                     trial_started = True
                     if log is not None:
                         log.event(t, "trial_start", f"trial {mission.name} starts")
                 w0 = time.perf_counter()
-                res = pipeline.tick(t, mission_t)
+                if pipeline is not None:
+                    res = pipeline.tick(t, mission_t)
+                else:
+                    assert onboard is not None
+                    res = _px4_tick(t, mission_t, estimator, reference, onboard, command, setup)
                 lat = time.perf_counter() - w0
                 if res is not None:
                     ticks += 1
                     latencies.append(lat)
-                    qw, qx, qy, qz = res.setpoint.q_world_body.tolist()
-                    command = VehicleCommand(
-                        q_world_body_sp=(qw, qx, qy, qz),
-                        thrust_normalized=setup.params.thrust_n_to_normalized(
-                            res.setpoint.thrust_n
-                        ),
-                    )
+                    if pipeline is not None:
+                        qw, qx, qy, qz = res.setpoint.q_world_body.tolist()
+                        command = VehicleCommand(
+                            q_world_body_sp=(qw, qx, qy, qz),
+                            thrust_normalized=setup.params.thrust_n_to_normalized(
+                                res.setpoint.thrust_n
+                            ),
+                        )
                     if log is not None:
                         rec = TickRecord.from_tick(
                             t,
@@ -275,7 +335,7 @@ def run_sim(
                             mission_t_s=mission_t,
                             thrust_normalized=command.thrust_normalized,
                             step_latency_s=lat,
-                            controller=controller.name,
+                            controller=controller_name,
                             true_state=vehicle.state,
                         )
                         for topic, t_s, msg in tick_log.messages(rec):
@@ -298,6 +358,33 @@ def run_sim(
         step_latency_s=tuple(latencies),
         final_state=vehicle.state,
     )
+
+
+def _px4_tick(
+    t_s: float,
+    mission_t_s: float,
+    estimator: PoseEstimator,
+    reference: Reference,
+    onboard: Px4Onboard,
+    command: VehicleCommand,
+    setup: SimSetup,
+) -> TickResult | None:
+    """A ``px4`` tick: the ground station sends the reference at the tick as PX4's position
+    target; the record holds its estimate, that reference and what PX4's cascade commands now
+    (``command``). None before the first pose (nothing is sent, as live)."""
+    est = estimator.estimate(t_s)
+    if est is None:
+        return None
+    preview = reference.preview(mission_t_s, 1.0 / setup.mission.rate_hz, 0)
+    onboard.set_setpoint(preview.now)
+    offset = onboard.estimate_offset_m(_vec3(est.p_world_m))
+    return px4_tick_result(
+        t_s, est, preview, onboard.cascade, command, setup.params, {"ekf2_offset_m": offset}
+    )
+
+
+def _vec3(a: FloatArray) -> Vec3:
+    return (float(a[0]), float(a[1]), float(a[2]))
 
 
 class _NoiseBlocks:

@@ -23,8 +23,11 @@ from types import MappingProxyType
 
 import numpy as np
 
-from groundstation.core.params import GRAVITY_MPS2
-from groundstation.core.rotations import Quat, Vec3, matrix_to_quat
+from groundstation.core.controllers.base import ControlDiagnostics, ControlOutput
+from groundstation.core.params import GRAVITY_MPS2, VehicleParams
+from groundstation.core.pipeline import TickResult
+from groundstation.core.rotations import Quat, Vec3, rows_to_quat
+from groundstation.core.signals import AttitudeSetpoint, Estimate, Preview
 from groundstation.core.vehicle import VehicleCommand
 
 PX4_POSITION_RATE_HZ = 50.0
@@ -118,14 +121,20 @@ def body_z_to_attitude(z_b: Vec3, yaw_rad: float) -> Quat:
 
     PX4's bodyzToAttitude in ENU/FLU: x_b = y_c x z_b with y_c the heading's left axis.
     """
-    z = np.asarray(z_b, dtype=float)
-    y_c = np.array([-math.sin(yaw_rad), math.cos(yaw_rad), 0.0])
-    x = np.cross(y_c, z)
-    n = float(np.linalg.norm(x))
-    x = np.array([math.cos(yaw_rad), math.sin(yaw_rad), 0.0]) if n < 1e-06 else x / n
-    y = np.cross(z, x)
-    q = matrix_to_quat(np.column_stack([x, y, z]))
-    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    # Plain floats: this runs at PX4's rate in the fast sim, where numpy's small-array calls
+    # cost more than the arithmetic.
+    zx, zy, zz = (float(c) for c in z_b)
+    yx, yy = -math.sin(yaw_rad), math.cos(yaw_rad)
+    # x = y_c x z with y_c = (yx, yy, 0)
+    xx, xy, xz = yy * zz, -yx * zz, yx * zy - yy * zx
+    n = math.sqrt(xx * xx + xy * xy + xz * xz)
+    if n < 1e-06:
+        xx, xy, xz = math.cos(yaw_rad), math.sin(yaw_rad), 0.0
+    else:
+        xx, xy, xz = xx / n, xy / n, xz / n
+    # y = z x x
+    bx, by, bz = zy * xz - zz * xy, zz * xx - zx * xz, zx * xy - zy * xx
+    return rows_to_quat((xx, bx, zx), (xy, by, zy), (xz, bz, zz))
 
 
 class Px4PositionControl:
@@ -218,3 +227,29 @@ class Px4PositionControl:
         self._acc_sp = (ax, ay, az - GRAVITY_MPS2)
         q = body_z_to_attitude((ax / norm, ay / norm, az / norm), yaw_sp_rad)
         return VehicleCommand(q_world_body_sp=q, thrust_normalized=thrust)
+
+
+def px4_tick_result(
+    t_s: float,
+    estimate: Estimate,
+    preview: Preview,
+    cascade: Px4PositionControl,
+    command: VehicleCommand,
+    params: VehicleParams,
+    extra: Mapping[str, float] | None = None,
+) -> TickResult:
+    """A tick of the ``px4`` baseline as every driver logs it (``core/tick_record.py``): the
+    ground station's estimate and the reference it sent, PX4's acceleration setpoint (gravity
+    excluded) as the desired acceleration, PX4's attitude and thrust as the setpoint; status
+    "px4", no nominal plan or tube."""
+    a = cascade.acceleration_sp_world_mps2
+    output = ControlOutput(
+        a_world_mps2=np.array(a, dtype=float),
+        diagnostics=ControlDiagnostics(status="px4", extra=dict(extra or {})),
+    )
+    setpoint = AttitudeSetpoint(
+        t_s,
+        np.array(command.q_world_body_sp, dtype=float),
+        params.normalized_to_thrust_n(command.thrust_normalized),
+    )
+    return TickResult(estimate=estimate, preview=preview, output=output, setpoint=setpoint)

@@ -16,7 +16,17 @@ from groundstation.core.params import VehicleParams
 from groundstation.errors import UsageError
 
 CONTROLLERS = ("tube-mpc", "mpc", "lqr", "pid")
-"""Position controllers the ground station runs itself (``px4`` is PX4's own, live only)."""
+"""Position controllers the ground station runs itself."""
+
+PX4_CONTROLLER = "px4"
+"""PX4's own position control (the paper's fourth baseline): the ground station sends the
+reference as position/velocity/acceleration setpoints and PX4's cascade
+(``core/controllers/px4_position.py``) flies them, so it has no :class:`PositionController`
+here; each driver wires it (live: position targets; fast sim: the cascade on an EKF2-like
+estimate; replay: the cascade on the logged estimates)."""
+
+SIM_CONTROLLERS = (*CONTROLLERS, PX4_CONTROLLER)
+"""What ``sim``, ``campaign`` and ``replay`` fly."""
 
 
 def make_controller(
@@ -33,6 +43,11 @@ def make_controller(
         return build_mpc(config.mpc, params, period_s, bounds)
     if name == "tube-mpc":
         return build_tube_mpc(config.tube_mpc, params, period_s, config.disturbance, bounds)
+    if name == PX4_CONTROLLER:
+        raise UsageError(
+            f"--controller {name!r}: PX4's own position control, flown by the driver on PX4's "
+            "cascade, not built here"
+        )
     raise UsageError(
         f"--controller {name!r}: unknown controller (allowed: {', '.join(CONTROLLERS)})"
     )

@@ -195,3 +195,57 @@ def test_pymavlink_stays_behind_the_mavlink_adapter() -> None:
 
 def test_no_nan_hides_in_a_real32_pack() -> None:
     assert math.isnan(wire.pack_param_value(math.nan, ParamType.REAL32))
+
+
+@given(
+    st.tuples(*[st.floats(-3.0, 3.0)] * 3),
+    st.tuples(*[st.floats(-1.0, 1.0)] * 4).filter(lambda q: math.hypot(*q) > 0.1),
+    st.floats(1e-4, 0.05),
+    st.floats(1e-3, 0.5),
+)
+def test_odometry_velocity_and_covariance_survive_the_wire(
+    v: tuple[float, float, float],
+    q_raw: tuple[float, float, float, float],
+    pos_std: float,
+    vel_std: float,
+) -> None:
+    """What the ground station's VisionForwarder puts in ODOMETRY (velocity in body FRD, the
+    per-axis standard deviations on the covariance diagonals) is what the vehicle side decodes,
+    back in world ENU. Tolerance: the wire carries float32 (relative 1e-6 of the magnitudes)."""
+    import numpy as np
+
+    from groundstation.core.signals import PoseSample
+    from groundstation.edges.mavlink.link_config import VisionConfig
+    from groundstation.edges.mavlink.streams import VisionForwarder
+    from groundstation.edges.mavlink.vehicle_codec import decode
+
+    n = math.hypot(*q_raw)
+    q = np.array([c / n for c in q_raw])
+    fwd = VisionForwarder(VisionConfig(position_std_m=pos_std))
+    pose = PoseSample(t_s=1.0, p_world_m=np.array([0.5, -0.2, 1.0]), q_world_body=q)
+    msg = fwd.message(mavlink2.MAVLink(None), pose, np.array(v), 1.0, velocity_std_mps=vel_std)
+    frame = msg.pack(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1))
+    (rx,) = mavlink2.MAVLink(None).parse_buffer(frame)
+    got = decode(rx)
+    assert got is not None and got.v_world_mps is not None
+    np.testing.assert_allclose(got.v_world_mps, v, rtol=0.0, atol=1e-5)
+    assert got.position_std_m == pytest.approx(pos_std, rel=1e-6)
+    assert got.velocity_std_mps == pytest.approx(vel_std, rel=1e-6)
+
+
+def test_odometry_without_velocity_or_covariance_decodes_as_unknown() -> None:
+    import numpy as np
+
+    from groundstation.core.signals import PoseSample
+    from groundstation.edges.mavlink.link_config import VisionConfig
+    from groundstation.edges.mavlink.streams import VisionForwarder
+    from groundstation.edges.mavlink.vehicle_codec import decode
+
+    pose = PoseSample(t_s=1.0, p_world_m=np.zeros(3), q_world_body=np.array([1.0, 0, 0, 0]))
+    msg = VisionForwarder(VisionConfig()).message(mavlink2.MAVLink(None), pose, None, 1.0)
+    (rx,) = mavlink2.MAVLink(None).parse_buffer(
+        msg.pack(mavlink2.MAVLink(None, srcSystem=1, srcComponent=1))
+    )
+    got = decode(rx)
+    assert got is not None
+    assert (got.v_world_mps, got.position_std_m, got.velocity_std_mps) == (None, None, None)

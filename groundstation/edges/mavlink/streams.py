@@ -19,7 +19,7 @@ from groundstation.core.rotations import quat_conj, quat_rotate, wrap_pi
 from groundstation.core.signals import PoseSample
 from groundstation.edges.mavlink import frames
 from groundstation.edges.mavlink.link_config import VisionConfig
-from groundstation.edges.mavlink.wire import EstimatorType
+from groundstation.edges.mavlink.wire import COVARIANCE_DIAGONAL, EstimatorType
 from groundstation.edges.mavlink.wire import dialect as mavlink2
 
 ArrayLike = npt.ArrayLike
@@ -218,7 +218,7 @@ def _covariance(std_a: float | None, std_b: float | None) -> list[float]:
     if std_a is None and std_b is None:
         return [math.nan] * 21
     cov = [0.0] * 21
-    for i, idx in enumerate((0, 6, 11, 15, 18, 20)):
+    for i, idx in enumerate(COVARIANCE_DIAGONAL):
         std = std_a if i < 3 else std_b
         cov[idx] = math.nan if std is None else std * std
     return cov

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-from groundstation.core.rotations import Quat, Vec3, euler_to_quat, quat_to_euler
+from groundstation.core.rotations import Quat, Vec3, euler_to_quat, quat_rotate, quat_to_euler
 from groundstation.edges.mavlink.frames import (
     enu_to_ned,
     flu_to_frd,
@@ -57,6 +57,7 @@ from groundstation.edges.mavlink.vehicle_messages import (
     VisionPoseIn,
 )
 from groundstation.edges.mavlink.wire import (
+    COVARIANCE_DIAGONAL,
     EstimatorType,
     GlobalOrigin,
     pack_param_value,
@@ -65,6 +66,35 @@ from groundstation.edges.mavlink.wire import (
 from groundstation.edges.mavlink.wire import dialect as mavlink2
 
 NAN = float("nan")
+
+
+def _odometry_velocity(msg: Any, q_ned_frd: Quat | None) -> Vec3 | None:
+    """ODOMETRY's velocity in world ENU, as PX4's handle_message_odometry reads its frames:
+    child_frame_id BODY_FRD (rotated by the message's attitude) or LOCAL_NED/FRD; None if NaN
+    or in another frame."""
+    v = (float(msg.vx), float(msg.vy), float(msg.vz))
+    if not _finite(*v):
+        return None
+    if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
+        if q_ned_frd is None:
+            return None
+        return ned_to_enu(quat_rotate(q_ned_frd, v))
+    if msg.child_frame_id in (FRAME_LOCAL_NED, FRAME_LOCAL_FRD):
+        return ned_to_enu(v)
+    return None
+
+
+def _largest_std(covariance: Any, first_state: int) -> float | None:
+    """sqrt of the largest of three diagonal variances (states first_state..+2) of a 21-float
+    MAVLink covariance; None when unknown (NaN first element, or a non-finite or negative one)."""
+    cov = list(covariance)
+    if len(cov) != 21 or not math.isfinite(cov[0]):
+        return None
+    var = [float(cov[i]) for i in COVARIANCE_DIAGONAL[first_state : first_state + 3]]
+    if not all(math.isfinite(x) and x >= 0.0 for x in var):
+        return None
+    return math.sqrt(max(var))
+
 
 _GLOBAL_FRAMES = frozenset(
     {
@@ -164,6 +194,9 @@ def decode(msg: Any) -> Inbound | None:
             q_world_body=None if q_ned_frd is None else q_ned_frd_to_enu_flu(q_ned_frd),
             estimator_type=msg.estimator_type,
             frame_supported=msg.frame_id in (FRAME_LOCAL_NED, FRAME_LOCAL_FRD),
+            v_world_mps=_odometry_velocity(msg, q_ned_frd),
+            position_std_m=_largest_std(msg.pose_covariance, 0),
+            velocity_std_mps=_largest_std(msg.velocity_covariance, 0),
         )
     if name == "VISION_POSITION_ESTIMATE":
         q: Quat | None = None

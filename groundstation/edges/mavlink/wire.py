@@ -133,6 +133,10 @@ MAV_MODE_FLAG_CUSTOM_MODE_ENABLED: int = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENAB
 MAV_MODE_FLAG_SAFETY_ARMED: int = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
 """HEARTBEAT.base_mode bit: the vehicle is armed."""
 
+COVARIANCE_DIAGONAL = (0, 6, 11, 15, 18, 20)
+"""Indices of the diagonal in MAVLink's 21-float covariance (the row-major upper triangle of a
+6x6 matrix, as ODOMETRY's pose_covariance and velocity_covariance): states 0..5."""
+
 ARM_DISARM_FORCE_MAGIC = 21196
 """MAV_CMD_COMPONENT_ARM_DISARM param2 that forces (dis)arming past the checks (PX4
 ``src/modules/commander/Commander.cpp``, ``handle_command``: ``param2 == 21196``)."""

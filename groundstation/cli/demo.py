@@ -5,7 +5,9 @@ mock mocap on zenoh) as a child process, then the live service in operator mode 
 dashboard on http://127.0.0.1:8080. One click on "Start trial" arms, takes off, flies the circle
 trial with Tube-MPC and lands. On the ground the Mission and Controller selectors change what
 the next click flies (the missions next to --mission; the service refuses a change in flight).
-Ctrl-C lands (if flying), stops the mock and closes the log.
+Ctrl-C lands (if flying), stops the mock and closes the log: the mock runs in a process
+group of its own, so the terminal's SIGINT reaches the demo alone (the dashboard's process
+ignores it), and it exits with the demo even if the demo is killed (a parent-death signal).
 ``--fast-sim`` instead flies the circle in the fast simulator and prints its metrics.
 """
 
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import logging
+import signal
 import subprocess
 import sys
 import time
@@ -30,6 +33,7 @@ from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.edges.dashboard.process import DashboardProcess
 from groundstation.edges.dashboard.server import DashboardConfig
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
+from groundstation.edges.parent_watch import ParentDeathSignal
 from groundstation.edges.realtime import (
     DEFAULT_PRIORITY,
     bound_gil_wait,
@@ -44,6 +48,9 @@ from groundstation.live.settings import LIVE_CONTROLLERS, LiveSettings
 
 DEMO_MOCK_ALIGNMENT = ("--ekf2-fusion-delay", "5", "--ev-alignment", "1")
 """The demo's mock arms about 6 s after it starts (real PX4 with vision only: 30-40 s)."""
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+"""How a demo is meant to end: after one of these the service has landed (or was on the ground)
+and closed the log, so the demo exits 0 rather than the service's 128 + signal."""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -209,8 +216,15 @@ def run(args: argparse.Namespace) -> int:
     views.extend([one_click.update, dashboard.update])
     if priority is not None:
         mock_cmd += ["--realtime", str(priority)]
-    # The mock raises its own priority after its set-up (numba compiling its physics).
-    mock = subprocess.Popen(mock_cmd, preexec_fn=to_normal_priority)
+    # Out of the terminal's process group: Ctrl-C must leave the mock flying until the service
+    # has landed it through PX4. It gets SIGTERM if the demo dies. It raises its own priority
+    # after its set-up (numba compiling its physics).
+    mock = subprocess.Popen(
+        mock_cmd,
+        stdin=subprocess.DEVNULL,
+        process_group=0,
+        preexec_fn=ParentDeathSignal(signal.SIGTERM, then=to_normal_priority),
+    )
     if priority is not None:
         # After the set-up (the tube design), before the loop and zenoh's threads; permitted
         # (checked above).
@@ -230,7 +244,8 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         bound_gil_wait()  # zenoh's threads share this process's GIL with the loop
-        return asyncio.run(service.run())
+        code = asyncio.run(service.run())
+        return 0 if code in (128 + int(sig) for sig in STOP_SIGNALS) else code
     finally:
         dashboard.stop()
         mock.terminate()

@@ -21,6 +21,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
+import os
 import queue
 import signal
 import threading
@@ -46,11 +47,15 @@ def _child_main(
     controllers: list[str],
     inbox: Queue[tuple[str, Any]],
     outbox: Queue[tuple[str, Any]],
+    parent_pid: int,
 ) -> None:
-    """The child: run the dashboard until told to stop (or the parent's queue closes)."""
+    """The child: run the dashboard until told to stop (or the parent's queue closes, or the
+    parent dies: the queue holds this child's own end open, so only the kernel can tell)."""
     from groundstation.edges.dashboard.server import Dashboard
+    from groundstation.edges.parent_watch import die_with_parent
     from groundstation.edges.realtime import to_normal_priority
 
+    die_with_parent(parent_pid)
     to_normal_priority()
     # Ctrl-C reaches the whole process group: the parent lands and then stops this child.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -96,7 +101,14 @@ class DashboardProcess:
         self._outbox: Queue[tuple[str, Any]] = ctx.Queue()
         self._proc = ctx.Process(
             target=_child_main,
-            args=(config, self._missions, self._controllers, self._inbox, self._outbox),
+            args=(
+                config,
+                self._missions,
+                self._controllers,
+                self._inbox,
+                self._outbox,
+                os.getpid(),
+            ),
             name="groundstation-dashboard",
             daemon=True,
         )

@@ -20,6 +20,7 @@ from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.core.live_view import LiveSnapshot
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
+from groundstation.edges.mavlink.signing import SigningKey, load_signing_key
 from groundstation.edges.realtime import bound_gil_wait, enable_realtime
 from groundstation.errors import CalibrationError, UsageError
 from groundstation.live.service import LiveService
@@ -102,6 +103,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         f"(default {LiveSettings.auto_arm_timeout_s:g} s: EKF2 on external vision alone takes "
         "28-40 s after PX4 boots before it fuses vision, so a cold boot fits)",
     )
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing with the 32-byte key in FILE (raw, or 64 hex digits; mode 600): "
+        "everything sent is signed, unsigned or wrongly signed vehicle messages are dropped "
+        "(PX4's allow-list excepted)",
+    )
     p.add_argument("--json", action="store_true", help="print timing figures as JSON at the end")
     p.set_defaults(func=run)
     add_airframe_option(p)
@@ -133,12 +142,28 @@ def settings_from_args(args: argparse.Namespace) -> LiveSettings:
         controller=args.controller,
         calibration=cal,
         mocap=mocap,
-        link=Px4LinkConfig(url=args.vehicle),
+        link=Px4LinkConfig(url=args.vehicle, signing_key=_signing_key(args)),
         log_path=log,
         auto=not args.operator,
         tick_source=TickSource(getattr(args, "tick_source", "mocap")),
         tag_setpoints=bool(getattr(args, "tag_setpoints", False)),
         auto_arm_timeout_s=float(getattr(args, "arm_timeout", LiveSettings.auto_arm_timeout_s)),
+    )
+
+
+def _signing_key(args: argparse.Namespace) -> SigningKey | None:
+    path = getattr(args, "signing_key", None)
+    return None if path is None else load_signing_key(path)
+
+
+def _signing_hint(service: LiveService, code: int) -> str | None:
+    """One line when the vehicle's messages failed the signature check on a failed flight."""
+    rejected = service.signing_rejected
+    if code == 0 or not rejected:
+        return None
+    return (
+        f"MAVLink signing: {rejected} vehicle messages were dropped as unsigned or signed with "
+        "another key: does the vehicle hold the key of --signing-key?"
     )
 
 
@@ -190,6 +215,9 @@ def run(args: argparse.Namespace) -> int:
     finally:
         if dashboard is not None:
             dashboard.stop()
+    hint = _signing_hint(service, code)
+    if hint is not None:
+        print(hint, flush=True)
     summary = timing_summary(service.stats)
     if args.json:
         print(json.dumps({"exit_code": code, "log": str(settings.log_path), **summary}, indent=2))

@@ -33,6 +33,7 @@ from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mocap_config import MocapConfig, load_mocap_config
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
+from groundstation.edges.mavlink.signing import load_signing_key
 from groundstation.edges.mavlink.wire import ParamType
 from groundstation.edges.realtime import DEFAULT_PRIORITY, enable_realtime
 from groundstation.errors import UsageError
@@ -183,6 +184,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         "CAP_SYS_NICE) once set up: the mock is the vehicle and the mocap, which a busy host "
         "(a browser on the dashboard) must not delay",
     )
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing as PX4 with this key provisioned (32 raw bytes or 64 hex digits, "
+        "mode 600): everything sent is signed; unsigned or wrongly signed messages are dropped "
+        "and counted, except PX4's allow-list (HEARTBEAT, RADIO_STATUS, ADSB_VEHICLE, COLLISION)",
+    )
     p.add_argument("--json", action="store_true", help="print the final status as JSON")
     p.set_defaults(func=run)
     add_airframe_option(p)
@@ -287,7 +296,12 @@ def build_config(args: argparse.Namespace) -> tuple[MockConfig, list[tuple[dict[
         seed=args.seed,
     )
     config = MockConfig(
-        link=VehicleLinkConfig(bind_port=bind, target_host=args.target_host, target_port=target),
+        link=VehicleLinkConfig(
+            bind_port=bind,
+            target_host=args.target_host,
+            target_port=target,
+            signing_key=None if args.signing_key is None else load_signing_key(args.signing_key),
+        ),
         px4=px4,
         params=cal.params,
         controllers=cal.controllers,
@@ -300,6 +314,10 @@ def build_config(args: argparse.Namespace) -> tuple[MockConfig, list[tuple[dict[
         seed=args.seed,
     )
     return config, timed
+
+
+def _signing_text(key_id: str | None) -> str:
+    return "off" if key_id is None else f"on (key id {key_id})"
 
 
 def _status_line(status: dict[str, Any]) -> str:
@@ -339,7 +357,8 @@ async def _main(
         print(
             f"groundstation mock: MAVLink {service.link.local_address[1]} -> "
             f"{config.link.target_host}:{config.link.target_port}, control port "
-            f"{service.control_port}, mocap {'on' if config.mocap_config else 'off'}",
+            f"{service.control_port}, mocap {'on' if config.mocap_config else 'off'}, "
+            f"signing {_signing_text(service.link.signing_key_id)}",
             file=sys.stderr,
         )
         deadline = None if args.duration is None else loop.time() + args.duration

@@ -134,6 +134,12 @@ class LiveService:
         self._requests: Px4Requests | None = None
 
     @property
+    def signing_rejected(self) -> int:
+        """MAVLink messages the link dropped for failing the signature check (0: signing off,
+        or none yet)."""
+        return 0 if self._link is None else self._link.counters().signing_rejected
+
+    @property
     def pipeline(self) -> ControlPipeline | None:
         """The control pipeline flown now (None for ``px4``); a selection replaces it."""
         return self.tick.pipeline
@@ -165,6 +171,11 @@ class LiveService:
                 attitude="px4",
                 extra={
                     "vehicle_url": s.link.url,
+                    "mavlink_signing": (
+                        "off"
+                        if s.link.signing_key is None
+                        else f"on (key id {s.link.signing_key.key_id})"
+                    ),
                     "tick_source": str(s.tick_source),
                     "control_rate_hz": repr(s.mission.rate_hz),
                 },

@@ -12,6 +12,7 @@ from typing import Literal, cast
 from urllib.parse import urlsplit
 
 from groundstation.config.fields import Table
+from groundstation.edges.mavlink.signing import SigningKey
 from groundstation.errors import ConfigError, UsageError
 
 DEFAULT_URL = "udpin://0.0.0.0:14540"
@@ -128,6 +129,10 @@ class Px4LinkConfig:
     """An AttitudeSetpoint older than this (clock minus its t_s) is not sent, s."""
     vision: VisionConfig = field(default_factory=VisionConfig)
     """External-vision forwarding."""
+    signing_key: SigningKey | None = None
+    """MAVLink 2 signing (``--signing-key FILE``, never from the TOML): everything we send is
+    signed, and vehicle messages unsigned or wrongly signed are dropped and counted unless PX4
+    sends that id unsigned (``signing.UNSIGNED_ALLOWED``). None: signing off."""
 
     def __post_init__(self) -> None:
         parse_link_url(self.url)

@@ -134,6 +134,7 @@ class Px4Link:
             log_bad=self._log_bad,
             counts=self._counts,
             on_unknown=self._on_unknown,
+            signing_key=cfg.signing_key,
         )
         self._mav = self._endpoint.mav
         self._undecoded_ids: dict[int, int] = {}

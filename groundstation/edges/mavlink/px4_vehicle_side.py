@@ -19,6 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from groundstation.edges.mavlink.signing import SigningKey
 from groundstation.edges.mavlink.udp import (
     Address,
     EndpointCounts,
@@ -51,6 +52,10 @@ __all__ = [
 
 _log = logging.getLogger(__name__)
 
+_PX4_SIGNING_LINK_ID = 1
+"""PX4 signs with its MAVLink instance number as link id (``MavlinkSignControl::start``); the
+offboard-API link of SITL is instance 1 (after the GCS link, 0)."""
+
 
 @dataclass(frozen=True)
 class VehicleLinkConfig:
@@ -68,6 +73,10 @@ class VehicleLinkConfig:
     """Our MAVLink system id."""
     component_id: int = 1
     """Our MAVLink component id (1 = autopilot)."""
+    signing_key: SigningKey | None = None
+    """MAVLink 2 signing, as PX4 with a key provisioned: every message we send is signed, and
+    what arrives unsigned or wrongly signed is dropped and counted unless PX4 accepts its id
+    unsigned (``signing.UNSIGNED_ALLOWED``). None: signing off (everything accepted)."""
 
 
 @dataclass(frozen=True)
@@ -117,6 +126,7 @@ class Px4VehicleLink(MavlinkUdpEndpoint):
         *,
         clock: Callable[[], float] = time.monotonic,
         seed: int = 0,
+        unix_clock: Callable[[], float] = time.time,
     ) -> None:
         self._stats = LinkStats()
         super().__init__(
@@ -126,6 +136,9 @@ class Px4VehicleLink(MavlinkUdpEndpoint):
             clock=clock,
             log_bad=RateLimitedLog(_log, logging.DEBUG),
             counts=self._stats,
+            signing_key=config.signing_key,
+            signing_link_id=_PX4_SIGNING_LINK_ID,
+            unix_clock=unix_clock,
         )
         self._config = config
         self._on_receive = on_receive

@@ -6,6 +6,11 @@ message ids and truncated tails are counted (:class:`EndpointCounts`), reported 
 ``on_bad`` and dropped; valid messages go to ``on_messages`` together with their source address
 and arrival time. An exception from a callback is counted and logged, never raised into the
 event loop.
+
+With a :class:`~groundstation.edges.mavlink.signing.SigningKey` the endpoint speaks MAVLink 2
+signing (``signing.py``): every frame it packs is signed, and a received frame that is unsigned
+or wrongly signed is dropped unless its id is on PX4's allow-list; each drop is counted
+(``signing_rejected``) and the first of each kind logged.
 """
 
 from __future__ import annotations
@@ -13,12 +18,21 @@ from __future__ import annotations
 import asyncio
 import logging
 import socket
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, cast
 
+from groundstation.edges.mavlink.signing import (
+    REJECTED_REASON,
+    SignatureVerifier,
+    SigningKey,
+    install_verifier,
+    signing_state,
+    timestamp_at,
+)
 from groundstation.edges.mavlink.wire import dialect as mavlink2
-from groundstation.edges.mavlink.wire import frame_sender, unknown_message_id
+from groundstation.edges.mavlink.wire import frame_sender, message_name, unknown_message_id
 
 Address = tuple[str, int]
 """(host, port) of a UDP peer."""
@@ -57,20 +71,30 @@ class EndpointCounts:
     """Errors the socket reported (ICMP port unreachable, a failed send, ...)."""
     callback_errors: int = 0
     """Exceptions raised by a message handler or observer (logged, swallowed)."""
+    signing_rejected: int = 0
+    """Signing on: frames dropped because they were unsigned, wrongly signed, replayed or
+    stale, and not on the allow-list of ids accepted unsigned."""
 
 
 class RateLimitedLog:
-    """Logs a repeating kind of bad input on its 1st, 101st, 201st, ... occurrence."""
+    """Logs a repeating kind of bad input on its 1st, 101st, 201st, ... occurrence (``every``;
+    None = the first only)."""
 
-    def __init__(self, logger: logging.Logger, level: int = logging.WARNING) -> None:
+    def __init__(
+        self, logger: logging.Logger, level: int = logging.WARNING, every: int | None = _LOG_EVERY
+    ) -> None:
         self._logger = logger
         self._level = level
+        self._every = every
         self._counts: dict[str, int] = {}
 
     def __call__(self, kind: str, fmt: str, *args: object) -> None:
         n = self._counts.get(kind, 0)
         self._counts[kind] = n + 1
-        if n % _LOG_EVERY == 0:
+        if self._every is None:
+            if n == 0:
+                self._logger.log(self._level, fmt, *args)
+        elif n % self._every == 0:
             self._logger.log(self._level, fmt + " (occurrence %d)", *args, n + 1)
 
 
@@ -78,8 +102,10 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
     """A UDP socket speaking MAVLink 2 as ``system_id``/``component_id``.
 
     ``mav`` builds messages (``mav.heartbeat_encode(...)``), :meth:`pack` turns one into bytes
-    (advancing the sequence number), :meth:`transmit` sends bytes. :meth:`receive` is the
-    datagram entry point (the socket calls it; tests may too, without a socket).
+    (advancing the sequence number; signed when ``signing_key`` is given), :meth:`transmit`
+    sends bytes. :meth:`receive` is the datagram entry point (the socket calls it; tests may
+    too, without a socket). ``unix_clock`` (UNIX time, s) dates the signatures: a signing
+    timestamp is at least the wall clock's and one more than the last one sent.
     """
 
     def __init__(
@@ -93,6 +119,9 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
         log_bad: RateLimitedLog | None = None,
         counts: EndpointCounts | None = None,
         on_unknown: UnknownHandler | None = None,
+        signing_key: SigningKey | None = None,
+        signing_link_id: int = 0,
+        unix_clock: Callable[[], float] = time.time,
     ) -> None:
         self.counts = counts if counts is not None else EndpointCounts()
         """Live counters; an owner may pass a subclass carrying its own counts too."""
@@ -104,13 +133,28 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
         self._on_bad = on_bad
         self._on_unknown = on_unknown
         self._clock = clock
+        self._unix_clock = unix_clock
+        self._signing: Any = None
+        self._verifier: SignatureVerifier | None = None
+        self._log_signing = RateLimitedLog(logging.getLogger(__name__), every=None)
+        self.signing_key_id: str | None = None
+        """Signing on: the key's id (never the key); None: signing off."""
+        if signing_key is not None:
+            self._signing, self._verifier = signing_state(
+                signing_key, link_id=signing_link_id, unix_s=unix_clock()
+            )
+            install_verifier(self.mav, self._signing, self._verifier)
+            self.signing_key_id = signing_key.key_id
         self._parser = self._new_parser()
         self._transport: asyncio.DatagramTransport | None = None
 
-    @staticmethod
-    def _new_parser() -> Any:
+    def _new_parser(self) -> Any:
         parser = mavlink2.MAVLink(None)
         parser.robust_parsing = True
+        if self._signing is not None and self._verifier is not None:
+            # The parser shares the encoder's signing state: stream timestamps survive a
+            # parser reset, and what we receive pushes our own timestamp forward (the spec).
+            install_verifier(parser, self._signing, self._verifier)
         return parser
 
     # -- life -------------------------------------------------------------------------------
@@ -143,6 +187,9 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
 
     def pack(self, msg: Any) -> bytes:
         """One message -> its MAVLink 2 frame (the sequence number advances)."""
+        if self._signing is not None:
+            now = timestamp_at(self._unix_clock())
+            self._signing.timestamp = max(self._signing.timestamp, now)
         data = bytes(msg.pack(self.mav))
         self.mav.seq = (self.mav.seq + 1) % 256
         return data
@@ -165,6 +212,8 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
         t_s = self._clock() if t_rx_s is None else t_rx_s
         c = self.counts
         c.datagrams_in += 1
+        if self._verifier is not None:
+            self._verifier.rejections.clear()
         try:
             parsed = self._parser.parse_buffer(data) or []
         except (mavlink2.MAVError, ValueError, IndexError) as exc:
@@ -180,7 +229,9 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
             self._parser = self._new_parser()
         valid: list[Any] = []
         for msg in parsed:
-            if isinstance(msg, mavlink2.MAVLink_bad_data):
+            if isinstance(msg, mavlink2.MAVLink_bad_data) and msg.reason == REJECTED_REASON:
+                self._signing_rejected(source)
+            elif isinstance(msg, mavlink2.MAVLink_bad_data):
                 c.bad_data += 1
                 self.log_bad("bad_data", "bad MAVLink data from %s: %s", source, msg.reason)
                 self._bad(str(msg.reason), bytes(msg.data), source)
@@ -211,6 +262,21 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
         except Exception as exc:  # a failing handler must not take the endpoint down
             self.counts.callback_errors += 1
             self.log_bad("callback", "%s raised %r", what, exc)
+
+    def _signing_rejected(self, source: Address) -> None:
+        self.counts.signing_rejected += 1
+        verifier = self._verifier
+        kind, msg_id = (
+            verifier.rejections.popleft() if verifier and verifier.rejections else ("?", -1)
+        )
+        self._log_signing(
+            f"signing_{kind}",
+            "MAVLink signing: dropped %s from %s: %s (logged once per kind; every drop counts "
+            "as signing_rejected)",
+            message_name(msg_id) or f"message id {msg_id}",
+            source,
+            kind.replace("_", " "),
+        )
 
     def _bad(self, reason: str, data: bytes, source: Address) -> None:
         if self._on_bad is not None:

@@ -1,4 +1,5 @@
-"""Fuzzing the input surfaces: mission files, calibration files, mocap packets.
+"""Fuzzing the input surfaces: mission files, calibration files, mocap packets, and the two
+MAVLink receive paths (ground station and mock vehicle, in ``bench/fuzz_mavlink.py``).
 
 Each surface is fed generated inputs (mutants of the repository's own files, or packets of a
 simulated mocap stream with faults injected) and every outcome is classified:
@@ -60,7 +61,7 @@ from groundstation.edges.mocap_codec import (
 )
 from groundstation.errors import GroundstationError
 
-SURFACES = ("missions", "calibration", "mocap")
+SURFACES = ("missions", "calibration", "mocap", "mavlink_ground", "mavlink_mock")
 HANG_S = 5.0
 """An input that takes longer than this is a hang, s."""
 
@@ -398,10 +399,29 @@ def fuzz_mocap(n: int, seed: int = 0, progress: Callable[[str], None] | None = N
 
 # ------------------------------------------------------------------------------ the bench
 
+
+def _fuzz_mavlink_ground(
+    n: int, seed: int = 0, progress: Callable[[str], None] | None = None
+) -> FuzzCounts:
+    from groundstation.bench.fuzz_mavlink import fuzz_mavlink_ground  # it imports this module
+
+    return fuzz_mavlink_ground(n, seed, progress)
+
+
+def _fuzz_mavlink_mock(
+    n: int, seed: int = 0, progress: Callable[[str], None] | None = None
+) -> FuzzCounts:
+    from groundstation.bench.fuzz_mavlink import fuzz_mavlink_mock
+
+    return fuzz_mavlink_mock(n, seed, progress)
+
+
 FUZZERS: dict[str, Callable[[int, int, Callable[[str], None] | None], FuzzCounts]] = {
     "missions": fuzz_missions,
     "calibration": fuzz_calibration,
     "mocap": fuzz_mocap,
+    "mavlink_ground": _fuzz_mavlink_ground,
+    "mavlink_mock": _fuzz_mavlink_mock,
 }
 
 
@@ -436,13 +456,13 @@ def format_fuzz(f: dict[str, Any]) -> str:
     rows = [
         f"fuzz, {f['inputs_per_surface']} inputs per surface (seed {f['seed']}), "
         f"{f['wall_s']:.0f} s wall:",
-        f"  {'surface':12s} {'inputs':>8s} {'ok':>8s} {'refused':>8s} {'tracebacks':>10s} "
+        f"  {'surface':14s} {'inputs':>8s} {'ok':>8s} {'refused':>8s} {'tracebacks':>10s} "
         f"{'hangs':>6s} {'wrong':>6s} {'rate/s':>8s}",
     ]
     for s in FUZZERS:
         c = f[s]
         rows.append(
-            f"  {s:12s} {c['inputs']:8d} {c['ok']:8d} {c['refused']:8d} {c['tracebacks']:10d} "
+            f"  {s:14s} {c['inputs']:8d} {c['ok']:8d} {c['refused']:8d} {c['tracebacks']:10d} "
             f"{c['hangs']:6d} {c['silently_wrong']:6d} {c['inputs_per_s'] or 0:8.0f}"
         )
         for kind, examples in c["examples"].items():

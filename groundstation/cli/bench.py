@@ -7,7 +7,8 @@ Sections (``--only``): ``sim`` (fast-sim real-time factor on a 60 s circle with 
 ``e2e`` (mocap sample -> SET_ATTITUDE_TARGET through the full stack against the mock; jitter;
 highest sustained rate), ``dashboard`` (control-tick jitter and latency with a headless browser
 on the dashboard vs none, alternating flights), ``fuzz`` (generated bad inputs per surface:
-missions, calibration, mocap packets; counts of ok, refused, tracebacks, hangs, silently wrong;
+missions, calibration, mocap packets, MAVLink to the ground station and to the mock vehicle;
+counts of ok, refused, tracebacks, hangs, silently wrong;
 exit 1 if any of the last three). The machine is shared: figures are medians over repeats.
 """
 

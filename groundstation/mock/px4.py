@@ -289,7 +289,7 @@ class MockPx4(Px4Inputs, Px4Ground, Px4Telemetry):
             if msg.target_system != self._c.system_id:
                 self._count("origin_wrong_target")
                 return []
-            return self._set_origin(t_s, msg.origin)
+            return self._set_origin(t_s, msg.origin)  # no ACK exists for the message
         elif isinstance(msg, ParamRequestListIn):
             if self._addressed(msg.target_system, msg.target_component):
                 return list(self._params.all_messages())
@@ -333,6 +333,11 @@ class MockPx4(Px4Inputs, Px4Ground, Px4Telemetry):
         )
 
     def _set_origin(self, t_s: float, origin: GlobalOrigin) -> list[Outbound]:
+        """Store the origin and answer GPS_GLOBAL_ORIGIN; nothing (counted) if EKF2 would
+        refuse it."""
+        if not origin.in_range():
+            self._count("origin_out_of_range")
+            return []
         self._origin = origin
         o = origin
         self._event(t_s, f"global origin set: {o.lat_deg:.7f} {o.lon_deg:.7f} {o.alt_m:.2f}")
@@ -409,14 +414,10 @@ class MockPx4(Px4Inputs, Px4Ground, Px4Telemetry):
                 self._disarm(t_s, "flight termination")
                 result = MavResult.ACCEPTED
         elif c == MavCmd.DO_SET_GLOBAL_ORIGIN:
-            lat, lon, alt = p[4], p[5], p[6]
-            if math.isfinite(lat) and math.isfinite(lon) and abs(lat) <= 90 and abs(lon) <= 180:
-                extra = self._set_origin(
-                    t_s, GlobalOrigin(lat, lon, alt if math.isfinite(alt) else 0.0)
-                )
-                result = MavResult.ACCEPTED
-            else:
-                result = MavResult.DENIED
+            # EKF2.cpp answers FAILED when Ekf::setEkfGlobalOrigin refuses the origin.
+            origin = GlobalOrigin(p[4], p[5], p[6] if math.isfinite(p[6]) else 0.0)
+            extra = self._set_origin(t_s, origin)
+            result = MavResult.ACCEPTED if extra else MavResult.FAILED
         elif c == MavCmd.DO_SET_HOME:
             result = self._set_home_command(t_s, p)
         elif c in (MavCmd.REQUEST_AUTOPILOT_CAPABILITIES,):
@@ -449,7 +450,9 @@ class MockPx4(Px4Inputs, Px4Ground, Px4Telemetry):
                 return MavResult.TEMPORARILY_REJECTED
             self._set_home(t_s)
             return MavResult.ACCEPTED
-        if self._origin is None or not (math.isfinite(p[4]) and math.isfinite(p[5])):
+        # Commander::handle_command denies a position that is not finite; the mock also denies
+        # one EKF2 would not take as an origin (HOME_POSITION could not carry it).
+        if self._origin is None or not GlobalOrigin(p[4], p[5], p[6]).in_range():
             return MavResult.DENIED
         north = math.radians(p[4] - self._origin.lat_deg) * EARTH_RADIUS_M
         east = (
@@ -457,7 +460,7 @@ class MockPx4(Px4Inputs, Px4Ground, Px4Telemetry):
             * EARTH_RADIUS_M
             * math.cos(math.radians(self._origin.lat_deg))
         )
-        up = p[6] - self._origin.alt_m if math.isfinite(p[6]) else 0.0
+        up = p[6] - self._origin.alt_m
         self._home = Home((east, north, up), yaw_of_quat(self._vehicle.state.q_world_body))
         return MavResult.ACCEPTED
 

@@ -1,6 +1,7 @@
 """What the mock PX4 sends unasked: its telemetry streams (rates as PX4's onboard link, changed
 by SET_MESSAGE_INTERVAL as in PX4's ``src/modules/mavlink/mavlink_main.cpp``), the messages they
-carry, and the battery model behind SYS_STATUS / BATTERY_STATUS.
+carry, the battery model behind SYS_STATUS / BATTERY_STATUS, and the commander's battery
+failsafe.
 
 A base class of :class:`~groundstation.mock.px4.MockPx4`: it reads the commander's state, which
 the class body declares.
@@ -36,6 +37,7 @@ from groundstation.edges.mavlink.wire import (
     GlobalOrigin,
     LandedState,
     MavResult,
+    Severity,
     SystemStatus,
     message_name,
 )
@@ -46,6 +48,12 @@ from groundstation.mock.foreign_dialect import (
     time_estimate_to_target,
 )
 from groundstation.mock.px4_config import MockPx4Config
+
+BATTERY_WARNING_NONE = 0
+BATTERY_WARNING_LOW = 1
+BATTERY_WARNING_CRITICAL = 2
+BATTERY_WARNING_EMERGENCY = 3
+"""PX4's battery_status.warning levels (uORB battery_status.msg)."""
 
 EARTH_RADIUS_M = 6_371_000.0
 """Mean Earth radius for the flat-earth local <-> global conversion, m."""
@@ -91,6 +99,10 @@ class Px4Telemetry:
     _remaining_override: float | None
     _next_foreign_t: float
     _event_sequence: int
+    _t_last_step: float
+    _battery_warning: int = BATTERY_WARNING_NONE
+    """The battery warning level (PX4's battery_status.warning); it only rises while armed."""
+    _battery_warning_at_arming: int = BATTERY_WARNING_NONE
 
     def position_valid(self, t_s: float) -> bool:
         raise NotImplementedError
@@ -102,6 +114,15 @@ class Px4Telemetry:
         raise NotImplementedError
 
     def _nav_state(self, t_s: float) -> RigidBodyState:
+        raise NotImplementedError
+
+    def param(self, name: str) -> float | int:
+        raise NotImplementedError
+
+    def _event(self, t_s: float, text: str, severity: Severity | None = None) -> None:
+        raise NotImplementedError
+
+    def _enter_mode(self, t_s: float, mode: Px4Mode, *, user: bool) -> None:
         raise NotImplementedError
 
     def foreign_messages(
@@ -146,6 +167,49 @@ class Px4Telemetry:
             current += b.hover_current_a * ratio**1.5
         self._current_a = current
         self._consumed_mah += current * dt / 3.6
+        self._battery_failsafe(self._t_last_step)
+
+    def _battery_failsafe(self, t_s: float) -> None:
+        """PX4 v1.15's battery failsafe. The warning level from the state of charge against
+        BAT_LOW_THR / BAT_CRIT_THR / BAT_EMERGEN_THR (``src/lib/battery/battery.cpp``
+        determineWarning; it does not fall back while armed); a rise while armed acts as
+        ``failsafe.cpp`` fromBatteryWarningActParam maps COM_LOW_BAT_ACT: low -> warn;
+        critical -> warn (0), land (2), return (3); emergency -> warn (0), land (2, 3); a level
+        no worse than at arming only warns. OFFBOARD has no exception: PX4 takes the vehicle."""
+        remaining = self._battery_remaining()
+        level = BATTERY_WARNING_NONE
+        for lvl, name in (
+            (BATTERY_WARNING_EMERGENCY, "BAT_EMERGEN_THR"),
+            (BATTERY_WARNING_CRITICAL, "BAT_CRIT_THR"),
+            (BATTERY_WARNING_LOW, "BAT_LOW_THR"),
+        ):
+            if remaining < float(self.param(name)):
+                level = lvl
+                break
+        if not self._armed:
+            self._battery_warning = self._battery_warning_at_arming = level
+            return
+        if level <= self._battery_warning:
+            return
+        self._battery_warning = level
+        action = int(self.param("COM_LOW_BAT_ACT"))
+        if level <= self._battery_warning_at_arming or level == BATTERY_WARNING_LOW:
+            action = 0
+        what = {
+            BATTERY_WARNING_LOW: "Low",
+            BATTERY_WARNING_CRITICAL: "Critical",
+            BATTERY_WARNING_EMERGENCY: "Emergency",
+        }[level]
+        if action == 3 and level == BATTERY_WARNING_CRITICAL:
+            self._failsafe = "battery"
+            self._event(t_s, f"{what} battery level: returning", Severity.CRITICAL)
+            self._enter_mode(t_s, AUTO_RTL, user=False)
+        elif action in (2, 3):
+            self._failsafe = "battery"
+            self._event(t_s, f"{what} battery level: landing", Severity.CRITICAL)
+            self._enter_mode(t_s, modes.AUTO_LAND, user=False)
+        else:
+            self._event(t_s, f"{what} battery level", Severity.WARNING)
 
     def _battery_remaining(self) -> float:
         if self._remaining_override is not None:
@@ -204,13 +268,16 @@ class Px4Telemetry:
         return LandedState.IN_AIR
 
     def _global(self, p_local: Vec3) -> tuple[float, float, float]:
+        """Flat-earth local -> (lat, lon, alt AMSL); latitude clamped to the poles and longitude
+        wrapped to [-180, 180), so an origin near a pole still gives coordinates MAVLink's
+        degE7 integers can carry."""
         assert self._origin is not None
         o = self._origin
         lat = o.lat_deg + math.degrees(p_local[1] / EARTH_RADIUS_M)
         lon = o.lon_deg + math.degrees(
             p_local[0] / (EARTH_RADIUS_M * math.cos(math.radians(o.lat_deg)))
         )
-        return lat, lon, o.alt_m + p_local[2]
+        return max(-90.0, min(90.0, lat)), (lon + 180.0) % 360.0 - 180.0, o.alt_m + p_local[2]
 
     def _build(self, name: str, t_s: float, *, requested: bool) -> Outbound | None:
         """One message of stream ``name`` now, or None if PX4 would not have it to send."""

@@ -14,9 +14,14 @@ One asyncio loop runs three tasks:
 Inbound MAVLink is handled as it arrives (``Px4VehicleLink`` callback -> ``MockPx4.handle``), so a
 setpoint takes effect at the next physics step (<= 4 ms).
 
+The vehicle never stops stepping: an exception from handling one message, from one physics step
+or from sending one message is caught, counted by kind (``status()["errors"]``), logged the first
+time of its kind, and the loop goes on (the message is lost, the next step runs).
+
 Faults (:class:`MockFaults`, by config at start or at run time, optionally for a duration):
-mocap dropout / freeze / NaN poses / garbage payloads, MAVLink link down, packet loss and delay
-(both directions), wind (a constant force) and a fan (``core.disturbance.Fan``).
+mocap dropout / freeze (fresh or repeated stamps) / offset and drift / NaN poses / garbage
+payloads, MAVLink link down (both directions or one), packet loss and delay (both directions),
+wind (a constant force) and a fan (``core.disturbance.Fan``).
 
 Time: the vehicle's clock is ``time.monotonic() - t0`` (t0 at start), which is also PX4's boot
 time in its messages.
@@ -267,11 +272,15 @@ class MockVehicleService:
         self._history: deque[tuple[float, Vec3, Quat]] = deque(maxlen=512)
         self._mocap_seq = 0
         self._frozen: tuple[Any, Any] | None = None
+        self._frozen_sample: tuple[float, Any, Any, int] | None = None
+        self._drift_t0 = 0.0
+        self._drift_base_m: Vec3 = (0.0, 0.0, 0.0)
         self._mocap_published = 0
         self._physics_timing = _Timing(1.0 / config.loop_hz)
         self._mocap_timing = _Timing(1.0 / config.mocap.rate_hz)
         self._control: ControlChannel | None = None
         self._started = False
+        self._errors: dict[str, int] = {}
         self.set_faults(config.faults)
 
     # -- life ---------------------------------------------------------------------------------
@@ -350,10 +359,20 @@ class MockVehicleService:
         """Put ``faults`` in force now."""
         if faults.mocap_freeze and not self._faults.mocap_freeze:
             self._frozen = None
+        if faults.mocap_freeze_stamp and not self._faults.mocap_freeze_stamp:
+            self._frozen_sample = None
+        if faults.mocap_drift_mps != self._faults.mocap_drift_mps:
+            now = self._clock()
+            self._drift_base_m = self._drift_m(now)
+            self._drift_t0 = now
         self._faults = faults
         self._link.set_impairment(
             LinkImpairment(
-                down=faults.link_down, loss=faults.packet_loss, delay_s=faults.link_delay_s
+                down=faults.link_down,
+                down_in=faults.link_down_in,
+                down_out=faults.link_down_out,
+                loss=faults.packet_loss,
+                delay_s=faults.link_delay_s,
             )
         )
         self._disturbance.configure(faults)
@@ -384,12 +403,39 @@ class MockVehicleService:
 
     # -- tasks --------------------------------------------------------------------------------
 
+    @property
+    def errors(self) -> dict[str, int]:
+        """Exceptions caught in handling, stepping and sending, by "what:ExceptionType" (a
+        copy); each was logged the first time of its kind."""
+        return dict(self._errors)
+
+    def _guarded(self, what: str, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            fn(*args)
+        except Exception as exc:  # one bad message or step must not stop the vehicle
+            kind = f"{what}:{type(exc).__name__}"
+            n = self._errors.get(kind, 0)
+            self._errors[kind] = n + 1
+            if n == 0:
+                _log.warning("mock: %s raised %r (counted by kind from now on)", what, exc)
+
     def _on_receive(self, rx: Received) -> None:
+        self._guarded(f"handle {type(rx.message).__name__}", self._handle, rx)
+
+    def _handle(self, rx: Received) -> None:
         t = rx.t_rx_s - self._t0
         if isinstance(rx.message, AttitudeTargetIn) and self._hooks.on_attitude_target:
             self._hooks.on_attitude_target(rx.t_rx_s, rx.message)
         for out in self._px4.handle(t, rx):
-            self._link.send(out)
+            self._guarded(f"send {type(out).__name__}", self._link.send, out)
+
+    def _step(self, t: float) -> None:
+        self._px4.step(t)
+        s = self._vehicle.state
+        self._history.append((t, s.p_world_m, s.q_world_body))
+        for out in self._px4.telemetry(t):
+            self._guarded(f"send {type(out).__name__}", self._link.send, out)
+        self._send_foreign(t)
 
     async def _physics_task(self) -> None:
         period = 1.0 / self._config.loop_hz
@@ -397,13 +443,7 @@ class MockVehicleService:
         while True:
             now = self._clock()
             self._physics_timing.tick(now)
-            t = now - self._t0
-            self._px4.step(t)
-            s = self._vehicle.state
-            self._history.append((t, s.p_world_m, s.q_world_body))
-            for out in self._px4.telemetry(t):
-                self._link.send(out)
-            self._send_foreign(t)
+            self._guarded("step", self._step, now - self._t0)
             next_t += period
             delay = next_t - self._clock()
             if delay < -period:
@@ -420,7 +460,7 @@ class MockVehicleService:
         due = self._px4.foreign_messages(t, stats.messages_out, stats.messages_in)
         imp = self._link.impairment
         for msg in due:
-            if imp.down or (imp.loss > 0.0 and self._rng.random() < imp.loss):
+            if imp.down or imp.down_out or (imp.loss > 0.0 and self._rng.random() < imp.loss):
                 continue
             mav = self._link.mav
             data = frame(msg, mav.seq, mav.srcSystem, mav.srcComponent)
@@ -445,6 +485,17 @@ class MockVehicleService:
         norm = math.sqrt(sum(c * c for c in qn))
         return pn, (qn[0] / norm, qn[1] / norm, qn[2] / norm, qn[3] / norm)
 
+    def _drift_m(self, now: float) -> Vec3:
+        """The drift's bias at ``now``: what it grew to before the rate last changed, plus the
+        current rate since then (a drift stopped keeps its bias: a slipped marker stays)."""
+        b, r, dt = self._drift_base_m, self._faults.mocap_drift_mps, now - self._drift_t0
+        return (b[0] + r[0] * dt, b[1] + r[1] * dt, b[2] + r[2] * dt)
+
+    def _biased(self, p: Vec3, now: float) -> Vec3:
+        """``p`` with the offset and drift faults added (world ENU, m)."""
+        o, d = self._faults.mocap_offset_m, self._drift_m(now)
+        return (p[0] + o[0] + d[0], p[1] + o[1] + d[1], p[2] + o[2] + d[2])
+
     async def _mocap_task(self) -> None:
         sink = self._mocap_sink
         assert sink is not None
@@ -468,10 +519,14 @@ class MockVehicleService:
             if f.mocap_garbage:
                 sink.publish_raw(self._body, b"\x00not a pose\xff")
                 continue
+            if f.mocap_freeze_stamp and self._frozen_sample is not None:
+                sink.publish(self._body, *self._frozen_sample)
+                continue
             if f.mocap_freeze and self._frozen is not None:
                 p_m, q_m = self._frozen
             else:
                 p, q = self._noisy(*self._pose_at(now - self._t0 - cfg.mocap.latency_s))
+                p = self._biased(p, now)
                 if frame is not None:
                     p_m, q_m = frame.from_world(p, q)
                 else:
@@ -482,6 +537,8 @@ class MockVehicleService:
                 p_m = np.array([math.nan, math.nan, math.nan])
             t_source = self._unix() - cfg.mocap.latency_s
             sink.publish(self._body, t_source, p_m, q_m, self._mocap_seq)
+            if f.mocap_freeze_stamp:
+                self._frozen_sample = (t_source, p_m, q_m, self._mocap_seq)
             if self._hooks.on_mocap_published is not None:
                 self._hooks.on_mocap_published(self._mocap_seq, self._clock(), t_source)
             self._mocap_seq += 1
@@ -509,6 +566,7 @@ class MockVehicleService:
             "on_ground": self._vehicle.on_ground,
             "faults": faults,
             "counters": dict(self._px4.counters),
+            "errors": dict(self._errors),
             "link": link,
             "peer": list(self._link.peer) if self._link.peer else None,
             "mocap_published": self._mocap_published,

@@ -16,7 +16,9 @@ What it does:
 - streams external vision and setpoints as non-blocking sends (``streams.py``).
 
 Anything malformed, unknown, from another address or system, or addressed to someone else is
-counted (:class:`LinkCounters`), logged and dropped. Every message in and out can be observed
+counted (:class:`LinkCounters`), logged and dropped; so is a well-formed message whose content
+cannot be right (non-finite, a zero quaternion, out of bounds: ``InvalidTelemetry``, counted as
+``bad_data``, logged once per message kind and then every 100th time). Every message in and out can be observed
 with ``on_message(direction, msg_name, fields, t_s)``.
 
 Time: ``clock`` (monotonic seconds) stamps arrivals, drives link-up, staleness and deadlines, and
@@ -58,6 +60,7 @@ from groundstation.edges.mavlink.streams import (
     yaw_enu_to_ned,
 )
 from groundstation.edges.mavlink.telemetry import (
+    InvalidTelemetry,
     ParamValue,
     StatusText,
     Telemetry,
@@ -630,7 +633,13 @@ class Px4Link:
             self._handle_command_ack(msg)
         elif kind == "TIMESYNC":
             self._handle_timesync(msg)
-        sample = self._telemetry.update(msg, t_s)
+        try:
+            sample = self._telemetry.update(msg, t_s)
+        except InvalidTelemetry as exc:
+            # Valid framing, impossible content: bad input, like a bad CRC.
+            self._counts.bad_data += 1
+            self._log_bad(f"invalid:{kind}", "MAVLink %s from the vehicle dropped: %s", kind, exc)
+            return
         if sample is None:
             return
         if kind == "HEARTBEAT":

@@ -3,6 +3,11 @@
 Each ``*_from_mavlink`` function turns one decoded pymavlink message into its dataclass; NED/FRD,
 centi-amps, millivolts and percent stop here. ``t_s`` is always the arrival time on the link's
 clock; PX4's own stamps are kept alongside (``time_boot_s``) where the message has one.
+
+Nothing non-finite or outside the bounds below gets in: a message whose fields cannot describe a
+vehicle (NaN or infinite values, a zero or non-unit quaternion, a position beyond the room, an
+origin EKF2 would refuse) raises :class:`InvalidTelemetry`, which the link counts as bad input.
+NaN appears only where a field says "not reported" on the wire (battery sentinels).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.core.limits import GATE_SPEED_MPS, POSITION_M, RATE_LIMIT_RADPS, Bound
 from groundstation.core.signals import FloatArray
 from groundstation.edges.mavlink import frames
 from groundstation.edges.mavlink.px4_modes import Px4Mode, decode_custom_mode
@@ -31,6 +37,41 @@ from groundstation.edges.mavlink.wire import ParamType as ParamType
 log = logging.getLogger(__name__)
 
 _UINT16_INVALID = 0xFFFF
+
+QUAT_NORM_TOL = 1e-2
+"""Largest |norm - 1| of a quaternion from the wire (PX4 sends float32 unit quaternions, off by
+~1e-7); it is normalized on arrival."""
+LOCAL_POSITION_M = POSITION_M
+"""Bound of each coordinate of PX4's local position, m: the room."""
+LOCAL_VELOCITY_MPS = Bound(-GATE_SPEED_MPS.hi, GATE_SPEED_MPS.hi, "m/s", "the mocap gate's speed")
+"""Bound of each velocity component, m/s."""
+BODY_RATE_RADPS = Bound(-RATE_LIMIT_RADPS.hi, RATE_LIMIT_RADPS.hi, "rad/s", "beyond any gyro")
+"""Bound of each body rate, rad/s (PX4's gyros saturate at 2000 deg/s = 35 rad/s)."""
+
+
+class InvalidTelemetry(ValueError):
+    """A vehicle message whose fields cannot be right (non-finite, zero quaternion, out of
+    bounds); the message says which field and value."""
+
+
+def _checked(kind: str, field: str, values: tuple[float, ...], bound: Bound) -> tuple[float, ...]:
+    for v in values:
+        if not bound.contains(v):
+            raise InvalidTelemetry(f"{kind}.{field} = {v!r}: {bound.allowed}")
+    return values
+
+
+def _checked3(
+    kind: str, field: str, values: tuple[float, float, float], bound: Bound
+) -> tuple[float, float, float]:
+    _checked(kind, field, values, bound)
+    return values
+
+
+def _non_negative(kind: str, field: str, value: float) -> float:
+    if not (math.isfinite(value) and value >= 0.0):
+        raise InvalidTelemetry(f"{kind}.{field} = {value!r}: must be finite and >= 0")
+    return value
 
 
 @dataclass(frozen=True)
@@ -256,9 +297,16 @@ def heartbeat_from_mavlink(msg: Any, t_s: float) -> HeartbeatState:
 
 def attitude_from_mavlink(msg: Any, t_s: float) -> AttitudeTelemetry:
     """ATTITUDE_QUATERNION (q NED <- FRD, rates FRD) -> ENU <- FLU, rates FLU."""
-    q_ned_frd = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
-    q_enu_flu = frames.q_ned_frd_to_enu_flu(q_ned_frd)
-    rates = frames.frd_to_flu((float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed)))
+    w, x, y, z = (float(msg.q1), float(msg.q2), float(msg.q3), float(msg.q4))
+    norm = math.sqrt(w * w + x * x + y * y + z * z) if math.isfinite(w + x + y + z) else math.nan
+    if not abs(norm - 1.0) <= QUAT_NORM_TOL:
+        raise InvalidTelemetry(
+            f"ATTITUDE_QUATERNION.q = {(w, x, y, z)!r}: must be a unit quaternion "
+            f"(|norm - 1| <= {QUAT_NORM_TOL:g})"
+        )
+    q_enu_flu = frames.q_ned_frd_to_enu_flu((w / norm, x / norm, y / norm, z / norm))
+    rates_frd = (float(msg.rollspeed), float(msg.pitchspeed), float(msg.yawspeed))
+    rates = frames.frd_to_flu(_checked3("ATTITUDE_QUATERNION", "rates", rates_frd, BODY_RATE_RADPS))
     return AttitudeTelemetry(
         t_s=t_s,
         time_boot_s=int(msg.time_boot_ms) * 1e-3,
@@ -269,8 +317,10 @@ def attitude_from_mavlink(msg: Any, t_s: float) -> AttitudeTelemetry:
 
 def local_position_from_mavlink(msg: Any, t_s: float) -> LocalPositionTelemetry:
     """LOCAL_POSITION_NED -> ENU position and velocity."""
-    p = frames.ned_to_enu((float(msg.x), float(msg.y), float(msg.z)))
-    v = frames.ned_to_enu((float(msg.vx), float(msg.vy), float(msg.vz)))
+    p_ned = (float(msg.x), float(msg.y), float(msg.z))
+    v_ned = (float(msg.vx), float(msg.vy), float(msg.vz))
+    p = frames.ned_to_enu(_checked3("LOCAL_POSITION_NED", "position", p_ned, LOCAL_POSITION_M))
+    v = frames.ned_to_enu(_checked3("LOCAL_POSITION_NED", "velocity", v_ned, LOCAL_VELOCITY_MPS))
     return LocalPositionTelemetry(
         t_s=t_s,
         time_boot_s=int(msg.time_boot_ms) * 1e-3,
@@ -324,16 +374,17 @@ def battery_from_battery_status(msg: Any, t_s: float) -> BatteryTelemetry:
 
 
 def estimator_status_from_mavlink(msg: Any, t_s: float) -> EstimatorStatus:
-    """ESTIMATOR_STATUS, fields as sent."""
+    """ESTIMATOR_STATUS, fields as sent (ratios and accuracies finite and >= 0)."""
+    k = "ESTIMATOR_STATUS"
     return EstimatorStatus(
         t_s=t_s,
         flags=int(msg.flags),
-        vel_ratio=float(msg.vel_ratio),
-        pos_horiz_ratio=float(msg.pos_horiz_ratio),
-        pos_vert_ratio=float(msg.pos_vert_ratio),
-        mag_ratio=float(msg.mag_ratio),
-        pos_horiz_accuracy_m=float(msg.pos_horiz_accuracy),
-        pos_vert_accuracy_m=float(msg.pos_vert_accuracy),
+        vel_ratio=_non_negative(k, "vel_ratio", float(msg.vel_ratio)),
+        pos_horiz_ratio=_non_negative(k, "pos_horiz_ratio", float(msg.pos_horiz_ratio)),
+        pos_vert_ratio=_non_negative(k, "pos_vert_ratio", float(msg.pos_vert_ratio)),
+        mag_ratio=_non_negative(k, "mag_ratio", float(msg.mag_ratio)),
+        pos_horiz_accuracy_m=_non_negative(k, "pos_horiz_accuracy", float(msg.pos_horiz_accuracy)),
+        pos_vert_accuracy_m=_non_negative(k, "pos_vert_accuracy", float(msg.pos_vert_accuracy)),
     )
 
 
@@ -345,10 +396,12 @@ def statustext_from_mavlink(msg: Any, t_s: float) -> StatusText:
 
 
 def global_origin_from_mavlink(msg: Any, t_s: float) -> GlobalOriginTelemetry:
-    """GPS_GLOBAL_ORIGIN (degE7, degE7, mm) -> deg, deg, m."""
-    return GlobalOriginTelemetry(
-        t_s=t_s, origin=GlobalOrigin.from_wire(msg.latitude, msg.longitude, msg.altitude)
-    )
+    """GPS_GLOBAL_ORIGIN (degE7, degE7, mm) -> deg, deg, m; an origin EKF2 would refuse is
+    invalid."""
+    origin = GlobalOrigin.from_wire(msg.latitude, msg.longitude, msg.altitude)
+    if not origin.in_range():
+        raise InvalidTelemetry(f"GPS_GLOBAL_ORIGIN = {origin}: not an origin EKF2 accepts")
+    return GlobalOriginTelemetry(t_s=t_s, origin=origin)
 
 
 def _raw_payload(msg: Any) -> bytes:
@@ -381,10 +434,13 @@ def param_value_from_mavlink(msg: Any, t_s: float) -> ParamValue:
         else raw_id
     )
     param_type = int(msg.param_type)
+    value = param_from_bytes(raw4, param_type)
+    if not math.isfinite(value):
+        raise InvalidTelemetry(f"PARAM_VALUE {name!r} = {value!r}: not finite")
     return ParamValue(
         t_s=t_s,
         name=str(name).rstrip("\x00"),
-        value=param_from_bytes(raw4, param_type),
+        value=value,
         param_type=param_type,
         index=int(msg.param_index),
         count=int(msg.param_count),
@@ -411,7 +467,10 @@ class TelemetryStore:
         }
 
     def update(self, msg: Any, t_s: float) -> Telemetry | None:
-        """Convert and keep one message; the sample, or None for a message of no kind here."""
+        """Convert and keep one message; the sample, or None for a message of no kind here.
+
+        Raises :class:`InvalidTelemetry` (nothing kept) for a message that cannot be right.
+        """
         entry = self._converters.get(msg.get_type())
         if entry is None:
             return None

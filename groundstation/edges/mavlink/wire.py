@@ -13,6 +13,7 @@ written once here, with the PX4 source it comes from.
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 from enum import IntEnum
@@ -182,6 +183,19 @@ class GlobalOrigin:
     """WGS84 longitude, deg."""
     alt_m: float
     """Altitude above mean sea level, m."""
+
+    def in_range(self) -> bool:
+        """What EKF2 accepts as an origin (PX4 v1.15 ``Ekf::setEkfGlobalOrigin``, ekf_helper.cpp):
+        finite, |lat| <= 90 deg, |lon| <= 180 deg, altitude in (-12 km, 100 km) "anywhere
+        between the Mariana Trench and edge of Space" (so its mm also fit MAVLink's int32)."""
+        return (
+            math.isfinite(self.lat_deg)
+            and abs(self.lat_deg) <= 90.0
+            and math.isfinite(self.lon_deg)
+            and abs(self.lon_deg) <= 180.0
+            and math.isfinite(self.alt_m)
+            and -12_000.0 < self.alt_m < 100_000.0
+        )
 
     def to_wire(self) -> tuple[int, int, int]:
         """(latitude degE7, longitude degE7, altitude mm) as SET_GPS_GLOBAL_ORIGIN and

@@ -90,7 +90,7 @@ EXTREME_FLOATS = (
 )
 """Values a float field is set to when it is made extreme (all representable as float32)."""
 
-_INT_RANGES = {
+INT_RANGES = {
     "uint8_t": (0, 2**8 - 1),
     "int8_t": (-(2**7), 2**7 - 1),
     "uint16_t": (0, 2**16 - 1),
@@ -134,8 +134,8 @@ MOCK_DECODES = (
 )
 """Every message type the mock vehicle acts on."""
 
-_CLASSES = {cls.msgname: cls for cls in mavlink2.mavlink_map.values()}
-_ALL_NAMES = tuple(sorted(_CLASSES))
+MESSAGE_CLASSES = {cls.msgname: cls for cls in mavlink2.mavlink_map.values()}
+_ALL_NAMES = tuple(sorted(MESSAGE_CLASSES))
 
 
 # ------------------------------------------------------------------------------ generators
@@ -147,7 +147,7 @@ def random_value(rng: random.Random, ftype: str, extreme: bool) -> Any:
         if extreme:
             return rng.choice(EXTREME_FLOATS)
         return rng.choice((rng.uniform(-10.0, 10.0), rng.uniform(-1e4, 1e4), rng.randint(-3, 3)))
-    lo, hi = _INT_RANGES[ftype]
+    lo, hi = INT_RANGES[ftype]
     if extreme:
         return rng.choice((lo, hi, 0, 1, hi // 2 + 1, -1 if lo < 0 else hi - 1))
     return rng.randint(max(lo, -1000), min(hi, 1000))
@@ -249,7 +249,7 @@ def _template(rng: random.Random, name: str) -> dict[str, Any]:
 def random_message(rng: random.Random, name: str) -> Any:
     """One message of type ``name``: its template with some fields made extreme, or every field
     random (moderate or extreme)."""
-    cls = _CLASSES[name]
+    cls = MESSAGE_CLASSES[name]
     mode = rng.random()
     template = _template(rng, name) if mode < 0.75 else {}
     extreme_p = 0.15 if mode < 0.75 else rng.choice((0.0, 0.3, 1.0))
@@ -415,7 +415,8 @@ class GroundHarness:
 class MockHarness:
     """A MockPx4 behind a Px4VehicleLink (never opened), stepped like the service's loop."""
 
-    def __init__(self, rng: random.Random) -> None:
+    def __init__(self, rng: random.Random, *, with_origin: bool | None = None) -> None:
+        """``with_origin``: start with a global origin set (None: half the time, by ``rng``)."""
         self.t_s = 0.0
         config = MockPx4Config(
             ekf2_fusion_delay_s=0.0,
@@ -428,7 +429,9 @@ class MockHarness:
         self.link = Px4VehicleLink(VehicleLinkConfig(), self._on_receive)
         self._replies: list[Outbound] = []
         self._errors: list[BaseException] = []
-        if rng.random() < 0.5:
+        if with_origin is None:
+            with_origin = rng.random() < 0.5
+        if with_origin:
             # Half the streams start with an origin, so arming and flying are reachable.
             origin = SetGlobalOriginIn(1, GlobalOrigin(47.397742, 8.545594, 488.0))
             self.px4.handle(0.0, Received(0.0, GCS_ADDR, 255, 190, origin))

@@ -380,6 +380,8 @@ def test_browsers_connecting_and_leaving_mid_flight_leave_update_cheap(
     ctx, page = open_dashboard(browser, rig.url)
     operator_cid = client_id_of(page)
     page.get_by_role("button", name="Take control").click()
+    # Taking control reads the page's operator token first (a round trip to the browser).
+    expect(page.get_by_text("Control: you")).to_be_visible(timeout=10_000)
     for kind in ("arm", "takeoff"):
         assert rig.dashboard.handle_request(operator_cid, kind)
     time.sleep(flight.takeoff_s + 0.2)

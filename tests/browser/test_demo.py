@@ -14,6 +14,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -68,20 +69,25 @@ def demo(tmp_path: Path) -> Iterator[dict[str, object]]:
         text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
-    url = f"http://127.0.0.1:{web}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            with socket.create_connection(("127.0.0.1", web), timeout=0.5):
-                break
-        except OSError:
-            if proc.poll() is not None:
-                out = proc.stdout.read() if proc.stdout else ""
-                pytest.fail(f"demo exited early ({proc.returncode}):\n{out[-3000:]}")
-            time.sleep(0.3)
-    else:
+    # The URL the demo prints, with its operator token (a page without it cannot take control).
+    lines: list[str] = []
+    printed = threading.Event()
+
+    def drain() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            lines.append(line)
+            if re.search(r"dashboard at \S+", line):
+                printed.set()
+
+    threading.Thread(target=drain, daemon=True).start()
+    if not printed.wait(90):
         proc.kill()
-        pytest.fail("demo dashboard did not come up within 60 s")
+        pytest.fail(f"the demo printed no dashboard URL within 90 s:\n{''.join(lines)[-3000:]}")
+    match = re.search(r"dashboard at (\S+)", "".join(lines))
+    assert match is not None
+    url = match.group(1)
+    assert url.startswith(f"http://127.0.0.1:{web}/?token="), url
     try:
         yield {"url": url, "log": log, "proc": proc}
     finally:

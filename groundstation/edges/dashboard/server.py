@@ -11,13 +11,16 @@ Threads (the control loop must never wait for the dashboard):
   holds control and call ``submit(OperatorCommand)``, the service's thread-safe entry (it posts
   into the service's asyncio loop). Nothing here calls a controller.
 
-One operator: the first client to press "Take control" holds it until it releases it or
-disconnects; every other client watches, with its buttons disabled, and a request from it is
-refused here, before ``submit``.
+One operator: the first client to press "Take control" with the operator token (its page
+opened with the URL printed at start, ``?token=...``; see
+:mod:`~groundstation.edges.dashboard.token`) holds it until it releases it or disconnects; every
+other client watches, with its buttons disabled, and a request from it is refused here, before
+``submit``. A page without the token can watch only, on loopback too.
 
 Binding: 127.0.0.1:8080 by default. viser would bind 0.0.0.0 and silently take the next free
 port; here a busy port is a :class:`DashboardError` with one line, and a non-loopback host needs
-``allow_remote`` and prints a warning. viser's share-URL button and tunnel are off.
+``allow_remote`` and prints a warning (the traffic is plain HTTP: the token can be read on the
+way). viser's share-URL button and tunnel are off.
 """
 
 from __future__ import annotations
@@ -50,6 +53,7 @@ from groundstation.edges.dashboard.history import PlotHistory, Ring, Trail
 from groundstation.edges.dashboard.panel import ClientControls, StatusPanel
 from groundstation.edges.dashboard.scene import SceneView
 from groundstation.edges.dashboard.status import status_markdown
+from groundstation.edges.dashboard.token import TOKEN_PARAM, PageToken, new_token, token_matches
 from groundstation.errors import GroundstationError, UsageError
 
 
@@ -66,7 +70,8 @@ class DashboardConfig:
     port: int = 8080
     """TCP port (HTTP and websocket); 0 = any free port (tests). A busy port is an error."""
     allow_remote: bool = False
-    """Allow a non-loopback ``host`` (the dashboard has no authentication: a warning is printed)."""
+    """Allow a non-loopback ``host`` (a warning is printed: anyone who reaches it can watch;
+    control needs the operator token, sent in clear over HTTP)."""
     update_hz: float = 15.0
     """Scene and status refresh rate, Hz (snapshots arriving faster are coalesced)."""
     plot_hz: float = 5.0
@@ -194,6 +199,10 @@ class Dashboard:
         self._holder = -1
         self._controls: dict[int, ClientControls] = {}
         self._gone: set[int] = set()
+        self._token = new_token()
+        self._page_tokens: dict[int, PageToken] = {}
+        self._token_verdicts: dict[int, bool] = {}
+        """Client -> whether its page has the operator token (read at its first take)."""
         self._refusals = 0
         self._stop_event = threading.Event()
         self._thread: threading.Thread | None = None
@@ -208,10 +217,10 @@ class Dashboard:
 
     @property
     def url(self) -> str:
-        """The address to open (after :meth:`start`)."""
+        """The address to open (after :meth:`start`), with the operator token."""
         if self._server is None:
             raise RuntimeError("dashboard not started")
-        return f"http://{self._url_host()}:{self._server.get_port()}"
+        return f"http://{self._url_host()}:{self._server.get_port()}/?{TOKEN_PARAM}={self._token}"
 
     def _url_host(self) -> str:
         host = self.config.host
@@ -225,7 +234,8 @@ class Dashboard:
         if not is_loopback(cfg.host):
             print(
                 f"warning: dashboard listens on {cfg.host}:{cfg.port}: anyone who can reach this "
-                "interface can watch and, holding control, fly (no authentication)",
+                "interface can watch; taking control needs the operator token in the printed URL, "
+                "which crosses the network in clear (plain HTTP)",
                 file=sys.stderr,
             )
         check_port_free(cfg.host, cfg.port)
@@ -432,6 +442,8 @@ class Dashboard:
                 c.refresh(holder)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
+        page_token = PageToken(client)
+        page_token.ask()
         controls = ClientControls(
             client,
             self._missions,
@@ -447,6 +459,7 @@ class Dashboard:
                 self._gone.discard(client.client_id)
                 return
             self._controls[client.client_id] = controls
+            self._page_tokens[client.client_id] = page_token
         with self._refresh_lock:
             controls.refresh(self._holder)
             s = self._latest
@@ -458,6 +471,8 @@ class Dashboard:
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
             known = self._controls.pop(client.client_id, None)
+            self._page_tokens.pop(client.client_id, None)
+            self._token_verdicts.pop(client.client_id, None)
             if known is None:
                 self._gone.add(client.client_id)
             released = self._holder == client.client_id
@@ -466,7 +481,32 @@ class Dashboard:
         if released:
             self._refresh_all()
 
+    def _has_token(self, client_id: int) -> bool:
+        """Whether ``client_id``'s page was opened with the operator token (asked once)."""
+        with self._lock:
+            verdict = self._token_verdicts.get(client_id)
+            page_token = self._page_tokens.get(client_id)
+        if verdict is not None:
+            return verdict
+        verdict = page_token is not None and token_matches(page_token.read(), self._token)
+        with self._lock:
+            if client_id in self._page_tokens:
+                self._token_verdicts[client_id] = verdict
+        return verdict
+
     def _take_control(self, client_id: int) -> None:
+        with self._lock:
+            controls = self._controls.get(client_id)
+        if controls is None:
+            return
+        if not self._has_token(client_id):
+            with self._lock:
+                self._refusals += 1
+            controls.show_result(
+                "take control: refused: this page was not opened with the operator token "
+                f"(the URL printed at start, ending ?{TOKEN_PARAM}=...): it can watch only"
+            )
+            return
         with self._lock:
             controls = self._controls.get(client_id)
             holder = self._holder

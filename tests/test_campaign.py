@@ -202,6 +202,7 @@ def test_the_campaign_has_a_px4_row_on_every_trial(airframe: str, tmp_path: Path
     assert all(0.0 < float(r["rmse_m"]) < 0.6 for r in rows)
     report = (out / "report.md").read_text()
     assert report.count("| px4 |") == len(TRIALS)
+    assert "px4 rows: PX4 v1.15's own position control" in report
 
 
 def test_the_campaign_flies_px4_by_default() -> None:

@@ -5,7 +5,8 @@ controller; runs are independent processes' work, so the campaign uses every cor
 calibration's own configuration (the unlabelled rows), MPC and Tube-MPC can run in named
 variants (``VARIANTS``: the paper's form, the model input reference, the integral ancillary law,
 the offset-free form), reported as rows ``<controller>+<variant>``; the paper-form rows are
-added by default whenever the calibration is not in the paper's form. Output:
+added by default whenever the calibration is not in the paper's form. The ``px4`` rows are PX4's
+own position control as the fast sim flies it (``sim/px4_onboard.py``). Output:
 ``runs/*.mcap`` (one log per run), ``metrics.csv`` (one row per run), ``report.md`` (a table per
 trial: controller x metric, mean +/- std over seeds, the paper's figures beside ours) and PNG
 plots (trajectory vs reference; per-axis error with the tube bounds; inputs with their limits).
@@ -28,6 +29,7 @@ from typing import Any
 from groundstation.analysis.trial import analyze_log
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
+from groundstation.core.controllers.registry import PX4_CONTROLLER
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import DEFAULT_AIRFRAME
 from groundstation.edges.mcap_log import read_log
@@ -529,6 +531,18 @@ def explanation_notes(
             f"bounding box on a share of the fan ticks ({shares}). Integrator holds (anti-windup:"
             f" an input saturated and that axis stopped integrating) over the whole campaign: "
             f"{holds:.0f}."
+        )
+    if any(str(r["controller"]) == PX4_CONTROLLER for r in results):
+        px4_c = mean("circle", PX4_CONTROLLER, "rmse_m")
+        notes.append(
+            "px4 rows: PX4 v1.15's own position control (its MPC_* defaults, MPC_THR_HOVER the "
+            "airframe's hover throttle, not tuned for either airframe) at 50 Hz on an EKF2-like "
+            "estimate of the forwarded mocap (EKF2_EVP_NOISE 0.01 m), fed every tick with the "
+            "reference's position, velocity and acceleration as the live service sends them. "
+            "Its cascade has no drag model: on a moving reference the drag is left to the "
+            "velocity loop's slow integral (MPC_XY_VEL_I_ACC 0.4), so it trails"
+            + (f" (circle {px4_c:.3f} m)" if px4_c is not None else "")
+            + "."
         )
     notes.extend(WHY_NOTES)
     return notes

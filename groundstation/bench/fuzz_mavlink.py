@@ -340,6 +340,15 @@ def check_telemetry(sample: Any) -> str | None:
     elif isinstance(sample, tm.GlobalOriginTelemetry):
         if not sample.origin.in_range():
             return f"origin out of range: {sample.origin}"
+    elif isinstance(sample, tm.EstimatorStatus):
+        for f in dataclasses.fields(sample):
+            v = getattr(sample, f.name)
+            if (
+                isinstance(v, float)
+                and f.name != "t_s"
+                and not (math.isnan(v) or 0.0 <= v < math.inf)
+            ):
+                return f"EstimatorStatus.{f.name} = {v} (NaN = not reported, else finite >= 0)"
     else:
         for f in dataclasses.fields(sample):
             v = getattr(sample, f.name)

@@ -373,18 +373,26 @@ def battery_from_battery_status(msg: Any, t_s: float) -> BatteryTelemetry:
     )
 
 
+def _not_reported_or_non_negative(kind: str, field: str, value: float) -> float:
+    """NaN stays NaN (the field is not reported, e.g. the magnetometer ratio of a vision-only
+    EKF2); anything else must be finite and >= 0."""
+    return value if math.isnan(value) else _non_negative(kind, field, value)
+
+
 def estimator_status_from_mavlink(msg: Any, t_s: float) -> EstimatorStatus:
-    """ESTIMATOR_STATUS, fields as sent (ratios and accuracies finite and >= 0)."""
+    """ESTIMATOR_STATUS, fields as sent (ratios and accuracies NaN = not reported, else finite
+    and >= 0): one unreported ratio does not cost the flags the preflight reads."""
     k = "ESTIMATOR_STATUS"
+    f = _not_reported_or_non_negative
     return EstimatorStatus(
         t_s=t_s,
         flags=int(msg.flags),
-        vel_ratio=_non_negative(k, "vel_ratio", float(msg.vel_ratio)),
-        pos_horiz_ratio=_non_negative(k, "pos_horiz_ratio", float(msg.pos_horiz_ratio)),
-        pos_vert_ratio=_non_negative(k, "pos_vert_ratio", float(msg.pos_vert_ratio)),
-        mag_ratio=_non_negative(k, "mag_ratio", float(msg.mag_ratio)),
-        pos_horiz_accuracy_m=_non_negative(k, "pos_horiz_accuracy", float(msg.pos_horiz_accuracy)),
-        pos_vert_accuracy_m=_non_negative(k, "pos_vert_accuracy", float(msg.pos_vert_accuracy)),
+        vel_ratio=f(k, "vel_ratio", float(msg.vel_ratio)),
+        pos_horiz_ratio=f(k, "pos_horiz_ratio", float(msg.pos_horiz_ratio)),
+        pos_vert_ratio=f(k, "pos_vert_ratio", float(msg.pos_vert_ratio)),
+        mag_ratio=f(k, "mag_ratio", float(msg.mag_ratio)),
+        pos_horiz_accuracy_m=f(k, "pos_horiz_accuracy", float(msg.pos_horiz_accuracy)),
+        pos_vert_accuracy_m=f(k, "pos_vert_accuracy", float(msg.pos_vert_accuracy)),
     )
 
 

@@ -13,6 +13,7 @@ import json
 import logging
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration, resolve_calibration_dir
@@ -112,6 +113,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         "(PX4's allow-list excepted)",
     )
     p.add_argument("--json", action="store_true", help="print timing figures as JSON at the end")
+    # Test-only (docs/faults.md, the fault matrix): from S s into the trial every controller
+    # step reports a solver failure, so the live fallback path runs. Hidden from --help.
+    p.add_argument("--test-solver-failure-after", type=float, default=None, help=argparse.SUPPRESS)
     p.set_defaults(func=run)
     add_airframe_option(p)
 
@@ -197,6 +201,9 @@ def run(args: argparse.Namespace) -> int:
         views=views,
         mission_view=dashboard.show_mission if dashboard is not None else None,
     )
+    after_s = getattr(args, "test_solver_failure_after", None)
+    if after_s is not None:
+        _inject_solver_failure(service, float(after_s))
     if dashboard is not None:
         holder.append(service)
         print(f"dashboard at {dashboard.url}", flush=True)
@@ -224,3 +231,27 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"done (exit {code}); log: {settings.log_path}")
     return code
+
+
+def _inject_solver_failure(service: LiveService, after_s: float) -> None:
+    """Test-only: from ``after_s`` into the trial the controller's every step reports a solver
+    failure and returns the safe output (:func:`safe_output`: zero acceleration, hover), as a QP
+    that stops solving would."""
+    from groundstation.core.controllers.mpc import safe_output
+
+    pipeline = service.pipeline
+    if pipeline is None:
+        raise UsageError("--test-solver-failure-after needs a position controller (not px4)")
+    controller, tick = pipeline.controller, service.tick
+    real_step = controller.step
+    failures = 0
+
+    def step(t_s: float, estimate: Any, preview: Any) -> Any:
+        nonlocal failures
+        t0 = tick.trial_t0_s
+        if t0 is not None and t_s - t0 >= after_s:
+            failures += 1
+            return safe_output(failures, "injected-solver-failure")
+        return real_step(t_s, estimate, preview)
+
+    setattr(controller, "step", step)  # noqa: B010 (an instance attribute on purpose)

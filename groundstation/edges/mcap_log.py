@@ -382,7 +382,10 @@ class LogWriter:
         try:
             self._writer.flush()
         except RuntimeError as exc:
-            raise LogError(f"{self.path}: cannot write log ({exc})") from None
+            # A full disk fails every later write too: stop writing (the file keeps what was
+            # flushed, read as incomplete) and raise once, so the flight goes on without a log.
+            self._closed = True
+            raise LogError(f"{self.path}: cannot write log ({exc}): logging stopped") from None
 
     def close(self) -> None:
         """Write the summary and close the file (idempotent)."""

@@ -26,6 +26,7 @@ class PreflightCondition(StrEnum):
     """What arming waits for: the identity of a refusal, whatever numbers its text carries."""
 
     LINK = "link"
+    ARMED_ELSEWHERE = "armed_elsewhere"
     MOCAP_FRESH = "mocap_fresh"
     MOCAP_RATE_MEASURED = "mocap_rate_measured"
     MOCAP_RATE = "mocap_rate"
@@ -87,6 +88,9 @@ class PreflightFacts:
     """The newest pose's horizontal position, world ENU, m."""
     battery_fraction: float | None
     """Battery remaining in [0, 1] (None or negative: unknown)."""
+    armed_elsewhere: bool = False
+    """PX4 is armed while this run has not armed it (a restarted ground station finds its
+    predecessor's flight, now PX4's to land; or another GCS armed it)."""
     param_refusal: str = ""
     """Why a PX4 parameter makes flight unsafe ('' if none does; see :func:`px4_param_findings`)."""
 
@@ -96,6 +100,12 @@ def preflight_check(c: PreflightConfig, f: PreflightFacts, now_s: float) -> Pref
     C = PreflightCondition
     if not f.link_up:
         return PreflightRefusal(C.LINK, "no PX4 heartbeat")
+    if f.armed_elsewhere:
+        return PreflightRefusal(
+            C.ARMED_ELSEWHERE,
+            "PX4 is armed, not by this run (a previous run's flight?): waiting for PX4 to land "
+            "and disarm",
+        )
     if not f.mocap_fresh:
         return PreflightRefusal(C.MOCAP_FRESH, "no fresh mocap")
     if not f.mocap_window_full:

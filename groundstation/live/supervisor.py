@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import asdict
 from typing import Any
 
+from groundstation.core.flight_fsm import FlightState
 from groundstation.core.mocap_gate import MocapSample
 from groundstation.edges.mavlink.px4_link import Px4Link
 from groundstation.edges.mavlink.telemetry import GlobalOrigin
@@ -99,14 +100,21 @@ class Supervisor:
         for w in [*warnings, *found.warnings]:
             self._on_event(Event("param_warning", w, 3))
 
-    def preflight_facts(self, now: float, pose: MocapSample | None) -> PreflightFacts:
-        """What arming depends on at ``now``, with ``pose`` the newest pose."""
+    def preflight_facts(
+        self, now: float, pose: MocapSample | None, state: FlightState = FlightState.IDLE
+    ) -> PreflightFacts:
+        """What arming depends on at ``now``, with ``pose`` the newest pose and ``state`` the
+        flight state (PX4 armed in IDLE or LANDED was not armed by this run)."""
         link, s = self._link, self.s
         st = self._mocap.status(s.mocap.bodies[0])
         tel = link.telemetry()
         lp, bat = tel.local_position, tel.battery
+        hb = tel.heartbeat
         return PreflightFacts(
             link_up=link.link_up(),
+            armed_elsewhere=hb is not None
+            and hb.armed
+            and state in (FlightState.IDLE, FlightState.LANDED),
             mocap_fresh=pose is not None and now - pose.t_arrival_s < s.mocap_stale_s,
             mocap_window_full=st.window_full,
             mocap_rate_ok=st.rate_ok,

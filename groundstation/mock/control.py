@@ -10,6 +10,8 @@ from collections.abc import Mapping
 from dataclasses import asdict
 from typing import Any, Protocol
 
+from groundstation.edges.mavlink.px4_modes import MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode_from_name
+from groundstation.edges.mavlink.vehicle_messages import Received, SetModeIn
 from groundstation.errors import UsageError
 from groundstation.mock.faults import MockFaults
 from groundstation.mock.px4 import MockPx4
@@ -23,6 +25,8 @@ class MockService(Protocol):
 
     def status(self) -> dict[str, Any]: ...
 
+    def now(self) -> float: ...
+
     def apply_faults(
         self, changes: Mapping[str, Any], duration_s: float | None = None
     ) -> MockFaults: ...
@@ -35,6 +39,9 @@ class ControlChannel(asyncio.DatagramProtocol):
     * ``{"cmd": "faults", "set": {"link-loss": true, ...}, "for_s": 2.0}`` -> the faults now
     * ``{"cmd": "battery", "remaining": 0.15}`` (null returns to the model)
     * ``{"cmd": "param", "name": "COM_OF_LOSS_T", "value": 0.5}`` (as from the PX4 shell)
+    * ``{"cmd": "rc_mode", "mode": "POSCTL"}``: a pilot flips the RC mode switch. The mock has no
+      RC; the switch goes through the commander's mode change (PX4's UserModeIntention::change,
+      as for an RC switch), so it is refused or accepted as PX4 would and then held.
 
     Errors answer ``{"ok": false, "error": "..."}``; the channel never raises into the loop.
     """
@@ -88,7 +95,18 @@ class ControlChannel(asyncio.DatagramProtocol):
         if cmd == "param":
             service.px4.set_param(str(request["name"]), request["value"])
             return {"ok": True, "value": service.px4.param(str(request["name"]))}
-        raise UsageError(f"unknown cmd {cmd!r} (allowed: status, faults, battery, param)")
+        if cmd == "rc_mode":
+            return self._rc_mode(str(request["mode"]))
+        raise UsageError(f"unknown cmd {cmd!r} (allowed: status, faults, battery, param, rc_mode)")
+
+    def _rc_mode(self, name: str) -> dict[str, Any]:
+        service = self._service
+        mode = mode_from_name(name)
+        px4 = service.px4
+        msg = SetModeIn(px4.config.system_id, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode.custom_mode)
+        t = service.now()
+        px4.handle(t, Received(t, ("rc", 0), px4.config.system_id, 0, msg))
+        return {"ok": True, "mode": px4.mode.name}
 
 
 def control_request(

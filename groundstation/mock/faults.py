@@ -33,12 +33,25 @@ class MockFaults:
     """No poses are published."""
     mocap_freeze: bool = False
     """The last pose is published again and again, with fresh stamps and sequence numbers."""
+    mocap_freeze_stamp: bool = False
+    """The last pose is published again and again with its own stamp and sequence number (a
+    driver re-sending one frame: the same stamp repeated)."""
+    mocap_offset_m: Vec3 = (0.0, 0.0, 0.0)
+    """Added to every published position, world ENU, m (on for a few poses: an outlier jump)."""
+    mocap_drift_mps: Vec3 = (0.0, 0.0, 0.0)
+    """A position bias growing at this rate from when it is set, world ENU, m/s (a slow drift:
+    a marker slipping, a calibration walking); set back to zero it stops growing and the bias
+    it reached stays."""
     mocap_nan: bool = False
     """Poses are published with NaN positions (bad input the ground station must reject)."""
     mocap_garbage: bool = False
     """Malformed payloads are published instead of poses."""
     link_down: bool = False
     """MAVLink: nothing in, nothing out."""
+    link_down_in: bool = False
+    """MAVLink ground -> vehicle lost: the vehicle hears nothing, it still sends."""
+    link_down_out: bool = False
+    """MAVLink vehicle -> ground lost: nothing the vehicle sends arrives, it still hears."""
     packet_loss: float = 0.0
     """MAVLink: probability of losing each datagram, each direction, 0..1."""
     link_delay_s: float = 0.0
@@ -53,23 +66,43 @@ class MockFaults:
             raise UsageError(f"fault packet_loss = {self.packet_loss}: must be in [0, 1]")
         if not (math.isfinite(self.link_delay_s) and 0.0 <= self.link_delay_s <= 10.0):
             raise UsageError(f"fault link_delay_s = {self.link_delay_s}: must be in [0, 10] s")
-        if len(self.wind_force_n) != 3 or not all(math.isfinite(c) for c in self.wind_force_n):
-            raise UsageError(f"fault wind_force_n = {self.wind_force_n}: must be 3 finite numbers")
+        for name in ("wind_force_n", "mocap_offset_m", "mocap_drift_mps"):
+            v = getattr(self, name)
+            if len(v) != 3 or not all(math.isfinite(c) for c in v):
+                raise UsageError(f"fault {name} = {v}: must be 3 finite numbers")
 
 
 _FAULT_ALIASES = {
     "mocap-dropout": "mocap_dropout",
     "mocap-freeze": "mocap_freeze",
+    "mocap-freeze-stamp": "mocap_freeze_stamp",
+    "mocap-jump": "mocap_offset_m",
+    "mocap-offset": "mocap_offset_m",
+    "mocap-drift": "mocap_drift_mps",
     "mocap-nan": "mocap_nan",
     "mocap-garbage": "mocap_garbage",
     "link-loss": "link_down",
     "link-down": "link_down",
+    "link-loss-to-vehicle": "link_down_in",
+    "link-loss-to-ground": "link_down_out",
     "packet-loss": "packet_loss",
     "delay": "link_delay_s",
     "link-delay": "link_delay_s",
     "wind": "wind_force_n",
     "fan": "fan",
 }
+_BOOL_FAULTS = frozenset(
+    {
+        "mocap_dropout",
+        "mocap_freeze",
+        "mocap_freeze_stamp",
+        "mocap_nan",
+        "mocap_garbage",
+        "link_down",
+        "link_down_in",
+        "link_down_out",
+    }
+)
 FAULT_NAMES = tuple(sorted(_FAULT_ALIASES))
 """Names ``--fault`` accepts."""
 
@@ -123,12 +156,12 @@ def apply_fault_changes(faults: MockFaults, changes: Mapping[str, Any]) -> MockF
     """``faults`` with ``changes`` applied; keys are field names or CLI names ("link-loss").
 
     Booleans take true/false (or 1/0); ``packet_loss``/``link_delay_s`` numbers;
-    ``wind_force_n`` three numbers; ``fan`` true/false, a force in N, or FanConfig fields.
+    ``wind_force_n``, ``mocap_offset_m`` and ``mocap_drift_mps`` three numbers; ``fan`` true/false, a force in N, or FanConfig fields.
     """
     kw: dict[str, Any] = {}
     for raw_key, value in changes.items():
         key = _FAULT_ALIASES.get(raw_key, raw_key)
-        if key in ("mocap_dropout", "mocap_freeze", "mocap_nan", "mocap_garbage", "link_down"):
+        if key in _BOOL_FAULTS:
             if value in (True, 1, "1", "true", "on"):
                 kw[key] = True
             elif value in (False, 0, "0", "false", "off"):
@@ -137,7 +170,7 @@ def apply_fault_changes(faults: MockFaults, changes: Mapping[str, Any]) -> MockF
                 raise UsageError(f"fault {raw_key} = {value!r}: must be true or false")
         elif key in ("packet_loss", "link_delay_s"):
             kw[key] = _float(raw_key, value)
-        elif key == "wind_force_n":
+        elif key in ("wind_force_n", "mocap_offset_m", "mocap_drift_mps"):
             kw[key] = _vec3(raw_key, value)
         elif key == "fan":
             kw[key] = _fan(value)

@@ -274,7 +274,9 @@ class Lab:
     mock: Proc | None = None
     wait_until = staticmethod(wait_until)
 
-    def _spawn(self, name: str, args: list[str]) -> Proc:
+    def _spawn(
+        self, name: str, args: list[str], preexec_fn: Callable[[], None] | None = None
+    ) -> Proc:
         out = self.work / f"{name}-{len(self.procs)}.out"
         err = self.work / f"{name}-{len(self.procs)}.err"
         with open(out, "wb") as fo, open(err, "wb") as fe:
@@ -283,6 +285,7 @@ class Lab:
                 cwd=REPO,
                 stdout=fo,
                 stderr=fe,
+                preexec_fn=preexec_fn,
             )
         proc = Proc(name, popen, out, err)
         self.procs.append(proc)
@@ -357,8 +360,15 @@ class Lab:
         when the trial starts)."""
         self.faults({"fan": mock_fan_fault(self.status()["t_s"] + float(FAN["start_s"]))})
 
-    def fly(self, mission: Path, controller: str = "lqr", *extra: str) -> Flight:
-        """Start ``groundstation fly`` against the mock (auto mode, no dashboard)."""
+    def fly(
+        self,
+        mission: Path,
+        controller: str = "lqr",
+        *extra: str,
+        preexec_fn: Callable[[], None] | None = None,
+    ) -> Flight:
+        """Start ``groundstation fly`` against the mock (auto mode, no dashboard); ``preexec_fn``
+        runs in the child before exec (resource limits for the fault matrix)."""
         log_path = self.work / f"fly-{mission.stem}-{controller}-{len(self.procs)}.mcap"
         args = [
             "fly",
@@ -377,7 +387,7 @@ class Lab:
         ]
         if REALTIME:
             args.append("--realtime")
-        return Flight(self._spawn("fly", args), log_path)
+        return Flight(self._spawn("fly", args, preexec_fn), log_path)
 
     def wait_landed_disarmed(self, timeout_s: float) -> dict[str, Any]:
         """Until the mock says disarmed and on the ground; returns that status."""

@@ -81,10 +81,14 @@ class VehicleLinkConfig:
 
 @dataclass(frozen=True)
 class LinkImpairment:
-    """A bad link, applied to both directions."""
+    """A bad link, applied to both directions (``down_in`` / ``down_out``: one direction)."""
 
     down: bool = False
     """Nothing goes out and nothing comes in."""
+    down_in: bool = False
+    """Nothing comes in (ground -> vehicle lost)."""
+    down_out: bool = False
+    """Nothing goes out (vehicle -> ground lost)."""
     loss: float = 0.0
     """Probability that one datagram is dropped, 0..1."""
     delay_s: float = 0.0
@@ -187,7 +191,7 @@ class Px4VehicleLink(MavlinkUdpEndpoint):
         if not self.is_open:
             return
         data = self.pack(encode(out, self.mav))
-        if self._impaired():
+        if self._impaired(self._impairment.down_out):
             self._stats.dropped_out += 1
             return
         delay_s = self._impairment.delay_s
@@ -197,7 +201,7 @@ class Px4VehicleLink(MavlinkUdpEndpoint):
             self.transmit(data, self.destinations())
 
     def datagram_received(self, data: bytes, addr: tuple[Any, ...]) -> None:
-        if self._impaired():
+        if self._impaired(self._impairment.down_in):
             self._stats.datagrams_in += 1
             self._stats.dropped_in += 1
             return
@@ -209,9 +213,9 @@ class Px4VehicleLink(MavlinkUdpEndpoint):
         else:
             self.receive(data, source, t_rx)
 
-    def _impaired(self) -> bool:
+    def _impaired(self, direction_down: bool) -> bool:
         imp = self._impairment
-        return imp.down or (imp.loss > 0.0 and self._rng.random() < imp.loss)
+        return imp.down or direction_down or (imp.loss > 0.0 and self._rng.random() < imp.loss)
 
     def _on_messages(self, msgs: list[Any], source: Address, t_rx: float) -> None:
         if self._peer is None:

@@ -324,7 +324,7 @@ class LiveService:
 
     def _preflight_check(self, now: float) -> PreflightRefusal | None:
         assert self._supervisor is not None
-        facts = self._supervisor.preflight_facts(now, self._last_pose)
+        facts = self._supervisor.preflight_facts(now, self._last_pose, self.tick.state)
         return preflight_check(self.s.preflight, facts, now)
 
     # ---- commands and selections -----------------------------------------------------------------

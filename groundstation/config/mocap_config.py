@@ -10,6 +10,13 @@ Tables (all required except where a default is named; unknown keys are errors):
 * ``[zenoh]``   ``mode`` ("peer" | "client" | "router", default "peer"), ``connect`` and
   ``listen`` (endpoint lists such as ``tcp/127.0.0.1:7447``, default empty),
   ``multicast_scouting`` (default false);
+* ``[zenoh.tls]`` (optional; plain TCP without it) TLS on ``tls/`` endpoints: ``ca_file`` (the
+  CA that signs every certificate of the link), ``cert_file`` and ``key_file`` (the ground
+  station's certificate and private key, PEM), ``mutual`` (default true: the listening side asks
+  the other for a certificate signed by the CA, so a publisher without one cannot feed poses),
+  ``publisher_cert_file`` and ``publisher_key_file`` (what the mock vehicle's publisher presents;
+  default: the ground station's own). Paths are relative to the calibration directory; a key
+  file readable by group or others is refused, as ssh refuses such a key;
 * ``[gate]``    the :class:`MocapGateParams` fields (velocity gate, staleness, rate, quaternion;
   ``max_position_m``, the room's half-size, defaults to 1000 m);
 * ``[origin]``  the lab's geodetic origin ``lat_deg``, ``lon_deg``, ``alt_m`` (WGS84, altitude
@@ -20,7 +27,8 @@ Tables (all required except where a default is named; unknown keys are errors):
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+import stat
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal, cast
 
@@ -39,6 +47,38 @@ BODY_PLACEHOLDER = "{body}"
 
 _ENDPOINT = re.compile(r"^[a-z][a-z0-9-]*/\S+$")
 _KEY_FORBIDDEN = set("/*$?#{}")
+TLS_PREFIX = "tls/"
+_KEY_PERMISSIONS_REFUSED = 0o077  # any group or other bit, as ssh wants of a private key
+_PEM_CERTIFICATE = b"-----BEGIN CERTIFICATE-----"
+_PEM_PRIVATE_KEY = re.compile(rb"-----BEGIN [A-Z ]*PRIVATE KEY-----")
+
+
+@dataclass(frozen=True)
+class TlsIdentity:
+    """A certificate and its private key (PEM files), presented to the other end of a link."""
+
+    cert_file: Path
+    """The certificate (chain), PEM, signed by the link's CA."""
+    key_file: Path
+    """Its private key, PEM, readable by its owner only."""
+
+
+@dataclass(frozen=True)
+class ZenohTls:
+    """TLS on the mocap link: whom to trust and who this side is (files checked at load)."""
+
+    ca_file: Path
+    """The CA certificate, PEM, that both ends' certificates must be signed by."""
+    identity: TlsIdentity
+    """This side's certificate: presented when listening, and when connecting with ``mutual``."""
+    mutual: bool
+    """Whether a listener demands a certificate signed by ``ca_file`` from whoever connects."""
+    counterpart_identity: TlsIdentity
+    """What the other end presents (the mock vehicle's publisher)."""
+
+    def counterpart(self) -> ZenohTls:
+        """The same trust seen from the other end: the identities swap places."""
+        return replace(self, identity=self.counterpart_identity, counterpart_identity=self.identity)
 
 
 @dataclass(frozen=True)
@@ -53,15 +93,19 @@ class ZenohSettings:
     """Endpoints to listen on (empty: listen nowhere, unlike zenoh's own default)."""
     multicast_scouting: bool
     """Whether to discover peers by UDP multicast (off: only explicit endpoints)."""
+    tls: ZenohTls | None = None
+    """TLS on every endpoint (all ``tls/...``), or None for plain TCP."""
 
     def counterpart(self) -> ZenohSettings:
         """Settings for the other end (e.g. the mock's publisher): a peer that connects to these
-        listen endpoints, or to the same endpoints when these only connect (a shared router)."""
+        listen endpoints, or to the same endpoints when these only connect (a shared router),
+        presenting the counterpart's certificate when TLS is on."""
         return ZenohSettings(
             mode="peer",
             connect=self.listen if self.listen else self.connect,
             listen=(),
             multicast_scouting=self.multicast_scouting,
+            tls=self.tls.counterpart() if self.tls is not None else None,
         )
 
 
@@ -121,17 +165,23 @@ class MocapConfig:
         return self.key_template.replace(BODY_PLACEHOLDER, body)
 
 
-def load_mocap_config(path: str | Path) -> MocapConfig:
-    """Read and validate calibration/mocap.toml (raises CalibrationError, one line)."""
-    return _read(load_table(path, CalibrationError))
+def load_mocap_config(path: str | Path, *, base_dir: str | Path | None = None) -> MocapConfig:
+    """Read and validate calibration/mocap.toml (raises CalibrationError, one line).
+
+    TLS file paths are relative to ``base_dir``, by default the file's own directory.
+    """
+    base = Path(base_dir) if base_dir is not None else Path(path).parent
+    return _read(load_table(path, CalibrationError), base)
 
 
-def parse_mocap_config(text: str, source: str = "<mocap.toml>") -> MocapConfig:
-    """Validate mocap TOML text; ``source`` names it in errors."""
-    return _read(parse_table(text, source, CalibrationError))
+def parse_mocap_config(
+    text: str, source: str = "<mocap.toml>", *, base_dir: str | Path = "."
+) -> MocapConfig:
+    """Validate mocap TOML text; ``source`` names it in errors, TLS paths are under ``base_dir``."""
+    return _read(parse_table(text, source, CalibrationError), Path(base_dir))
 
 
-def _read(t: Table) -> MocapConfig:
+def _read(t: Table, base_dir: Path) -> MocapConfig:
     f = t.table("frame")
     up_axis = cast(UpAxis, f.string("up_axis", choices=("z", "y")))
     yaw_offset_deg = f.number("yaw_offset_deg", min_value=-360.0, max_value=360.0)
@@ -152,6 +202,7 @@ def _read(t: Table) -> MocapConfig:
         connect=_endpoints(z, "connect"),
         listen=_endpoints(z, "listen"),
         multicast_scouting=z.boolean("multicast_scouting", False),
+        tls=_tls(z, base_dir),
     )
     if zenoh.mode == "client" and not zenoh.connect:
         raise z.error("connect", [], "client mode needs at least one router endpoint")
@@ -159,6 +210,7 @@ def _read(t: Table) -> MocapConfig:
         raise z.error("listen", [], "router mode needs at least one listen endpoint")
     if zenoh.mode == "peer" and not (zenoh.connect or zenoh.listen or zenoh.multicast_scouting):
         raise z.error("listen", [], "a peer with no endpoints and no scouting reaches nobody")
+    _check_endpoint_protocols(z, zenoh)
     z.done()
 
     g = t.table("gate")
@@ -247,3 +299,82 @@ def _endpoints(z: Table, key: str) -> tuple[str, ...]:
         if not _ENDPOINT.match(e):
             raise z.error(key, eps, f"{e!r}: endpoints look like tcp/127.0.0.1:7447")
     return tuple(eps)
+
+
+def _check_endpoint_protocols(z: Table, zenoh: ZenohSettings) -> None:
+    """With TLS every endpoint is ``tls/`` (one plain one would let any publisher in), and a
+    ``tls/`` endpoint needs the [zenoh.tls] table (zenoh would otherwise trust the web's CAs)."""
+    for key, eps in (("connect", zenoh.connect), ("listen", zenoh.listen)):
+        for e in eps:
+            if zenoh.tls is not None and not e.startswith(TLS_PREFIX):
+                raise z.error(
+                    key, list(eps), f"{e!r}: with [zenoh.tls] every endpoint must be tls/..."
+                )
+            if zenoh.tls is None and e.startswith(TLS_PREFIX):
+                raise z.error(key, list(eps), f"{e!r}: tls/ endpoints need a [zenoh.tls] table")
+
+
+def _tls(z: Table, base_dir: Path) -> ZenohTls | None:
+    tt = z.optional_table("tls")
+    if tt is None:
+        return None
+    ca_file = _pem_file(tt, "ca_file", base_dir, _PEM_CERTIFICATE, "a PEM certificate")
+    identity = _identity(tt, "cert_file", "key_file", base_dir)
+    mutual = tt.boolean("mutual", True)
+    has_cert, has_key = tt.has("publisher_cert_file"), tt.has("publisher_key_file")
+    if has_cert != has_key:
+        missing = "publisher_key_file" if has_cert else "publisher_cert_file"
+        raise tt.fail(
+            f"{tt.field_name(missing)} is missing: publisher_cert_file and "
+            "publisher_key_file go together"
+        )
+    counterpart = (
+        _identity(tt, "publisher_cert_file", "publisher_key_file", base_dir)
+        if has_cert
+        else identity
+    )
+    tt.done()
+    return ZenohTls(
+        ca_file=ca_file, identity=identity, mutual=mutual, counterpart_identity=counterpart
+    )
+
+
+def _identity(t: Table, cert_key: str, key_key: str, base_dir: Path) -> TlsIdentity:
+    cert = _pem_file(t, cert_key, base_dir, _PEM_CERTIFICATE, "a PEM certificate")
+    key = _pem_file(t, key_key, base_dir, _PEM_PRIVATE_KEY, "a PEM private key", private=True)
+    return TlsIdentity(cert_file=cert, key_file=key)
+
+
+def _pem_file(
+    t: Table,
+    key: str,
+    base_dir: Path,
+    marker: bytes | re.Pattern[bytes],
+    what: str,
+    *,
+    private: bool = False,
+) -> Path:
+    """The absolute path of an existing, readable PEM file (a private key: owner-only)."""
+    name = t.string(key)
+    if not name:
+        raise t.error(key, name, f"must name {what} file")
+    p = (base_dir / name).resolve()
+    try:
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise t.error(key, name, f"{p} is not a regular file")
+        mode = stat.S_IMODE(st.st_mode)
+        if private and mode & _KEY_PERMISSIONS_REFUSED:
+            raise t.error(
+                key,
+                name,
+                f"{p}: permissions {mode:04o} are too open for a private key (group or others "
+                f"may read it): chmod 600 {p}",
+            )
+        data = p.read_bytes()
+    except OSError as exc:
+        raise t.error(key, name, f"{p}: cannot read ({exc.strerror or exc})") from None
+    found = marker.search(data) if isinstance(marker, re.Pattern) else marker in data
+    if not found:
+        raise t.error(key, name, f"{p} is not {what}")
+    return p

@@ -35,7 +35,7 @@ from typing import Any
 
 import zenoh
 
-from groundstation.config.mocap_config import MocapConfig, ZenohSettings
+from groundstation.config.mocap_config import MocapConfig, ZenohSettings, ZenohTls
 from groundstation.core.mocap_frame import MocapFrame
 from groundstation.core.mocap_gate import (
     MocapGate,
@@ -62,17 +62,44 @@ class ZenohSessionError(GroundstationError, ConnectionError):
 
 
 def build_zenoh_config(settings: ZenohSettings) -> zenoh.Config:
-    """A zenoh.Config with exactly the given mode, endpoints and scouting.
+    """A zenoh.Config with exactly the given mode, endpoints, scouting and TLS.
 
     ``listen`` is always written, so an empty list really listens nowhere instead of zenoh's
-    mode-dependent default (``tcp/[::]:0`` for peers, ``tcp/[::]:7447`` for routers).
+    mode-dependent default (``tcp/[::]:0`` for peers, ``tcp/[::]:7447`` for routers). Both ends
+    of the mocap link (the ground station's subscriber, the mock's publisher) are built here.
     """
     cfg = zenoh.Config()
     cfg.insert_json5("mode", json.dumps(settings.mode))
     cfg.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
     cfg.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     cfg.insert_json5("scouting/multicast/enabled", json.dumps(settings.multicast_scouting))
+    if settings.tls is not None:
+        for key, value in _tls_entries(settings.tls).items():
+            cfg.insert_json5(key, json.dumps(value))
     return cfg
+
+
+def _tls_entries(tls: ZenohTls) -> dict[str, object]:
+    """zenoh 1.x ``transport/link/tls`` keys (and the protocol whitelist) for ``tls``.
+
+    Only TLS links are opened or accepted, so an address learnt by gossip never yields a plain
+    TCP session. The same identity serves the listener and outgoing connections; with
+    ``mutual`` a listener demands a CA-signed certificate (``enable_mtls``) and a connecting
+    side presents its own. Server names are always verified against the endpoint's host.
+    """
+    base = "transport/link/tls/"
+    entries: dict[str, object] = {
+        "transport/link/protocols": ["tls"],
+        base + "root_ca_certificate": str(tls.ca_file),
+        base + "listen_certificate": str(tls.identity.cert_file),
+        base + "listen_private_key": str(tls.identity.key_file),
+        base + "enable_mtls": tls.mutual,
+        base + "verify_name_on_connect": True,
+    }
+    if tls.mutual:
+        entries[base + "connect_certificate"] = str(tls.identity.cert_file)
+        entries[base + "connect_private_key"] = str(tls.identity.key_file)
+    return entries
 
 
 def open_session(settings: ZenohSettings) -> zenoh.Session:
@@ -80,9 +107,10 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
     try:
         return zenoh.open(build_zenoh_config(settings))
     except zenoh.ZError as exc:
+        tls = " over TLS" if settings.tls is not None else ""
         raise ZenohSessionError(
-            f"cannot open zenoh session (mode {settings.mode}, connect {list(settings.connect)}, "
-            f"listen {list(settings.listen)}): {_one_line(exc)}"
+            f"cannot open zenoh session{tls} (mode {settings.mode}, connect "
+            f"{list(settings.connect)}, listen {list(settings.listen)}): {_one_line(exc)}"
         ) from None
 
 

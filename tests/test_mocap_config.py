@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -181,3 +182,126 @@ def test_the_room_bounds_the_mocap_origin_and_the_gate() -> None:
     assert parse_mocap_config(small).gate.max_position_m == 12.5
     with pytest.raises(CalibrationError, match=r"gate\.max_position_m = 1e\+300"):
         parse_mocap_config(base.replace("[gate]", "[gate]\nmax_position_m = 1e300"))
+
+
+# -- [zenoh.tls] ------------------------------------------------------------------------------
+
+CERT_PEM = "-----BEGIN CERTIFICATE-----\nMIIB\n-----END CERTIFICATE-----\n"
+KEY_PEM = "-----BEGIN PRIVATE KEY-----\nMIGH\n-----END PRIVATE KEY-----\n"
+TLS_BLOCK = """
+[zenoh.tls]
+ca_file = "tls/ca.pem"
+cert_file = "tls/gs.pem"
+key_file = "tls/gs.key"
+"""
+
+
+def tls_dir(tmp_path: Path) -> Path:
+    """A calibration directory with PEM-looking files under tls/ (keys owner-only)."""
+    d = tmp_path / "tls"
+    d.mkdir()
+    for name in ("ca.pem", "gs.pem", "mock.pem"):
+        (d / name).write_text(CERT_PEM)
+    for name in ("gs.key", "mock.key"):
+        (d / name).write_text(KEY_PEM)
+        (d / name).chmod(0o600)
+    return tmp_path
+
+
+def _swap_for_a_directory(path: Path) -> None:
+    path.unlink()
+    path.mkdir()
+
+
+def tls_text(extra: str = "") -> str:
+    text = edit(GOOD, 'connect = ["tcp/192.168.1.10:7447"]', 'connect = ["tls/192.168.1.10:7447"]')
+    return edit(text, "\n[gate]", TLS_BLOCK + extra + "\n[gate]")
+
+
+def test_without_a_tls_table_the_link_is_plain_tcp() -> None:
+    assert parse_mocap_config(GOOD).zenoh.tls is None
+    assert load_mocap_config(SHIPPED).zenoh.tls is None
+
+
+def test_tls_paths_are_under_the_calibration_directory_and_mutual_by_default(
+    tmp_path: Path,
+) -> None:
+    cal = tls_dir(tmp_path)
+    path = cal / "mocap.toml"
+    path.write_text(tls_text(), encoding="utf-8")
+    tls = load_mocap_config(path).zenoh.tls
+    assert tls is not None
+    assert tls.mutual  # the documented default
+    assert tls.ca_file == (cal / "tls" / "ca.pem").resolve()
+    assert tls.identity.cert_file == (cal / "tls" / "gs.pem").resolve()
+    assert tls.identity.key_file == (cal / "tls" / "gs.key").resolve()
+    # No publisher certificate named: the mock presents the ground station's own.
+    assert tls.counterpart_identity == tls.identity
+
+
+def test_the_counterpart_presents_the_publisher_certificate(tmp_path: Path) -> None:
+    cal = tls_dir(tmp_path)
+    extra = (
+        'mutual = true\npublisher_cert_file = "tls/mock.pem"\npublisher_key_file = "tls/mock.key"\n'
+    )
+    z = parse_mocap_config(tls_text(extra), base_dir=cal).zenoh
+    assert z.tls is not None
+    mock = z.counterpart()
+    assert mock.connect == ("tls/192.168.1.10:7447",)
+    assert mock.tls is not None
+    assert mock.tls.identity.cert_file == (cal / "tls" / "mock.pem").resolve()
+    assert mock.tls.counterpart_identity == z.tls.identity
+    assert mock.tls.ca_file == z.tls.ca_file and mock.tls.mutual
+    assert mock.counterpart().tls == z.tls
+
+
+@pytest.mark.parametrize(
+    ("extra", "field", "why"),
+    [
+        ('publisher_cert_file = "tls/mock.pem"\n', "zenoh.tls.publisher_key_file", "go together"),
+        ("mutual = 1\n", "zenoh.tls.mutual", "true or false"),
+        ('cipher = "rc4"\n', "zenoh.tls.cipher", "unknown key"),
+    ],
+)
+def test_tls_table_errors_are_one_line(tmp_path: Path, extra: str, field: str, why: str) -> None:
+    cal = tls_dir(tmp_path)
+    with pytest.raises(CalibrationError) as info:
+        parse_mocap_config(tls_text(extra), "lab/mocap.toml", base_dir=cal)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("lab/mocap.toml: ")
+    assert field in msg and why in msg, msg
+
+
+@pytest.mark.parametrize(
+    ("damage", "field", "why"),
+    [
+        (lambda d: (d / "tls" / "ca.pem").unlink(), "zenoh.tls.ca_file", "No such file"),
+        (lambda d: (d / "tls" / "gs.key").chmod(0o640), "zenoh.tls.key_file", "chmod 600"),
+        (lambda d: (d / "tls" / "gs.key").chmod(0o604), "zenoh.tls.key_file", "too open"),
+        (lambda d: (d / "tls" / "gs.pem").write_text(KEY_PEM), "zenoh.tls.cert_file", "certificate"),
+        (lambda d: (d / "tls" / "gs.key").write_text(CERT_PEM), "zenoh.tls.key_file", "private key"),
+        (lambda d: _swap_for_a_directory(d / "tls" / "ca.pem"), "zenoh.tls.ca_file",
+         "not a regular file"),
+    ],
+)  # fmt: skip
+def test_tls_files_are_checked_at_load(
+    tmp_path: Path, damage: Callable[[Path], object], field: str, why: str
+) -> None:
+    cal = tls_dir(tmp_path)
+    parse_mocap_config(tls_text(), base_dir=cal)  # loads before the damage
+    damage(cal)
+    with pytest.raises(CalibrationError) as info:
+        parse_mocap_config(tls_text(), "lab/mocap.toml", base_dir=cal)
+    msg = str(info.value)
+    assert "\n" not in msg and msg.startswith("lab/mocap.toml: ")
+    assert field in msg and why in msg, msg
+
+
+def test_tls_and_endpoints_must_agree(tmp_path: Path) -> None:
+    cal = tls_dir(tmp_path)
+    plain_with_tls = edit(GOOD, "\n[gate]", TLS_BLOCK + "\n[gate]")
+    with pytest.raises(CalibrationError, match=r"zenoh\.connect = .*every endpoint must be tls/"):
+        parse_mocap_config(plain_with_tls, base_dir=cal)
+    tls_without = edit(GOOD, '["tcp/192.168.1.10:7447"]', '["tls/192.168.1.10:7447"]')
+    with pytest.raises(CalibrationError, match=r"zenoh\.connect = .*need a \[zenoh\.tls\] table"):
+        parse_mocap_config(tls_without)

@@ -397,6 +397,7 @@ def _mocap(args: argparse.Namespace) -> int:
     )
     mocap_cfg = _optional("groundstation.config.mocap_config")
     if mocap_cfg is not None:
-        _validated(path, new, mocap_cfg.load_mocap_config)
+        # [zenoh.tls] paths are relative to the real directory, not the temporary copy's.
+        _validated(path, new, lambda p: mocap_cfg.load_mocap_config(p, base_dir=path.parent))
     _confirm_and_write(path, old, new, args.write)
     return 0

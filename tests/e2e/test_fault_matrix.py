@@ -373,33 +373,24 @@ def test_solver_failure_and_geofence_breaches_hand_to_px4_land(
 ) -> None:
     """Solver failure injected 2 s into the trial (``fly --test-solver-failure-after``): every
     step takes the safe fallback; after max_solver_fallbacks in a row, PX4 land. Reference-driven
-    breach: a waypoint on the fence (x = 1.8 m), which mocap noise and overshoot cross: PX4 land.
-    Disturbance-driven: a 0.6 N gust in x for 2 s pushes the hover at x = 1.2 m through it."""
+    breach: :func:`test_a_reference_leaving_the_geofence_is_refused_before_arming`.
+    Disturbance-driven: a 0.8 N gust in x for 1 s pushes the hover at x = 1.5 m
+    through it."""
 
     def mission_for(lab: Lab, name: str) -> Path:
-        if name == "fence_reference":
-            path = lab.work / "edge.toml"
-            path.write_text(
-                lab.mission("point_to_point")
-                .read_text()
-                .replace("position_m = [0.5, 0.0, 1.0]", "position_m = [1.8, 0.0, 1.0]")
-                .replace("position_m = [-0.5, 0.0, 1.0]", "position_m = [1.3, 0.0, 1.0]")
-            )
-            load_mission(path)
-            return path
         if name == "fence_disturbance":
-            return hover_mission(lab.work, "near_edge", (1.2, 0.0, 1.0))
+            return hover_mission(lab.work, "near_edge", (1.5, 0.0, 1.0))
         return lab.mission("hover")
 
     rows = start_rows(
         new_lab,
         truth,
-        ["solver", "fence_reference", "fence_disturbance"],
+        ["solver", "fence_disturbance"],
         mission_for=mission_for,
         fly_args=lambda name: ("--test-solver-failure-after", "2") if name == "solver" else (),
     )
     wait_trials(rows)
-    rows["fence_disturbance"].lab.faults({"wind": [0.6, 0.0, 0.0]}, for_s=2.0)
+    rows["fence_disturbance"].lab.faults({"wind": [0.8, 0.0, 0.0]}, for_s=1.0)
     codes = {name: row.flight.wait(90.0) for name, row in rows.items()}
     logs = {name: check_pass(r.lab, r.flight, r.rec, r.mission) for name, r in rows.items()}
 
@@ -410,10 +401,30 @@ def test_solver_failure_and_geofence_breaches_hand_to_px4_land(
         d for d in solver.topic("/control/diagnostics") if "injected" in str(d.get("status"))
     ]
     assert len(fallbacks) >= FsmConfig().max_solver_fallbacks
-    for name in ("fence_reference", "fence_disturbance"):
-        log = logs[name]
-        assert codes[name] == EXIT_ENDED_EARLY and log is not None and log.complete, name
-        assert has_event(log, "fsm", "fault: geofence breach: PX4 land"), name
+    fence = logs["fence_disturbance"]
+    assert codes["fence_disturbance"] == EXIT_ENDED_EARLY and fence is not None and fence.complete
+    assert has_event(fence, "fsm", "fault: geofence breach: PX4 land")
+
+
+def test_a_reference_leaving_the_geofence_is_refused_before_arming(lab: Lab) -> None:
+    """Reference-driven breach: a waypoint 0.2 m outside the fence. The mission loader checks
+    the reference's exact extent against the fence, so ``fly`` exits 2 with one line and never
+    arms. (A reference *on* the fence, x = 1.8 m after a 2.3 m step, was flown inside it by the
+    LQR in every run: no breach to answer.)"""
+    lab.start_mock()
+    path = lab.work / "outside.toml"
+    path.write_text(
+        lab.mission("point_to_point")
+        .read_text()
+        .replace("position_m = [0.5, 0.0, 1.0]", "position_m = [2.0, 0.0, 1.0]")
+    )
+    flight = lab.fly(path, "lqr")
+    assert flight.wait(30.0) == EXIT_ENDED_EARLY
+    err = flight.proc.stderr()
+    assert "geofence" in err and "Traceback" not in err, err
+    status = lab.status()
+    assert not status["armed"] and status["on_ground"]
+    assert not flight.log_path.exists()
 
 
 # ------------------------------------------------------------------------------ PX4 takes it

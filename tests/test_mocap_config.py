@@ -305,3 +305,9 @@ def test_tls_and_endpoints_must_agree(tmp_path: Path) -> None:
     tls_without = edit(GOOD, '["tcp/192.168.1.10:7447"]', '["tls/192.168.1.10:7447"]')
     with pytest.raises(CalibrationError, match=r"zenoh\.connect = .*need a \[zenoh\.tls\] table"):
         parse_mocap_config(tls_without)
+
+
+def test_a_path_with_a_nul_byte_is_one_line(tmp_path: Path) -> None:
+    text = edit(tls_text(), 'ca_file = "tls/ca.pem"', 'ca_file = "tls/ca.pem\\u0000"')
+    with pytest.raises(CalibrationError, match=r"zenoh\.tls\.ca_file = .*not a usable path"):
+        parse_mocap_config(text, base_dir=tls_dir(tmp_path))

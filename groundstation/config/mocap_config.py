@@ -358,8 +358,9 @@ def _pem_file(
     name = t.string(key)
     if not name:
         raise t.error(key, name, f"must name {what} file")
-    p = (base_dir / name).resolve()
+    p = base_dir / name
     try:
+        p = p.resolve()
         st = p.stat()
         if not stat.S_ISREG(st.st_mode):
             raise t.error(key, name, f"{p} is not a regular file")
@@ -374,6 +375,8 @@ def _pem_file(
         data = p.read_bytes()
     except OSError as exc:
         raise t.error(key, name, f"{p}: cannot read ({exc.strerror or exc})") from None
+    except ValueError as exc:  # a NUL byte in the path
+        raise t.error(key, name, f"not a usable path ({exc})") from None
     found = marker.search(data) if isinstance(marker, re.Pattern) else marker in data
     if not found:
         raise t.error(key, name, f"{p} is not {what}")

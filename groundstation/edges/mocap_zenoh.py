@@ -2,7 +2,8 @@
 
 One key per rigid body (``MocapConfig.key_for(body)``, ``mocap/<body>/pose`` by default). Nothing
 happens at import or construction: :meth:`MocapSubscriber.start` / :meth:`MocapPublisher.start`
-open (or adopt) a session, :meth:`close` ends it; both are context managers.
+open (or adopt) a session, :meth:`close` ends it; both are context managers. Both sessions are
+configured by :func:`build_zenoh_config`, mutual TLS included when mocap.toml has ``[zenoh.tls]``.
 
 Threads: zenoh runs subscriber callbacks on its own threads. :class:`MocapSubscriber` guards its
 state with a lock, so :meth:`MocapSubscriber.latest` and :meth:`MocapSubscriber.status` are safe

@@ -22,6 +22,9 @@ from groundstation.live.stats import BAD_LINK_COUNTERS, BAD_MOCAP_COUNTERS, Grow
 
 POLL_S = 0.2
 """How often the supervisor looks at the link, s."""
+ORIGIN_RESEND_S = 1.0
+"""SET_GPS_GLOBAL_ORIGIN has no ACK: it is sent again this often until PX4's GPS_GLOBAL_ORIGIN
+confirms it (a lost datagram must not leave PX4 without an origin and arming refused), s."""
 
 
 class Supervisor:
@@ -46,7 +49,8 @@ class Supervisor:
         self._watch = GrowthWatch()
         self._undecoded_said: set[int] = set()
         self.origin_sent = False
-        """PX4 acknowledged the global origin."""
+        """PX4 confirmed the global origin (its GPS_GLOBAL_ORIGIN)."""
+        self._origin_sent_t: float | None = None
         self.params_done = False
         """The PX4 parameters have been read (or failed to be)."""
         self.params: dict[str, float] = {}
@@ -60,7 +64,13 @@ class Supervisor:
         next_counters = self._clock() + self.s.counters_interval_s
         while True:
             if link.vehicle is not None and not self.origin_sent:
-                await self._set_origin()
+                if link.telemetry().global_origin is not None and self._origin_sent_t is not None:
+                    self._origin_confirmed()
+                elif (
+                    self._origin_sent_t is None
+                    or self._clock() - self._origin_sent_t >= ORIGIN_RESEND_S
+                ):
+                    await self._set_origin()
             if link.vehicle is not None and not self.params_done:
                 await self._read_params()
             now = self._clock()
@@ -76,6 +86,10 @@ class Supervisor:
         except (TimeoutError, ConnectionError) as exc:
             self._on_event(Event("origin_failed", f"global origin: {exc}", 3))
             return
+        self._origin_sent_t = self._clock()
+
+    def _origin_confirmed(self) -> None:
+        o = self.s.mocap.origin
         self.origin_sent = True
         self._on_event(
             Event("origin", f"global origin set: {o.lat_deg:.6f}, {o.lon_deg:.6f}, {o.alt_m:.1f} m")

@@ -271,6 +271,18 @@ AIR = replace(GOOD, armed=True, offboard=True, on_ground=False)
         ),
         (at("px4_land"), replace(AIR, px4_landing=True, armed=False), "landed", "none", "", ""),
         (at("abort"), replace(AIR, offboard=False), "abort", "none", "px4_land", ""),
+        # a pilot's RC mode: hands off (no land request), in abort and during the hand-over
+        (at("abort"), replace(AIR, offboard=False, pilot_mode=True), "abort", "none", "", ""),
+        (
+            at("abort", pilot_took=True),
+            replace(AIR, offboard=False, pilot_mode=False),
+            "abort",
+            "none",
+            "",
+            "",
+        ),
+        (at("px4_land"), replace(AIR, offboard=False, pilot_mode=True), "abort", "none", "", ""),
+        (at("abort", pilot_took=True), replace(AIR, armed=False), "landed", "none", "", ""),
     ],
 )
 def test_transitions(
@@ -642,3 +654,19 @@ def test_a_landing_never_asks_for_a_disarm_before_px4_reports_landed() -> None:
         t += dt
     assert disarms and all(landed for _, landed in disarms)
     assert fsm.state == "landed"
+
+
+def test_a_pilot_who_takes_the_vehicle_is_never_asked_to_hand_it_back() -> None:
+    """PX4 leaves OFFBOARD for POSCTL (an RC switch) mid-trial: we stop streaming and, for as long
+    as the vehicle is armed, send no request at all, even when the pilot later picks a mode that
+    is not a pilot's (AUTO.LOITER); the flight ends when PX4 disarms."""
+    m, a = step(CFG, at("trial", since_s=0.0), replace(AIR, now_s=1.0, offboard=False))
+    assert m.state == "abort" and a.stream == "none"
+    requests = []
+    for k in range(200):  # 20 s at 10 Hz, the pilot in POSCTL then in AUTO.LOITER
+        pilot = k < 100
+        m, a = step(CFG, m, replace(AIR, now_s=1.1 + 0.1 * k, offboard=False, pilot_mode=pilot))
+        requests.append(a.request)
+    assert m.pilot_took and requests == [None] * 200
+    m, a = step(CFG, m, replace(AIR, now_s=30.0, offboard=False, armed=False))
+    assert m.state == "landed" and not m.pilot_took

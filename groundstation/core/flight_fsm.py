@@ -30,7 +30,10 @@ Faults and their responses (each one tested):
 - solver failing ``max_solver_fallbacks`` ticks in a row -> hand to PX4 land;
 - geofence breach -> hand to PX4 land;
 - operator abort in the air, or a stop signal -> hand to PX4 land; on the ground -> disarm;
-- PX4 leaves OFFBOARD in the air (RC, a GCS, its own failsafe) -> stop commanding (abort).
+- PX4 leaves OFFBOARD in the air (RC, a GCS, its own failsafe) -> stop commanding (abort); from
+  abort, PX4 is asked to land unless a pilot flies it (a pilot's mode: MANUAL, STABILIZED, ACRO,
+  ALTCTL, POSCTL): once a pilot has the vehicle in this flight, we never ask PX4 for anything
+  again and wait for the disarm.
 "Hand to PX4 land" = request AUTO.LAND, keep streaming until PX4 reports the mode, then stop; the
 request is repeated every ``handover_retry_s`` until PX4 reports it (a lost command or ACK must
 not leave the vehicle with us for ever). A disarm that PX4 did not carry out is repeated alike.
@@ -164,6 +167,8 @@ class FsmInputs:
     """PX4's land detector reports landed (EXTENDED_SYS_STATE landed_state ON_GROUND)."""
     near_start_wide: bool = False
     """Within ``takeoff_wide_tolerance_m`` of the trial's start point."""
+    pilot_mode: bool = False
+    """PX4 is in a mode a pilot flies (MANUAL, STABILIZED, ACRO, ALTCTL, POSCTL): an RC switch."""
 
 
 @dataclass(frozen=True)
@@ -213,6 +218,8 @@ class FsmState:
     armed."""
     takeoff_late: bool = False
     """The take-off passed ``takeoff_timeout_s``: the trial starts in the wider band."""
+    pilot_took: bool = False
+    """A pilot's mode was seen after we stopped commanding: hands off until disarmed."""
 
 
 AIRBORNE = (FlightState.TAKEOFF, FlightState.TRIAL, FlightState.LANDING)
@@ -614,6 +621,12 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
             return _enter(m, FlightState.ABORT, now), Action(
                 Stream.NONE, event="fault: link lost before PX4 took over: its failsafe lands"
             )
+        if i.pilot_mode:
+            return _enter(m, FlightState.ABORT, now, pilot_took=True), Action(
+                Stream.NONE,
+                event="a pilot took the vehicle during the hand-over to PX4 land (RC mode): "
+                "not asking again",
+            )
         stream = Stream.HOLD if not i.mocap_fresh else Stream.LANDING
         last = m.request_s if m.request_s is not None else m.since_s
         if now - last >= c.handover_retry_s:
@@ -623,12 +636,18 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         return m, Action(stream)
 
     if s == "abort":
-        if i.link_up and i.armed and not i.px4_landing:
+        if i.armed and i.pilot_mode and not m.pilot_took:
+            return replace(m, pilot_took=True), Action(
+                Stream.NONE,
+                event="a pilot flies the vehicle (RC mode): not asking PX4 for anything until "
+                "it is disarmed",
+            )
+        if i.link_up and i.armed and not i.px4_landing and not m.pilot_took:
             if m.request_s is None or now - m.request_s >= c.handover_retry_s:
                 return replace(m, request_s=now), Action(Stream.NONE, Px4Request.PX4_LAND)
             return m, Action(Stream.NONE)
         if not i.armed:
-            return _enter(m, FlightState.LANDED, now), Action(
+            return _enter(m, FlightState.LANDED, now, pilot_took=False), Action(
                 Stream.NONE, event="disarmed after abort"
             )
         return m, Action(Stream.NONE)

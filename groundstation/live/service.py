@@ -42,6 +42,7 @@ from groundstation.core.mocap_gate import MocapSample
 from groundstation.core.pipeline import ControlPipeline
 from groundstation.core.signals import AttitudeSetpoint
 from groundstation.edges.mavlink.px4_link import Px4Link
+from groundstation.edges.mavlink.px4_modes import is_pilot_mode
 from groundstation.edges.mavlink.wire import LandedState
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.mocap_zenoh import MocapSubscriber, post_to_loop
@@ -319,7 +320,13 @@ class LiveService:
         ess = tel.extended_sys_state
         landed = ess is not None and ess.landed_state == LandedState.ON_GROUND
         return Px4State(
-            link.link_up(), hb.armed, name == "OFFBOARD", name == "AUTO.LAND", name, landed
+            link.link_up(),
+            hb.armed,
+            name == "OFFBOARD",
+            name == "AUTO.LAND",
+            name,
+            landed,
+            pilot=is_pilot_mode(name),
         )
 
     def _preflight_check(self, now: float) -> PreflightRefusal | None:

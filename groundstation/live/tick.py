@@ -64,6 +64,8 @@ class Px4State:
     """The mode's name ('' before the first heartbeat)."""
     landed: bool = False
     """PX4's land detector says landed (EXTENDED_SYS_STATE landed_state ON_GROUND)."""
+    pilot: bool = False
+    """In a mode a pilot flies (MANUAL, STABILIZED, ACRO, ALTCTL, POSCTL)."""
 
 
 @dataclass(frozen=True)
@@ -314,6 +316,7 @@ class ControlTick:
             command=i.command,
             arm_result=i.arm_result,
             px4_landed=i.px4.landed,
+            pilot_mode=i.px4.pilot,
         )
 
     def _stream(self, i: TickInputs, kind: Stream, events: list[Event]) -> Sent:

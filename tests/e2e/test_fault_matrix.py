@@ -436,8 +436,8 @@ def test_low_battery_and_a_pilot_taking_the_mode_leave_the_vehicle_to_px4(
     """Low battery: the charge drops to 6 % (below BAT_CRIT_THR 7 %) with COM_LOW_BAT_ACT = 2:
     PX4's battery failsafe lands, whatever OFFBOARD says; the ground station sees PX4 leave
     OFFBOARD and stops commanding. A pilot switches to POSCTL (as with the RC mode switch): PX4
-    holds; the ground station stops commanding and (the state machine's abort) asks PX4 land
-    every handover_retry_s, which PX4 accepts: the vehicle lands."""
+    holds; the ground station stops commanding and leaves the vehicle to the pilot (no request
+    while it stays armed); the pilot lands it (AUTO.LAND) and the flight ends with the disarm."""
     rows = start_rows(
         new_lab,
         truth,
@@ -450,8 +450,14 @@ def test_low_battery_and_a_pilot_taking_the_mode_leave_the_vehicle_to_px4(
     )
     wait_trials(rows)
     assert rows["battery"].lab.control({"cmd": "battery", "remaining": 0.06})["ok"]
-    reply = rows["rc_mode"].lab.control({"cmd": "rc_mode", "mode": "POSCTL"})
+    pilot = rows["rc_mode"].lab
+    reply = pilot.control({"cmd": "rc_mode", "mode": "POSCTL"})
     assert reply["ok"] and reply["mode"] == "POSCTL", reply
+    time.sleep(3.0 * FsmConfig().handover_retry_s)  # long enough for the old retries to show
+    held = pilot.status()
+    assert held["armed"] and held["mode"] == "POSCTL" and not held["on_ground"], held
+    reply = pilot.control({"cmd": "rc_mode", "mode": "AUTO.LAND"})
+    assert reply["ok"] and reply["mode"] == "AUTO.LAND", reply
     codes = {name: row.flight.wait(90.0) for name, row in rows.items()}
     logs = {name: check_pass(r.lab, r.flight, r.rec, r.mission) for name, r in rows.items()}
 
@@ -463,6 +469,8 @@ def test_low_battery_and_a_pilot_taking_the_mode_leave_the_vehicle_to_px4(
     rc = logs["rc_mode"]
     assert codes["rc_mode"] == EXIT_ENDED_EARLY and rc is not None and rc.complete
     assert has_event(rc, "fsm", "PX4 left OFFBOARD: stopped streaming")
+    assert has_event(rc, "fsm", "a pilot flies the vehicle")
+    assert not has_event(rc, "command", "px4_land"), "asked PX4 to land over the pilot"
 
 
 # ------------------------------------------------------------------------------ ground station

@@ -183,3 +183,22 @@ TERMINATION = Px4Mode(Px4MainMode.TERMINATION)
 """TERMINATION (motors cut)."""
 POSCTL = Px4Mode(Px4MainMode.POSCTL, Px4PosctlSubMode.POSCTL)
 """POSCTL."""
+
+
+PILOT_MAIN_MODES = frozenset(
+    {
+        Px4MainMode.MANUAL,
+        Px4MainMode.STABILIZED,
+        Px4MainMode.ACRO,
+        Px4MainMode.ALTCTL,
+        Px4MainMode.POSCTL,
+    }
+)
+"""Main modes a pilot flies with sticks (PX4 ``px4_custom_mode.h``; an RC mode switch selects
+them): a ground station that lost OFFBOARD to one of these must leave the vehicle alone."""
+
+
+def is_pilot_mode(name: str) -> bool:
+    """Whether PX4's display name (``Px4Mode.name``) is a pilot's mode (plain, no sub mode such as
+    POSCTL.ORBIT, which a GCS commands)."""
+    return name in {m.name for m in PILOT_MAIN_MODES}

@@ -9,7 +9,9 @@ highest sustained rate), ``dashboard`` (control-tick jitter and latency with a h
 on the dashboard vs none, alternating flights), ``fuzz`` (generated bad inputs per surface:
 missions, calibration, mocap packets, MAVLink to the ground station and to the mock vehicle;
 counts of ok, refused, tracebacks, hangs, silently wrong;
-exit 1 if any of the last three). The machine is shared: figures are medians over repeats.
+exit 1 if any of the last three), ``soak`` (load: mocap at 1 kHz with CPU hogs, missed ticks
+and latency; soak: a long flight, memory slopes and socket queues). The machine is shared:
+figures are medians over repeats.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from groundstation.config.mission_loader import load_mission
 from groundstation.errors import UsageError
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
-SECTIONS = ("sim", "controllers", "tube", "campaign", "log", "e2e", "dashboard", "fuzz")
+SECTIONS = ("sim", "controllers", "tube", "campaign", "log", "e2e", "dashboard", "fuzz", "soak")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -64,6 +66,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--inputs", type=int, default=100_000, help="fuzz: inputs per surface (default 100000)"
+    )
+    p.add_argument(
+        "--load-s",
+        type=float,
+        default=60.0,
+        help="soak: load flight length, s (0 = skip; default 60)",
+    )
+    p.add_argument(
+        "--soak-s",
+        type=float,
+        default=1800.0,
+        help="soak: soak flight length, s (0 = skip; default 1800)",
+    )
+    p.add_argument(
+        "--hogs", type=int, default=2, help="soak: CPU hogs during the load flight (default 2)"
     )
     p.add_argument("--calibration", default=None, help="calibration directory")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -169,6 +186,16 @@ def run(args: argparse.Namespace) -> int:
         from groundstation.bench.fuzz import bench_fuzz
 
         figures["fuzz"] = bench_fuzz(args.inputs, progress=_progress)
+    if "soak" in sections:
+        from groundstation.bench.soak import bench_load_and_soak
+
+        figures["soak"] = bench_load_and_soak(
+            load_s=args.load_s,
+            soak_s=args.soak_s,
+            hogs=args.hogs,
+            calibration=args.calibration,
+            progress=_progress,
+        )
     failed = 1 if figures.get("fuzz", {}).get("failures") else 0
     if args.json:
         print(json.dumps(figures, indent=2))
@@ -224,6 +251,10 @@ def _print(f: dict[str, Any]) -> None:
         from groundstation.bench.fuzz import format_fuzz
 
         print(format_fuzz(f["fuzz"]))
+    if "soak" in f:
+        from groundstation.bench.soak import format_load_and_soak
+
+        print(format_load_and_soak(f["soak"]))
 
 
 def _progress(message: str) -> None:

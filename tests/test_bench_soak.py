@@ -1,0 +1,144 @@
+"""The pure parts of the load and soak bench: slopes, /proc parsing, hogs always cleaned up."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from groundstation.bench.proc_watch import (
+    cpu_hogs,
+    least_squares_slope,
+    parse_proc_net,
+    proc_status,
+    rss_slope_mb_per_10min,
+)
+from groundstation.bench.soak import circle_mission_text, set_mocap_rate
+from groundstation.config.mission_loader import load_mission
+
+SLEEPER = (sys.executable, "-c", "import time; time.sleep(60)")
+
+
+def test_slope_of_a_line_is_its_gradient() -> None:
+    t = [0.0, 5.0, 10.0, 15.0, 20.0]
+    y = [3.0 + 0.25 * x for x in t]
+    slope = least_squares_slope(t, y)
+    assert slope is not None
+    assert abs(slope - 0.25) < 1e-12
+
+
+def test_slope_needs_two_distinct_times() -> None:
+    assert least_squares_slope([1.0], [5.0]) is None
+    assert least_squares_slope([2.0, 2.0], [1.0, 9.0]) is None
+
+
+def test_rss_slope_uses_the_second_half_only() -> None:
+    # Start-up growth in the first half (kB), then +1 MiB every 60 s: 10 MiB per 10 min.
+    t = [float(x) for x in range(0, 1201, 5)]
+    rss = [100_000.0 + (50.0 * x if x < 600 else 30_000.0 + 1024.0 * (x - 600) / 60.0) for x in t]
+    slope = rss_slope_mb_per_10min(t, rss, 0.0, 1200.0)
+    assert slope is not None
+    assert abs(slope - 10 * 1024 * 1024 / 1e6) < 1e-6
+
+
+def test_rss_slope_flat_memory_is_zero_and_few_samples_none() -> None:
+    t = [float(x) for x in range(0, 600, 5)]
+    flat = rss_slope_mb_per_10min(t, [200_000.0] * len(t), 0.0, 600.0)
+    assert flat is not None
+    assert abs(flat) < 1e-9
+    assert rss_slope_mb_per_10min([0.0, 590.0], [1.0, 2.0], 0.0, 600.0) is None
+
+
+def test_proc_net_sums_the_queues_of_the_given_inodes() -> None:
+    table = (
+        "  sl  local_address rem_address   st tx_queue rx_queue tr tm->when retrnsmt   uid  "
+        "timeout inode ref pointer drops\n"
+        "  1: 0100007F:3039 0100007F:303A 01 00000010:00000200 00:00000000 00000000  1000 "
+        "       0 4242 2 0000000000000000 0\n"
+        "  2: 0100007F:3040 00000000:0000 07 00000001:00000FFF 00:00000000 00000000  1000 "
+        "       0 9999 2 0000000000000000 0\n"
+    )
+    assert parse_proc_net(table, {4242}) == (0x10, 0x200)
+    assert parse_proc_net(table, {4242, 9999}) == (0x11, 0x200 + 0xFFF)
+    assert parse_proc_net(table, {1}) == (0, 0)
+
+
+def test_proc_status_reads_this_process() -> None:
+    st = proc_status(os.getpid())
+    assert st is not None
+    assert st["VmRSS"] > 0 and st["Threads"] >= 1
+    assert proc_status(2**22 + 12345) is None
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    return False
+
+
+def test_hogs_are_killed_and_reaped_on_normal_exit() -> None:
+    with cpu_hogs(2, SLEEPER) as procs:
+        pids = [p.pid for p in procs]
+        assert len(pids) == 2
+        assert all(p.poll() is None for p in procs)
+    assert all(p.returncode is not None for p in procs)
+    assert all(_gone(pid) for pid in pids)
+
+
+def test_hogs_are_killed_when_the_body_raises() -> None:
+    pids: list[int] = []
+    with pytest.raises(KeyboardInterrupt), cpu_hogs(2, SLEEPER) as procs:
+        pids = [p.pid for p in procs]
+        raise KeyboardInterrupt
+    assert len(pids) == 2
+    assert all(_gone(pid) for pid in pids)
+
+
+def test_hogs_started_before_a_failing_start_are_killed(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    started: list[int] = []
+    real_popen = subprocess.Popen
+
+    class Boom(Exception):
+        pass
+
+    def popen(*args: Any, **kwargs: Any) -> subprocess.Popen[bytes]:
+        # The second hog cannot start: the first must still be killed.
+        if started:
+            raise Boom
+        p: subprocess.Popen[bytes] = real_popen(*args, **kwargs)
+        started.append(p.pid)
+        return p
+
+    monkeypatch.setattr(subprocess, "Popen", popen)
+    with pytest.raises(Boom), cpu_hogs(2, SLEEPER):
+        pass
+    assert len(started) == 1
+    assert _gone(started[0])
+
+
+def test_circle_mission_lasts_about_the_asked_length(tmp_path: Path) -> None:
+    for trial_s in (60.0, 600.0, 1800.0):
+        path = tmp_path / "m.toml"
+        path.write_text(circle_mission_text("soak", 30.0, trial_s))
+        m = load_mission(path)
+        # The loader adds 2 s after the trial's end.
+        assert abs(m.duration_s - (trial_s + 2.0)) < 1e-3
+
+
+def test_set_mocap_rate_sets_expected_and_minimum(tmp_path: Path) -> None:
+    from groundstation.config.mocap_config import load_mocap_config
+
+    dst = tmp_path / "mocap.toml"
+    dst.write_text(Path("calibration/mocap.toml").read_text())
+    set_mocap_rate(dst, 1000.0)
+    cfg = load_mocap_config(dst)
+    assert abs(cfg.gate.expected_rate_hz - 1000.0) < 1e-9
+    assert abs(cfg.gate.min_rate_hz - 800.0) < 1e-9

@@ -1,5 +1,6 @@
-"""Fuzzing the input surfaces: mission files, calibration files, mocap packets, and the two
-MAVLink receive paths (ground station and mock vehicle, in ``bench/fuzz_mavlink.py``).
+"""Fuzzing the input surfaces: mission files, calibration files, mocap packets, the two
+MAVLink receive paths (ground station and mock vehicle, in ``bench/fuzz_mavlink.py``) and the
+log reader (damaged copies of a sim log, in ``bench/fuzz_logs.py``).
 
 Each surface is fed generated inputs (mutants of the repository's own files, or packets of a
 simulated mocap stream with faults injected) and every outcome is classified:
@@ -61,7 +62,7 @@ from groundstation.edges.mocap_codec import (
 )
 from groundstation.errors import GroundstationError
 
-SURFACES = ("missions", "calibration", "mocap", "mavlink_ground", "mavlink_mock")
+SURFACES = ("missions", "calibration", "mocap", "mavlink_ground", "mavlink_mock", "logs")
 HANG_S = 5.0
 """An input that takes longer than this is a hang, s."""
 
@@ -416,12 +417,19 @@ def _fuzz_mavlink_mock(
     return fuzz_mavlink_mock(n, seed, progress)
 
 
+def _fuzz_logs(n: int, seed: int = 0, progress: Callable[[str], None] | None = None) -> FuzzCounts:
+    from groundstation.bench.fuzz_logs import fuzz_logs  # it imports this module
+
+    return fuzz_logs(n, seed, progress)
+
+
 FUZZERS: dict[str, Callable[[int, int, Callable[[str], None] | None], FuzzCounts]] = {
     "missions": fuzz_missions,
     "calibration": fuzz_calibration,
     "mocap": fuzz_mocap,
     "mavlink_ground": _fuzz_mavlink_ground,
     "mavlink_mock": _fuzz_mavlink_mock,
+    "logs": _fuzz_logs,
 }
 
 

@@ -31,6 +31,7 @@ from typing import Any
 import orjson
 from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.exceptions import InvalidMagic, McapError, RecordLengthLimitExceeded
+from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import (
     Channel,
@@ -55,8 +56,17 @@ from mcap.summary import Summary
 
 from groundstation.errors import LogError
 
-_PARSE_ERRORS = (McapError, struct.error, ValueError, UnicodeDecodeError, IndexError, KeyError)
-"""What the mcap library raises on bytes that are not a valid record."""
+_PARSE_ERRORS = (
+    McapError,
+    struct.error,
+    ValueError,
+    UnicodeDecodeError,
+    IndexError,
+    KeyError,
+    OverflowError,
+)
+"""What the mcap library raises on bytes that are not a valid record (OverflowError: a length
+field beyond what Python can index)."""
 
 _CRC_SIZE = 4
 """Bytes of the footer's summary CRC field (the last field before the closing magic)."""
@@ -372,12 +382,17 @@ class _Reading:
             except StopIteration:
                 break
             except RecordLengthLimitExceeded:
-                break  # a record longer than the file: cut short (a killed writer's open chunk)
+                # A chunk longer than the file is a killed writer's open chunk (cut short);
+                # another record that long is a damaged length.
+                if self.buf[start] != Opcode.CHUNK:
+                    self.problems.append(f"unreadable from byte {start} of {len(self.buf)}")
+                    self.lost_unknown = True
+                break
             except CRCValidationError:
                 self.problems.append(f"data section (bytes 0-{start}): CRC mismatch")
                 break
             except _PARSE_ERRORS as exc:
-                if stream.tell() < len(self.buf):
+                if stream.tell() < len(self.buf) or not self.cut_at(start):
                     self.problems.append(
                         f"unreadable from byte {start} of {len(self.buf)} ({type(exc).__name__})"
                     )
@@ -393,6 +408,10 @@ class _Reading:
             elif isinstance(rec, MessageIndex):
                 if lost_chunk is not None:
                     lost_chunk += len(rec.records)
+            elif data_end and isinstance(rec, Metadata | Channel | Schema):
+                # The summary's copies, unchecked on this path (its CRC failed or could not be
+                # found): the data section's, checked, are the ones read.
+                continue
             elif isinstance(rec, Metadata):
                 self.metadata[rec.name] = dict(rec.metadata)
             elif isinstance(rec, Channel):
@@ -408,6 +427,17 @@ class _Reading:
                 break
         if lost_chunk is not None:
             self.lose(lost_chunk)
+        n = len(self.buf)
+        if (
+            not closed
+            and not self.lost_unknown
+            and n > MAGIC_SIZE
+            and _has_magic(self.buf, n - MAGIC_SIZE)
+        ):
+            # Its writer closed it: records that stop before the footer are damage, not a cut,
+            # and the messages of the rest of the file cannot be counted.
+            self.problems.append(f"unreadable from byte {start} of {n}, before the footer")
+            self.lost_unknown = True
         if closed:
             end = stream.tell()
             if not data_end:
@@ -418,6 +448,13 @@ class _Reading:
             elif end + MAGIC_SIZE != len(self.buf) or not _has_magic(self.buf, end):
                 self.problems.append(f"bytes {end}-{len(self.buf)} after the footer: damaged")
         return closed
+
+    def cut_at(self, start: int) -> bool:
+        """Whether the end of the file cuts the record at byte ``start`` (its opcode and length,
+        or the length it declares, reach past the last byte): a record that fits but does not
+        parse is damaged."""
+        header = self.buf[start + 1 : start + 9]
+        return len(header) < 8 or start + 9 + int.from_bytes(header, "little") > len(self.buf)
 
     def lose(self, n: int) -> None:
         """Count the messages of a damaged chunk (0: its message indexes were lost too)."""

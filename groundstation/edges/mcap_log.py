@@ -13,6 +13,11 @@ when it is written (so the caller may reuse or change it afterwards) and handed 
 bursts, at every flush and whenever ``chunk_size`` bytes are waiting, because one SDK call per
 message between the simulator's steps runs on cold caches.
 
+Live view: given a :class:`~groundstation.edges.foxglove_live.LiveViewConfig`, the writer also
+serves its channels to Foxglove over the SDK's WebSocket server, a second sink on the same
+context (:mod:`groundstation.edges.foxglove_live`), and hands its messages over at least every
+``hand_over_interval_s`` of log time so the view stays fresh.
+
 Reading (:func:`read_log`) is :func:`groundstation.edges.mcap_read.read_mcap`, the ``mcap``
 library with every CRC checked, plus the checks that the file is a groundstation log.
 
@@ -37,6 +42,7 @@ from typing import TYPE_CHECKING, Any
 import orjson
 
 from groundstation.core.log_time import stamp
+from groundstation.edges.foxglove_live import LiveView, LiveViewConfig
 from groundstation.edges.mcap_read import LogData, read_mcap
 from groundstation.errors import LogError
 
@@ -268,6 +274,7 @@ class LogWriter:
         *,
         chunk_size: int = 64 * 1024,
         flush_interval_s: float = 0.5,
+        live: LiveViewConfig | None = None,
     ) -> None:
         # Imported here, not with the module: readers (analysis, reports) never load the SDK,
         # which registers an exit hook when it is imported.
@@ -276,6 +283,9 @@ class LogWriter:
 
         self.path = Path(path)
         self._context = foxglove.Context()
+        # Before the file: a port in use fails (UsageError) without leaving an empty log.
+        self.live = None if live is None else LiveView(self._context, live)
+        """The live view, if one was asked for (stopped by :meth:`close`)."""
         options = MCAPWriteOptions(compression=None, profile=PROFILE, chunk_size=chunk_size)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -283,6 +293,7 @@ class LogWriter:
                 self.path, allow_overwrite=True, context=self._context, writer_options=options
             )
         except OSError as exc:
+            self._stop_live()
             raise LogError(f"{self.path}: cannot create log ({exc.strerror or exc})") from None
         self._schemas: dict[str, foxglove.Schema] = {}
         self._log: dict[str, _LogFn] = {}
@@ -294,6 +305,9 @@ class LogWriter:
         # Log time at which the next message flushes; -inf until the first message sets the
         # interval's start (a float compare per message, not a None check and a subtraction).
         self._next_flush_t = -math.inf
+        # With a live view, log time at which the waiting messages are handed over next.
+        self._live_interval_s = math.inf if live is None else live.hand_over_interval_s
+        self._next_live_t = math.inf if live is None else -math.inf
         self._closed = False
         try:
             for name, data in metadata.items():
@@ -303,6 +317,7 @@ class LogWriter:
             self._closed = True
             with contextlib.suppress(RuntimeError):
                 self._writer.close()
+            self._stop_live()
             raise LogError(f"{self.path}: cannot write log metadata ({exc})") from None
 
     def _channel(self, topic: str) -> _LogFn:
@@ -339,6 +354,9 @@ class LogWriter:
         if t_s >= self._next_flush_t:
             self.maybe_flush(t_s)
         elif self._pending_bytes >= self._chunk_size:
+            self._hand_over()
+        elif t_s >= self._next_live_t:
+            self._next_live_t = t_s + self._live_interval_s
             self._hand_over()
 
     def _hand_over(self) -> None:
@@ -390,6 +408,7 @@ class LogWriter:
     def close(self) -> None:
         """Write the summary and close the file (idempotent)."""
         if self._closed:
+            self._stop_live()
             return
         self._hand_over()
         self._closed = True
@@ -397,6 +416,12 @@ class LogWriter:
             self._writer.close()
         except RuntimeError as exc:
             raise LogError(f"{self.path}: cannot finish log ({exc})") from None
+        finally:
+            self._stop_live()
+
+    def _stop_live(self) -> None:
+        if self.live is not None:
+            self.live.stop()
 
     def __enter__(self) -> LogWriter:
         return self

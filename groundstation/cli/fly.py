@@ -20,6 +20,7 @@ from groundstation.config.calibration_dir import load_calibration, resolve_calib
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.core.live_view import LiveSnapshot
+from groundstation.edges.foxglove_live import FOXGLOVE_PORT, LOOPBACK, LiveViewConfig
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.edges.mavlink.signing import SigningKey, load_signing_key
 from groundstation.edges.realtime import bound_gil_wait, enable_realtime
@@ -112,6 +113,23 @@ def register(sub: argparse._SubParsersAction) -> None:
         "everything sent is signed, unsigned or wrongly signed vehicle messages are dropped "
         "(PX4's allow-list excepted)",
     )
+    p.add_argument(
+        "--foxglove",
+        type=int,
+        nargs="?",
+        const=FOXGLOVE_PORT,
+        default=None,
+        metavar="PORT",
+        help="serve the log's channels live to Foxglove over WebSocket on PORT (default "
+        f"{FOXGLOVE_PORT}); open ws://127.0.0.1:PORT in Foxglove",
+    )
+    p.add_argument(
+        "--foxglove-host",
+        default=None,
+        metavar="ADDR",
+        help=f"address the --foxglove server binds (default {LOOPBACK}; another address lets "
+        "anyone on that network watch the flight)",
+    )
     p.add_argument("--json", action="store_true", help="print timing figures as JSON at the end")
     # Test-only (docs/faults.md, the fault matrix): from S s into the trial every controller
     # step reports a solver failure, so the live fallback path runs. Hidden from --help.
@@ -148,11 +166,21 @@ def settings_from_args(args: argparse.Namespace) -> LiveSettings:
         mocap=mocap,
         link=Px4LinkConfig(url=args.vehicle, signing_key=_signing_key(args)),
         log_path=log,
+        foxglove=_foxglove(args),
         auto=not args.operator,
         tick_source=TickSource(getattr(args, "tick_source", "mocap")),
         tag_setpoints=bool(getattr(args, "tag_setpoints", False)),
         auto_arm_timeout_s=float(getattr(args, "arm_timeout", LiveSettings.auto_arm_timeout_s)),
     )
+
+
+def _foxglove(args: argparse.Namespace) -> LiveViewConfig | None:
+    port, host = getattr(args, "foxglove", None), getattr(args, "foxglove_host", None)
+    if port is None:
+        if host is not None:
+            raise UsageError("--foxglove-host needs --foxglove")
+        return None
+    return LiveViewConfig(port=port, host=host or LOOPBACK)
 
 
 def _signing_key(args: argparse.Namespace) -> SigningKey | None:
@@ -175,6 +203,11 @@ def run(args: argparse.Namespace) -> int:
     """Fly; returns 0 after a landed flight (see the module docstring for the others)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     settings = settings_from_args(args)
+    if settings.foxglove is not None and not settings.foxglove.loopback_only:
+        _log.warning(
+            "--foxglove-host %s: anyone who can reach this address can watch the flight live",
+            settings.foxglove.host,
+        )
     dashboard = None
     views: list[Callable[[LiveSnapshot], None]] = []
     if not args.no_dashboard:

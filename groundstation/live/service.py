@@ -181,6 +181,7 @@ class LiveService:
                     "control_rate_hz": repr(s.mission.rate_hz),
                 },
             ),
+            live=s.foxglove,
         )
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -219,6 +220,8 @@ class LiveService:
                     f"{s.mission.rate_hz:g} Hz ticks on the {s.tick_source}",
                 )
             )
+            if self._log.live is not None:
+                self._event(Event("foxglove_live", f"Foxglove live view at {self._log.live.url}"))
             self._show_mission()
             tasks = [
                 asyncio.create_task(

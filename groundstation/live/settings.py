@@ -12,6 +12,7 @@ from groundstation.config.calibration_dir import Calibration
 from groundstation.config.mocap_config import MocapConfig
 from groundstation.core.flight_fsm import FsmConfig
 from groundstation.core.missions import Mission
+from groundstation.edges.foxglove_live import LiveViewConfig
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.errors import UsageError
 from groundstation.live.preflight import PreflightConfig
@@ -63,6 +64,8 @@ class LiveSettings:
     """MAVLink link to PX4."""
     log_path: Path
     """MCAP log to write."""
+    foxglove: LiveViewConfig | None = None
+    """Serve the log's channels live to Foxglove over WebSocket (None: no live view)."""
     auto: bool = True
     """Fly without an operator: arm, take off, trial, land, then exit."""
     fsm: FsmConfig = field(default_factory=FsmConfig)

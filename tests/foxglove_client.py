@@ -11,6 +11,7 @@ here).
 from __future__ import annotations
 
 import json
+import socket
 import struct
 import time
 from dataclasses import dataclass, field
@@ -38,11 +39,28 @@ class Received:
 class FoxgloveClient:
     """One connection; :meth:`close` (or ``with``) at the end."""
 
-    def __init__(self, url: str, *, open_timeout_s: float = 5.0, max_queue: int = 64) -> None:
+    def __init__(
+        self,
+        url: str,
+        *,
+        open_timeout_s: float = 5.0,
+        max_queue: int = 64,
+        rcvbuf_bytes: int | None = None,
+    ) -> None:
         """``max_queue``: frames buffered before the client stops reading its socket (a
-        stalled client is one that never calls :meth:`pump` with ``max_queue=1``)."""
+        stalled client is one that never calls :meth:`pump` with ``max_queue=1``);
+        ``rcvbuf_bytes``: the socket's receive buffer (small: the server's sends back up
+        sooner)."""
+        sock = None
+        if rcvbuf_bytes is not None:
+            host, port = url.removeprefix("ws://").rstrip("/").rsplit(":", 1)
+            sock = socket.socket()
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf_bytes)
+            sock.settimeout(open_timeout_s)
+            sock.connect((host, int(port)))
         self.ws: ClientConnection = connect(
             url,
+            sock=sock,
             subprotocols=[Subprotocol(SUBPROTOCOL)],
             open_timeout=open_timeout_s,
             max_queue=max_queue,

@@ -11,8 +11,9 @@ A slow or stalled client cannot hold up the writer, which runs on the control lo
 is put on each client's bounded outbox with a non-blocking send (``send_lossy`` in the SDK's
 ``websocket/connected_client``); when the outbox is full the oldest message is dropped, and a
 client whose control queue fills is disconnected. The sockets are written by the SDK's own
-threads. Stopping is bounded too (:meth:`LiveView.stop`). tests/test_foxglove_live.py measures
-the writer and the stop with a client that never reads.
+threads. Stopping is bounded too (:meth:`LiveView.stop`). tests/test_foxglove_live_server.py
+measures the writer and the stop with a client that never reads; tests/e2e/test_foxglove_live.py
+flies with one.
 """
 
 from __future__ import annotations

@@ -45,9 +45,14 @@ def test_a_websocket_client_receives_tf_and_scene_during_a_mock_flight(lab: Lab)
     flight.wait_for(rf"Foxglove live view at ws://127\.0\.0\.1:{port}\b", 60.0)
     body = load_mocap_config(lab.cal_dir / "mocap.toml").bodies[0]
 
-    with FoxgloveClient(f"ws://127.0.0.1:{port}") as client:
+    url = f"ws://127.0.0.1:{port}"
+    # A second viewer subscribes to everything and never reads (its socket buffer small): it
+    # may lose messages, it must not slow the flight or hold fly's exit.
+    stalled = FoxgloveClient(url, max_queue=1, rcvbuf_bytes=4096)
+    with FoxgloveClient(url) as client:
         # /tf and /scene are created with the first pipeline tick (take-off), after arming.
         client.subscribe(["/tf", "/scene"], timeout_s=90.0)
+        stalled.subscribe(sorted(client.got.channels))
         client.wait_for(
             f"{WANT} messages on /tf and /scene",
             lambda: client.count("/tf") >= WANT and client.count("/scene") >= WANT,
@@ -59,6 +64,7 @@ def test_a_websocket_client_receives_tf_and_scene_during_a_mock_flight(lab: Lab)
             client.wait_for("fly to end", lambda: flight.proc.popen.poll() is not None, 110.0)
             client.wait_for("the server to close", lambda: False, 10.0)
     code = flight.wait(10.0)
+    stalled.close()
     assert code == 0, f"exit {code}\n" + flight.proc.stderr()[-3000:]
     assert armed_while_received, "the messages came while the vehicle was on the ground"
 

@@ -29,8 +29,10 @@ def _sources() -> list[Path]:
 
 
 def test_scratch_path_pattern_finds_what_it_must() -> None:
-    assert SCRATCH_PATH.search('SNIPPET = Path("/work/notes/controllers_cfo.toml")')
-    assert SCRATCH_PATH.search("open('/tmp/x.mcap')")
+    # Built from parts so that this file holds no scratch path itself.
+    work, tmp = "/" + "work", "/" + "tmp"
+    assert SCRATCH_PATH.search(f'SNIPPET = Path("{work}/notes/controllers_cfo.toml")')
+    assert SCRATCH_PATH.search(f"open('{tmp}/x.mcap')")
     assert not SCRATCH_PATH.search('CHROMIUM = "/usr/bin/chromium"')
     assert not SCRATCH_PATH.search('tmp_path / "tmp" / "x.toml"')
 
@@ -39,7 +41,6 @@ def test_no_absolute_paths_to_scratch_locations() -> None:
     found = [
         f"{f.relative_to(REPO)}:{n}: {m.group(1)}"
         for f in _sources()
-        if f.name != "test_repository.py"
         for n, line in enumerate(f.read_text().splitlines(), 1)
         for m in SCRATCH_PATH.finditer(line)
     ]

@@ -171,9 +171,12 @@ def test_only_the_ground_disarmed_states_allow_a_new_selection(state: str, armed
 
 def test_period_jitter_leaves_out_the_pair_across_a_rate_change() -> None:
     st = LiveStats(period_s=0.025)
-    st.tick_t_s = [0.0, 0.05, 0.1, 0.137, 0.162, 0.187]
-    st.tick_period_s = [0.05, 0.05, 0.05, 0.025, 0.025, 0.025]
-    assert st.period_jitter_s() == pytest.approx([0.0, 0.0, 0.0, 0.0])
+    for t, p in zip(
+        [0.0, 0.05, 0.1, 0.137, 0.162, 0.187], [0.05, 0.05, 0.05, 0.025, 0.025, 0.025], strict=True
+    ):
+        st.tick_started(t, p, t)
+    assert st.period_jitter_s.count == 4
+    assert st.period_jitter_s.max == pytest.approx(0.0, abs=1e-12)
 
 
 def test_the_mission_view_starts_a_takeoff_on_the_floor() -> None:
@@ -225,9 +228,11 @@ def test_a_selection_on_the_ground_rebuilds_the_pipeline_at_the_new_rate_and_is_
         "a snapshot of the new controller", lambda: run.snapshots[-1].controller == "tube-mpc"
     )
     # The ticks (state machine on the ground) run on the new grid.
-    n = len(svc.stats.tick_t_s)
-    run.wait_for("ten more ticks", lambda: len(svc.stats.tick_t_s) > n + 10)
-    assert float(np.median(np.diff(svc.stats.tick_t_s[n:]))) == pytest.approx(0.025, abs=0.004)
+    t_mark = svc.stats.recent_tick_t_s[-1]
+    n = svc.stats.ticks
+    run.wait_for("ten more ticks", lambda: svc.stats.ticks > n + 10)
+    after = [t for t in list(svc.stats.recent_tick_t_s) if t > t_mark]
+    assert float(np.median(np.diff(after))) == pytest.approx(0.025, abs=0.004)
     assert run.stop() == 0
 
     log = read_log(run.log_path)
@@ -350,7 +355,7 @@ def test_the_build_runs_off_the_loop_and_arming_waits_for_it(
     (t_done,) = [e["t_s"] for e in log.topic("/events") if e["kind"] == "selection"]
     assert t_done - t_asked >= 0.6
     # The state machine kept ticking at its rate meanwhile (a loop blocked by the build: none).
-    ticks = [t for t in svc.stats.tick_t_s if t_asked < t < t_done]
+    ticks = [t for t in list(svc.stats.recent_tick_t_s) if t_asked < t < t_done]
     assert len(ticks) >= 0.5 * 30.0 * (t_done - t_asked), len(ticks)
     refusals = events(run.log_path, "refused")
     assert refusals == [

@@ -376,9 +376,7 @@ class LiveService:
         """One control tick for the current deadline, then the next deadline."""
         slot = self.scheduler.begin(now, trigger)
         st = self.stats
-        st.tick_t_s.append(now)
-        st.tick_period_s.append(self.scheduler.period_s)
-        st.tick_lateness_s.append(now - slot.deadline_s)
+        st.tick_started(now, self.scheduler.period_s, slot.deadline_s)
         if trigger is TickTrigger.MOCAP:
             st.mocap_ticks += 1
         else:
@@ -430,7 +428,7 @@ class LiveService:
         if self._send(sent):
             sent_s = self._clock()
             if sent.timed:
-                self.stats.compute_s.append(time.perf_counter() - t0)
+                self.stats.compute_s.add(time.perf_counter() - t0)
             pose = self._last_pose
             timing = TickTiming(
                 controller=self.s.controller,
@@ -442,7 +440,7 @@ class LiveService:
                 pose_handled_s=self._last_pose_handled,
             )
             if sent.control is not None and timing.step_latency_s is not None:
-                self.stats.step_latency_s.append(timing.step_latency_s)
+                self.stats.step_latency_s.add(timing.step_latency_s)
             self._log_tick(now, sent, timing)
         self._finish(now, out.state)
 

@@ -293,10 +293,15 @@ def _key_template(s: Table) -> str:
     return k
 
 
+def is_endpoint(text: str) -> bool:
+    """Whether ``text`` looks like a zenoh endpoint, ``<protocol>/<address>`` (tcp/host:port)."""
+    return _ENDPOINT.match(text) is not None
+
+
 def _endpoints(z: Table, key: str) -> tuple[str, ...]:
     eps = _string_list(z, key, [])
     for e in eps:
-        if not _ENDPOINT.match(e):
+        if not is_endpoint(e):
             raise z.error(key, eps, f"{e!r}: endpoints look like tcp/127.0.0.1:7447")
     return tuple(eps)
 

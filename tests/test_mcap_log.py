@@ -3,6 +3,7 @@ a simulator killed with SIGKILL."""
 
 from __future__ import annotations
 
+import io
 import json
 import math
 import os
@@ -14,6 +15,9 @@ from pathlib import Path
 
 import pytest
 from mcap.reader import make_reader
+from mcap.records import Attachment, Chunk
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
 
 from groundstation.analysis.trial import analyze_log
 from groundstation.cli.main import main
@@ -199,6 +203,7 @@ def test_truncated_file_reads_a_prefix(tmp_path: Path) -> None:
         log = read_log(cut)
         assert not log.complete
         assert log.metadata == META
+        assert log.metadata_checked and log.damage is None
         got = log.topic("/mocap/quad/pose")
         assert got == poses[: len(got)]
         counts.append(len(got))
@@ -283,6 +288,117 @@ def test_writer_killed_with_sigkill_leaves_a_readable_prefix(
     assert ks == list(range(len(ks)))  # a prefix, in order, nothing garbled
     assert at_least <= len(ks) <= n
     assert log.damage is None  # cut short by the kill, not damaged
+    assert log.metadata_checked  # the digest ahead of the metadata was on disk with it
+
+
+def _cut_sample_log(tmp_path: Path) -> bytes:
+    """A sample log with small chunks, cut in half (no data section end, no summary)."""
+    full = tmp_path / "full.mcap"
+    write_sample_log(full, 400, chunk_size=4096, flush_interval_s=0.1)
+    data = full.read_bytes()
+    return data[: len(data) // 2]
+
+
+def _flip(data: bytes, at: int) -> bytes:
+    b = bytearray(data)
+    b[at] ^= 0x01
+    return bytes(b)
+
+
+def test_altered_metadata_of_a_cut_log_is_damage(tmp_path: Path) -> None:
+    cut = _cut_sample_log(tmp_path)
+    p = tmp_path / "cut.mcap"
+    p.write_bytes(cut)
+    log = read_log(p)
+    assert not log.complete and log.damage is None and log.metadata_checked
+    # One bit of the mission text ("name = 'm'" -> "name = 'l'"): no MCAP CRC covers it here.
+    text_at = cut.index(b"name = 'm'") + len("name = '")
+    p.write_bytes(_flip(cut, text_at))
+    log = read_log(p)
+    assert not log.complete and log.damage is not None and not log.metadata_checked
+    (problem,) = log.damage.problems
+    assert problem.startswith("metadata 'mission' at byte ")
+    assert "does not match its digest" in problem
+    record_at = int(problem.split("at byte ")[1].split(":")[0])
+    assert record_at < text_at < record_at + 100
+    assert log.topic("/mocap/quad/pose")  # the messages are still read
+    # A damaged digest is damage too, not a log whose metadata may be anything: its data, or its
+    # name (which would otherwise make it someone else's attachment).
+    digest_at = next(iter(_attachments(cut)))
+    data_at = cut.index(b'{"crc32"', digest_at)
+    for at in (data_at + 3, digest_at + 40):
+        p.write_bytes(_flip(cut, at))
+        log = read_log(p)
+        assert log.damage is not None and not log.metadata_checked
+        (problem,) = log.damage.problems
+        assert problem.endswith(f"(attachment at byte {digest_at}): CRC mismatch"), problem
+
+
+def _attachments(data: bytes) -> dict[int, Attachment]:
+    """The attachments of a file's data section by byte offset (read with the mcap library)."""
+    stream = io.BytesIO(data)
+    records = StreamReader(stream, emit_chunks=True).records
+    out = {}
+    while True:
+        at = stream.tell()
+        rec = next(records)
+        if isinstance(rec, Chunk):
+            return out
+        if isinstance(rec, Attachment):
+            out[at] = rec
+
+
+def test_a_closed_log_checks_its_metadata_against_the_digest_too(tmp_path: Path) -> None:
+    p = tmp_path / "a.mcap"
+    write_sample_log(p, 50)
+    data = p.read_bytes()
+    (att,) = _attachments(data).values()
+    assert att.name == "groundstation.metadata_digest" and att.media_type == "application/json"
+    assert set(json.loads(att.data)["crc32"]) == set(META)
+    log = read_log(p)
+    assert log.complete and log.metadata_checked
+    log = read_log(_write(tmp_path / "m.mcap", _flip(data, data.index(b"name = 'm'") + 8)))
+    assert not log.complete and log.damage is not None
+    assert any("metadata 'mission'" in s and "digest" in s for s in log.damage.problems)
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
+def test_a_log_without_a_metadata_digest_reads_with_its_metadata_unchecked(tmp_path: Path) -> None:
+    # As groundstation wrote them before the digest (or any MCAP writer): metadata records and
+    # chunks. Closed, the data section's CRC checks the metadata; cut short, nothing can.
+    full = tmp_path / "old.mcap"
+    with open(full, "wb") as f:
+        w = Writer(f, chunk_size=2048, compression=CompressionType.NONE, enable_data_crcs=True)
+        w.start(profile=PROFILE)
+        for name, data in META.items():
+            w.add_metadata(name, data)
+        schema = w.register_schema(
+            "foxglove.PoseInFrame",
+            "jsonschema",
+            json.dumps(SCHEMAS["foxglove.PoseInFrame"]).encode(),
+        )
+        channel = w.register_channel("/mocap/quad/pose", "json", schema)
+        for k in range(300):
+            t_ns = k * 10_000_000
+            msg = json.dumps(pose_message(k / 100.0, 0.01 * k)).encode()
+            w.add_message(channel, t_ns, msg, t_ns, sequence=k)
+        w.finish()
+    log = read_log(full)
+    assert log.complete and log.metadata == META and log.metadata_checked
+    data = full.read_bytes()
+    cut = _write(tmp_path / "cut.mcap", data[: len(data) // 2])
+    log = read_log(cut)
+    assert not log.complete and log.damage is None
+    assert log.metadata == META and not log.metadata_checked
+    assert 0 < len(log.topic("/mocap/quad/pose")) < 300
+    # Altered, it still reads (there is nothing to check it against) and says so.
+    log = read_log(_write(cut, _flip(cut.read_bytes(), data.index(b"name = 'm'") + 8)))
+    assert log.damage is None and not log.metadata_checked
+    assert log.metadata["mission"] != META["mission"]
 
 
 def test_not_a_log(tmp_path: Path) -> None:

@@ -19,9 +19,10 @@ first 4 KiB, where the summary, footer and metadata live. Outcomes (:class:`LogF
 - ``silently_wrong``: complete but different; incomplete or damaged with messages the original
   never had, out of order or repeated, or a loss count that does not add up; incomplete and
   undamaged but not the original's start; metrics that do not say the log is incomplete or
-  damaged;
-- ``metadata_unchecked`` (apart, see :class:`LogFuzzCounts`): cut short, undamaged, with
-  metadata other than the original's.
+  damaged; metadata other than the original's in a read that is not damaged and says its
+  metadata was checked;
+- ``metadata_unchecked`` (apart, see :class:`LogFuzzCounts`): cut short, undamaged, saying its
+  metadata is unchecked (no digest found), with metadata other than the original's.
 """
 
 from __future__ import annotations
@@ -290,6 +291,8 @@ def classify_log(orig: Original, mutant: Mutant, path: Path) -> tuple[str, str]:
         return "silently_wrong", bad
     if not log.complete and log.damage is None:
         differ = sorted(k for k, v in log.metadata.items() if orig.metadata.get(k) != v)
+        if differ and log.metadata_checked:
+            return "silently_wrong", f"incomplete, metadata {', '.join(differ)} differ, checked"
         if differ:
             return "metadata_unchecked", f"incomplete, metadata {', '.join(differ)} differ"
     return "ok", "complete" if log.complete else "damaged" if log.damage else "incomplete"
@@ -306,10 +309,12 @@ class LogFuzzCounts(FuzzCounts):
     damaged: int = 0
     """Read as damaged."""
     metadata_unchecked: int = 0
-    """Read as cut short, not damaged, with metadata other than the original's: MCAP checks
-    metadata only by the data section's CRC, which a cut file lacks, so no reader can tell
-    (not ``ok``, not counted in ``failures``; a writer that also logs a CRC of its metadata in
-    the first chunk would make it checkable)."""
+    """Read as cut short, not damaged, saying its metadata is unchecked, with metadata other
+    than the original's (not ``ok``, not counted in ``failures``). MCAP checks metadata only by
+    the data section's CRC, which a cut file lacks; the writer's digest attachment, ahead of the
+    metadata, checks it, so a mutant lands here only if its digest was lost without a trace (the
+    attachment's opcode turned into one the reader skips, as MCAP readers skip unknown
+    records)."""
 
 
 def fuzz_logs(

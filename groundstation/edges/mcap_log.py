@@ -28,6 +28,8 @@ flushes the file at least every ``flush_interval_s`` of log time. A killed proce
 that has no summary but that :func:`read_log` reads up to its last finished chunk, as
 incomplete, not damaged: everything up to the last flush, and every chunk that filled since
 (tests/test_mcap_log.py kills a writer and the simulator with SIGKILL and reads what they left).
+The metadata of such a file is checked too: the digest attachment ahead of it is on disk, with
+it, before the first message is written.
 """
 
 from __future__ import annotations
@@ -43,7 +45,13 @@ import orjson
 
 from groundstation.core.log_time import stamp
 from groundstation.edges.foxglove_live import LiveView, LiveViewConfig
-from groundstation.edges.mcap_read import LogData, read_mcap
+from groundstation.edges.mcap_read import (
+    METADATA_DIGEST_ATTACHMENT,
+    METADATA_DIGEST_MEDIA_TYPE,
+    LogData,
+    metadata_digest,
+    read_mcap,
+)
 from groundstation.errors import LogError
 
 if TYPE_CHECKING:
@@ -263,8 +271,12 @@ class LogWriter:
     """Writes one MCAP file. Use as a context manager, or call :meth:`close` on every path.
 
     Metadata records are written first, in the order given (the SDK skips an empty record, so a
-    name whose mapping is empty is absent from the file). Channels are created on their first
-    message; each has its sequence numbers from 1, and publish time equals log time.
+    name whose mapping is empty is absent from the file), after an attachment that holds their
+    digest (:func:`~groundstation.edges.mcap_read.metadata_digest`): MCAP protects metadata only
+    by the data section's CRC, which a file cut short lacks, and the digest, ahead of the
+    records it covers and flushed with them, is in every file that holds any of them. Channels
+    are created on their first message; each has its sequence numbers from 1, and publish time
+    equals log time.
     """
 
     def __init__(
@@ -309,9 +321,17 @@ class LogWriter:
         self._live_interval_s = math.inf if live is None else live.hand_over_interval_s
         self._next_live_t = math.inf if live is None else -math.inf
         self._closed = False
+        records = {name: dict(data) for name, data in metadata.items() if data}
         try:
-            for name, data in metadata.items():
-                self._writer.write_metadata(name, dict(data))
+            self._writer.attach(
+                log_time=0,
+                create_time=0,
+                name=METADATA_DIGEST_ATTACHMENT,
+                media_type=METADATA_DIGEST_MEDIA_TYPE,
+                data=metadata_digest(records),
+            )
+            for name, data in records.items():
+                self._writer.write_metadata(name, data)
             self._writer.flush()
         except RuntimeError as exc:  # the SDK's FoxgloveError, e.g. the disk is full
             self._closed = True

@@ -2,7 +2,12 @@
 whether the file is whole.
 
 Every byte that reaches a reader is checked by a CRC the writer computed: the footer's summary
-CRC, the data section's CRC (it covers the metadata records), and each chunk's CRC. A closed,
+CRC, the data section's CRC (it covers the metadata records), and each chunk's CRC. MCAP has no
+other check of metadata, so a file cut short (no data section end) could not tell altered
+metadata from the original: the groundstation writer puts a digest of its metadata records
+(:func:`metadata_digest`, in a CRC-checked attachment) before them, and every metadata record is
+checked against it; a log without it (written before the digest existed) reads with
+``metadata_checked`` false when it is cut short. A closed,
 intact file is read through its summary (chunk by chunk at the offsets the chunk index gives,
 without parsing the message indexes); a file without a usable summary (a writer killed, a copy
 cut short, a damaged footer) is read record by record from the start and is never complete.
@@ -13,9 +18,10 @@ Three outcomes, never a fourth:
 - incomplete (``complete`` false, ``damage`` None): the file ends early, as a killed writer
   leaves it (its open chunk has a placeholder length); everything up to the last finished chunk
   is read, and nothing in it is damaged;
-- damaged (``damage`` set, ``complete`` false): a CRC does not match, or a record cannot be
-  parsed where the file does not end; the damaged chunks are skipped (so a trial is read with a
-  gap), and :class:`LogDamage` says where and how many messages were lost.
+- damaged (``damage`` set, ``complete`` false): a CRC does not match, a metadata record does not
+  match its digest, or a record cannot be parsed where the file does not end; the damaged chunks
+  are skipped (so a trial is read with a gap), and :class:`LogDamage` says where and how many
+  messages were lost.
 """
 
 from __future__ import annotations
@@ -34,6 +40,7 @@ from mcap.exceptions import InvalidMagic, McapError, RecordLengthLimitExceeded
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import (
+    Attachment,
     Channel,
     Chunk,
     ChunkIndex,
@@ -69,7 +76,38 @@ _PARSE_ERRORS = (
 field beyond what Python can index)."""
 
 _CRC_SIZE = 4
-"""Bytes of the footer's summary CRC field (the last field before the closing magic)."""
+"""Bytes of a CRC field (the footer's summary CRC, the last field of an attachment)."""
+_RECORD_HEADER_SIZE = 9
+"""A record's opcode (1 byte) and length (8 bytes)."""
+
+METADATA_DIGEST_ATTACHMENT = "groundstation.metadata_digest"
+"""Name of the attachment that holds :func:`metadata_digest` of a log's metadata records."""
+METADATA_DIGEST_MEDIA_TYPE = "application/json"
+
+
+def _metadata_crc(name: str, data: Mapping[str, str]) -> int:
+    """CRC-32 of one metadata record's name and pairs, keys sorted (the order the SDK writes
+    them in is its own)."""
+    return zlib.crc32(orjson.dumps([name, dict(data)], option=orjson.OPT_SORT_KEYS))
+
+
+def metadata_digest(records: Mapping[str, Mapping[str, str]]) -> bytes:
+    """The digest attachment's data: JSON ``{"crc32": {name: CRC-32 of the record}}``."""
+    return orjson.dumps({"crc32": {name: _metadata_crc(name, d) for name, d in records.items()}})
+
+
+def _parse_digest(data: bytes) -> dict[str, int] | None:
+    """The CRC per record name of a digest attachment, or None if it is not one."""
+    try:
+        doc = orjson.loads(data)
+    except orjson.JSONDecodeError:
+        return None
+    crcs = doc.get("crc32") if isinstance(doc, dict) else None
+    if not isinstance(crcs, dict) or not all(
+        isinstance(v, int) and not isinstance(v, bool) for v in crcs.values()
+    ):
+        return None
+    return crcs
 
 
 def _record_size(record: McapRecord) -> int:
@@ -180,6 +218,10 @@ class LogData:
     """Log time of the last message read, s (None if there is none)."""
     damage: LogDamage | None
     """What is damaged and what was lost (None if nothing read is damaged)."""
+    metadata_checked: bool
+    """True if every metadata record read was checked against what was written (by the data
+    section's CRC or by the writer's digest); false for a log cut short that has no digest
+    (written before it existed): metadata unchecked, it may differ from what was written."""
 
     @property
     def messages(self) -> Mapping[str, list[dict[str, Any]]]:
@@ -225,6 +267,14 @@ class _Reading:
         self.by_channel: dict[int, TopicRecords] = {}
         self.topics: dict[str, TopicRecords] = {}
         self.metadata: dict[str, dict[str, str]] = {}
+        self.metadata_at: dict[str, int] = {}
+        """Byte offset of each metadata record read."""
+        self.digest: dict[str, int] | None = None
+        self.digest_at = 0
+        self.data_section_checked = False
+        """Whether the data section's CRC (which covers the metadata) matched."""
+        self.past_metadata = False
+        """Whether the file goes on past its metadata (a chunk, or the data section's end)."""
         self.problems: list[str] = []
         self.messages_read = 0
         self.lost = 0
@@ -324,10 +374,18 @@ class _Reading:
         self.schemas.update(summary.schemas)
         for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
             self.indexed_chunk(index)
+        self.past_metadata = True
+        for ai in summary.attachment_indexes:
+            rec = self.record_at(ai.offset)
+            if isinstance(rec, Attachment) and rec.name == ai.name:
+                self.attachment(rec, ai.offset)
+            else:
+                self.problems.append(f"attachment {ai.name!r} at byte {ai.offset}: unreadable")
         for mi in summary.metadata_indexes:
             rec = self.record_at(mi.offset)
             if isinstance(rec, Metadata) and rec.name == mi.name:
                 self.metadata[rec.name] = dict(rec.metadata)
+                self.metadata_at[rec.name] = mi.offset
             else:
                 self.problems.append(f"metadata {mi.name!r} at byte {mi.offset}: unreadable")
         self.check_counts(summary)
@@ -341,6 +399,54 @@ class _Reading:
             self.problems.append("data section without a CRC: metadata cannot be checked")
         elif zlib.crc32(self.buf[:data_end_at]) != data_end.data_section_crc:
             self.problems.append(f"data section (bytes 0-{data_end_at}): CRC mismatch")
+        else:
+            self.data_section_checked = True
+
+    def attachment(self, rec: Attachment, at: int) -> None:
+        """Check the CRC of ``rec`` (at byte ``at``); keep the metadata digest if it is one.
+
+        Every attachment's CRC is checked, not only the digest's: a damaged name would
+        otherwise turn the digest into someone else's attachment, and the metadata unchecked.
+        """
+        digest = rec.name == METADATA_DIGEST_ATTACHMENT
+        where = f"{'metadata digest' if digest else repr(rec.name)} (attachment at byte {at})"
+        length = int.from_bytes(self.buf[at + 1 : at + _RECORD_HEADER_SIZE], "little")
+        body = self.buf[at + _RECORD_HEADER_SIZE : at + _RECORD_HEADER_SIZE + length]
+        crc = int.from_bytes(body[-_CRC_SIZE:], "little")
+        if crc == 0:
+            self.problems.append(f"{where}: no CRC, cannot be checked")
+        elif zlib.crc32(body[:-_CRC_SIZE]) != crc:
+            self.problems.append(f"{where}: CRC mismatch")
+        elif not digest:
+            return
+        elif (crcs := _parse_digest(rec.data)) is None:
+            self.problems.append(f"{where}: not a digest")
+        else:
+            self.digest, self.digest_at = crcs, at
+
+    def check_metadata(self, closed: bool) -> bool:
+        """Check every metadata record against the digest (a problem for each that does not
+        match); whether the metadata read is what was written."""
+        if self.digest is None:
+            return self.data_section_checked
+        matches = True
+        for name, data in self.metadata.items():
+            want = self.digest.get(name)
+            at = self.metadata_at.get(name, 0)
+            if want is None:
+                self.problems.append(f"metadata {name!r} at byte {at}: not in the metadata digest")
+                matches = False
+            elif _metadata_crc(name, data) != want:
+                self.problems.append(
+                    f"metadata {name!r} at byte {at}: does not match its digest (byte "
+                    f"{self.digest_at}): altered"
+                )
+                matches = False
+        if closed or self.past_metadata:
+            # Not a cut inside the metadata records: a record the digest names was lost.
+            for name in self.digest.keys() - self.metadata.keys():
+                self.problems.append(f"metadata {name!r} (in the digest): not found")
+        return matches
 
     def indexed_chunk(self, index: ChunkIndex) -> None:
         at = index.chunk_start_offset
@@ -402,26 +508,32 @@ class _Reading:
                 self.lose(lost_chunk)
                 lost_chunk = None
             if isinstance(rec, Chunk):
+                self.past_metadata = True
                 span = _span(rec.message_start_time, rec.message_end_time)
                 if not self.chunk(rec, f"chunk at byte {start} ({span})"):
                     lost_chunk = 0
             elif isinstance(rec, MessageIndex):
                 if lost_chunk is not None:
                     lost_chunk += len(rec.records)
-            elif data_end and isinstance(rec, Metadata | Channel | Schema):
+            elif data_end and isinstance(rec, Metadata | Channel | Schema | Attachment):
                 # The summary's copies, unchecked on this path (its CRC failed or could not be
                 # found): the data section's, checked, are the ones read.
                 continue
             elif isinstance(rec, Metadata):
                 self.metadata[rec.name] = dict(rec.metadata)
+                self.metadata_at[rec.name] = start
+            elif isinstance(rec, Attachment):
+                self.attachment(rec, start)
             elif isinstance(rec, Channel):
                 self.channels[rec.id] = rec
             elif isinstance(rec, Schema):
                 self.schemas[rec.id] = rec
             elif isinstance(rec, DataEnd):
-                data_end = True
+                data_end = self.past_metadata = True
                 if rec.data_section_crc == 0:
                     self.problems.append("data section without a CRC: metadata cannot be checked")
+                else:
+                    self.data_section_checked = True  # the stream reader checked it
             elif isinstance(rec, Footer):
                 closed = True
                 break
@@ -463,6 +575,7 @@ class _Reading:
             self.lost_unknown = True
 
     def result(self, closed: bool) -> LogData:
+        metadata_checked = self.check_metadata(closed)
         if self.orphans:
             self.problems.append(f"{self.orphans} messages on channels whose record was lost")
             self.lost += self.orphans
@@ -482,6 +595,7 @@ class _Reading:
             complete=closed and damage is None,
             end_t_s=None if self.last_ns is None else self.last_ns / 1e9,
             damage=damage,
+            metadata_checked=metadata_checked and damage is None,
         )
 
 

@@ -15,6 +15,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import development as mavlink2
 
+from groundstation.cli.main import main
 from groundstation.core.attitude.px4_like import Px4AttitudeConfig, Px4LikeAttitude
 from groundstation.core.params import PAPER_VEHICLE
 from groundstation.core.vehicle import SimulatedVehicle
@@ -34,6 +35,7 @@ from groundstation.edges.mavlink.vehicle_messages import CommandAckOut, Outbound
 from groundstation.edges.mavlink.wire import MavCmd, MavResult
 from groundstation.mock.px4 import MockPx4, MockPx4Config
 
+REPO = Path(__file__).resolve().parents[1]
 KEY = SigningKey(bytes(range(1, 33)))
 OTHER_KEY = SigningKey(bytes(range(101, 133)))
 GCS = ("127.0.0.1", 14540)
@@ -309,6 +311,22 @@ def test_bad_key_files_are_refused_without_echoing_them(tmp_path: Path, data: by
     assert str(tmp_path / "key") in str(err.value)
     if len(data) > 4:
         assert data.hex() not in str(err.value) and repr(data) not in str(err.value)
+
+
+def test_demo_takes_the_key_and_refuses_a_bad_file_before_it_starts(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    with pytest.raises(SystemExit):
+        main(["demo", "--help"])
+    assert "--signing-key FILE" in capsys.readouterr().out
+    p = _write_key(tmp_path, os.urandom(32), 0o644)
+    args = ["--mission", str(REPO / "missions" / "circle.toml")]
+    args += ["--calibration", str(REPO / "calibration")]
+    assert main(["demo", *args, "--signing-key", str(p)]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "--signing-key" in err[0] and "chmod 600" in err[0]
+    assert "dashboard" not in captured.out  # nothing was started
 
 
 def test_missing_key_file(tmp_path: Path) -> None:

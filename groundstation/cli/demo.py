@@ -33,6 +33,7 @@ from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.edges.dashboard.process import DashboardProcess
 from groundstation.edges.dashboard.server import DashboardConfig
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
+from groundstation.edges.mavlink.signing import load_signing_key
 from groundstation.edges.parent_watch import ParentDeathSignal
 from groundstation.edges.realtime import (
     DEFAULT_PRIORITY,
@@ -98,6 +99,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the mock's control channel port (default 14590)",
     )
     p.add_argument("--log", default=None, help="MCAP log (default logs/demo-<time>.mcap)")
+    p.add_argument(
+        "--signing-key",
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing with the 32-byte key in FILE (raw, or 64 hex digits; mode 600), "
+        "the same key for the mock and the service, as `groundstation mock` and "
+        "`groundstation fly` take it",
+    )
     rt = p.add_mutually_exclusive_group()
     rt.add_argument(
         "--realtime",
@@ -168,12 +177,14 @@ def run(args: argparse.Namespace) -> int:
     log = (
         Path(args.log) if args.log else Path("logs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}.mcap"
     )
+    # Loaded (and a bad file refused) before anything starts.
+    signing_key = None if args.signing_key is None else load_signing_key(args.signing_key)
     settings = LiveSettings(
         mission=mission,
         controller=args.controller,
         calibration=cal,
         mocap=load_mocap_config(mocap_path),
-        link=Px4LinkConfig(url=f"udpin://127.0.0.1:{args.mavlink_port}"),
+        link=Px4LinkConfig(url=f"udpin://127.0.0.1:{args.mavlink_port}", signing_key=signing_key),
         log_path=log,
         auto=False,
     )
@@ -190,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
         cal.argument or str(cal_dir),
         # PX4's EKF2 alignment after boot (30 s) shortened to 5 s + 1 s for the demo.
         *DEMO_MOCK_ALIGNMENT,
+        *(() if args.signing_key is None else ("--signing-key", str(args.signing_key))),
     ]
     missions = sorted(str(p) for p in Path(args.mission).parent.glob("*.toml")) or [args.mission]
     # The service is built before the dashboard, which its views feed: late binding.

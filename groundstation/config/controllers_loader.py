@@ -12,6 +12,10 @@ from typing import Any
 from groundstation.config.attitude_config import load_cfo_mcc_config
 from groundstation.config.controller_config import load_mpc_config, load_tube_mpc_config
 from groundstation.config.fields import Table, parse_table, read_text
+from groundstation.config.observer_config import (
+    load_tube_mpc_adaptive_config,
+    load_tube_mpc_dob_config,
+)
 from groundstation.core import limits as lim
 from groundstation.core.attitude.px4_like import Px4AttitudeConfig
 from groundstation.core.controllers.lqr import LqrConfig
@@ -129,6 +133,12 @@ def _from_table(t: Table, text: str, merged: Mapping[str, Table]) -> Controllers
         cfo_mcc=load_cfo_mcc_config(cfo) if cfo else d.cfo_mcc,
         mpc=load_mpc_config(mpc) if mpc else d.mpc,
         tube_mpc=load_tube_mpc_config(tube) if tube else d.tube_mpc,
+        tube_mpc_dob=load_tube_mpc_dob_config(dob)
+        if (dob := t.optional_table("tube_mpc_dob"))
+        else d.tube_mpc_dob,
+        tube_mpc_adaptive=load_tube_mpc_adaptive_config(ad)
+        if (ad := t.optional_table("tube_mpc_adaptive"))
+        else d.tube_mpc_adaptive,
         text=text,
     )
     t.done()

@@ -11,6 +11,8 @@ from groundstation.core.controllers.mpc import drag_per_s_of as drag_per_s
 from groundstation.core.controllers.pid import PidController
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.controllers.tube_mpc import build_tube_mpc
+from groundstation.core.controllers.tube_mpc_adaptive import build_tube_mpc_adaptive
+from groundstation.core.controllers.tube_mpc_dob import build_tube_mpc_dob
 from groundstation.core.missions import Mission
 from groundstation.core.params import VehicleParams
 from groundstation.errors import UsageError
@@ -25,7 +27,10 @@ reference as position/velocity/acceleration setpoints and PX4's cascade
 here; each driver wires it (live: position targets; fast sim: the cascade on an EKF2-like
 estimate; replay: the cascade on the logged estimates)."""
 
-SIM_CONTROLLERS = (*CONTROLLERS, PX4_CONTROLLER)
+OBSERVER_CONTROLLERS = ("tube-mpc-dob", "tube-mpc-adaptive")
+"""Tube-MPC with a disturbance observer, and with an adaptive tube (fast-sim drivers)."""
+
+SIM_CONTROLLERS = (*CONTROLLERS, *OBSERVER_CONTROLLERS, PX4_CONTROLLER)
 """What ``sim``, ``campaign`` and ``replay`` fly."""
 
 
@@ -43,6 +48,13 @@ def make_controller(
         return build_mpc(config.mpc, params, period_s, bounds)
     if name == "tube-mpc":
         return build_tube_mpc(config.tube_mpc, params, period_s, config.disturbance, bounds)
+    if name == "tube-mpc-dob":
+        w = config.disturbance
+        return build_tube_mpc_dob(config.tube_mpc_dob, config.tube_mpc, params, period_s, w, bounds)
+    if name == "tube-mpc-adaptive":
+        w = config.disturbance
+        cfg = config.tube_mpc_adaptive
+        return build_tube_mpc_adaptive(cfg, config.tube_mpc, params, period_s, w, bounds)
     if name == PX4_CONTROLLER:
         raise UsageError(
             f"--controller {name!r}: PX4's own position control, flown by the driver on PX4's "

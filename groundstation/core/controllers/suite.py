@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from groundstation.core.adaptive_tube import AdaptiveTubeConfig
 from groundstation.core.attitude.cfo_mcc import DEFAULT_CFO_MCC, CfoMccConfig
 from groundstation.core.attitude.px4_like import Px4AttitudeConfig
 from groundstation.core.controllers.lqr import LqrConfig
 from groundstation.core.controllers.mpc_config import MpcConfig, TubeMpcConfig
 from groundstation.core.controllers.pid import PidConfig
+from groundstation.core.controllers.tube_mpc_dob import TubeMpcDobConfig
 from groundstation.core.estimator import EstimatorConfig
 from groundstation.core.tube import DisturbanceSet
 
@@ -33,6 +35,10 @@ class ControllersConfig:
     """MPC baseline (no tube)."""
     tube_mpc: TubeMpcConfig = field(default_factory=TubeMpcConfig)
     """Tube-MPC."""
+    tube_mpc_dob: TubeMpcDobConfig = field(default_factory=TubeMpcDobConfig)
+    """Tube-MPC with the disturbance observer (the nominal problem is ``tube_mpc``'s)."""
+    tube_mpc_adaptive: AdaptiveTubeConfig = field(default_factory=AdaptiveTubeConfig)
+    """Tube-MPC with the adaptive tube (the tube and nominal problem are ``tube_mpc``'s)."""
     disturbance: DisturbanceSet = PAPER_DISTURBANCE
     """Bound of the position disturbance sigma (the tube's W), from calibration/disturbance.toml."""
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)

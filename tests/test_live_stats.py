@@ -133,3 +133,15 @@ def test_jitter_skips_the_pair_across_a_rate_change_and_measures_the_rest() -> N
     assert st.period_jitter_s.max == pytest.approx(0.002, abs=1e-12)
     assert st.period_jitter_s.min == pytest.approx(0.001, abs=1e-12)
     assert list(st.recent_tick_t_s) == [0.0, 0.052, 0.1, 0.137, 0.163]
+
+
+def test_the_service_rate_windows_hold_one_second_without_a_view() -> None:
+    from collections import deque
+
+    from groundstation.live.service import _within_1s
+
+    times: deque[float] = deque()
+    for i in range(100_000):  # 1 kHz for 100 s, no snapshot taken
+        _within_1s(times, i * 1e-3)
+    assert len(times) == 1001
+    assert times[0] == pytest.approx(99.999 - 1.0) and times[-1] == pytest.approx(99.999)

@@ -125,6 +125,7 @@ class LiveService:
         self._stop: StopRequest | None = None
         self._last_pose: MocapSample | None = None
         self._last_pose_handled: float | None = None
+        # Times of the last second's vision messages sent and MAVLink messages received (rates).
         self._ev_sent: deque[float] = deque()
         self._link_msgs: deque[float] = deque()
         self._operator = -1
@@ -295,7 +296,7 @@ class LiveService:
         if self.scheduler.due_on_pose(now):
             self._run_tick(now, TickTrigger.MOCAP)
         if self._link is not None and send_vision(self._link, self._estimator, pose):
-            self._ev_sent.append(now)
+            _within_1s(self._ev_sent, now)
         if self._log is not None:
             self._log.write(f"/mocap/{sample.body}/pose", now, pose_message(sample, now))
 
@@ -303,7 +304,7 @@ class LiveService:
         self, direction: str, name: str, fields: dict[str, Any], t_s: float
     ) -> None:
         if direction == "in":
-            self._link_msgs.append(t_s)
+            _within_1s(self._link_msgs, t_s)
         if self._log is not None:
             self._log.write(
                 "/vehicle/telemetry",
@@ -554,8 +555,7 @@ class LiveService:
     def snapshot(self, now: float) -> LiveSnapshot:
         """The live state for views."""
         for dq in (self._ev_sent, self._link_msgs):
-            while dq and now - dq[0] > 1.0:
-                dq.popleft()
+            _drop_older_than_1s(dq, now)
         mocap_rate = 0.0
         if self._mocap is not None:
             mocap_rate = self._mocap.status(self.s.mocap.bodies[0]).rate_hz
@@ -587,6 +587,18 @@ class LiveService:
                     view(snap)
                 except Exception:  # a view must never disturb the flight
                     _log.exception("view update failed")
+
+
+def _drop_older_than_1s(times: deque[float], now: float) -> None:
+    while times and now - times[0] > 1.0:
+        times.popleft()
+
+
+def _within_1s(times: deque[float], t_s: float) -> None:
+    """Add ``t_s`` to ``times`` and drop those more than 1 s older: trimmed here, not only by a
+    view's snapshot, since a run without views (``fly --no-dashboard``) takes none."""
+    times.append(t_s)
+    _drop_older_than_1s(times, t_s)
 
 
 __all__ = [

@@ -25,6 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
         fly,
         mock,
         replay,
+        robustness,
         router,
         sim,
         tube,
@@ -37,7 +38,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"groundstation {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for module in (demo, sim, analyze, bench, tube, campaign, mock, fly, replay, calibrate, router):
+    for module in (
+        demo,
+        sim,
+        analyze,
+        bench,
+        tube,
+        campaign,
+        robustness,
+        mock,
+        fly,
+        replay,
+        calibrate,
+        router,
+    ):
         module.register(sub)
     return parser
 

@@ -6,6 +6,12 @@ estimator, and the control tick runs at the mission's rate on the estimate predi
 tick. All events sit on the physics grid (integer ticks), so runs are exactly reproducible from
 the seed. The log has the same channels as the live service's.
 
+The vehicle may differ from the calibration the controllers are designed on
+(``SimSetup.mismatch``, ``sim/mismatch.py``): the plant, its attitude loop, the fan and the mocap
+then take the mismatched values, while the controller, estimator, attitude mapping, thrust
+conversion and PX4's onboard settings keep the nominal ones. A ``tick_hook`` sees every control
+tick with the true state, so a campaign can take its metrics without writing a log.
+
 Timeline: a pre-roll of ``preroll_s`` (controller already running, reference held at its start)
 lets the estimator converge; mission time 0 is the trial start, metrics use [0, duration_s].
 """
@@ -16,7 +22,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +46,7 @@ from groundstation.core.vehicle import RigidBodyState, SimulatedVehicle, Vehicle
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import UsageError
+from groundstation.sim.mismatch import Mismatch, plant_controllers, plant_mission, plant_params
 from groundstation.sim.px4_onboard import Px4Onboard, Px4OnboardConfig
 
 ATTITUDE_LOOPS = ("px4", "cfo-mcc")
@@ -72,9 +79,10 @@ class SimSetup:
     seed: int
     """Seeds the disturbance and the mocap noise."""
     params: VehicleParams
-    """Vehicle (truth and calibration are the same here)."""
+    """The calibration the ground station's side is designed on (and the true vehicle, unless
+    ``mismatch`` says otherwise)."""
     controllers: ControllersConfig
-    """Controller configurations."""
+    """Controller configurations (the vehicle's attitude loop too, unless ``mismatch``)."""
     attitude: str = "px4"
     """Vehicle attitude loop: "px4" or "cfo-mcc"."""
     mocap: MocapSimConfig = MocapSimConfig()
@@ -85,6 +93,28 @@ class SimSetup:
     """Closed-loop time before the trial starts, s."""
     px4: Px4OnboardConfig = field(default_factory=Px4OnboardConfig)
     """PX4's estimator and position-control rate (the ``px4`` controller only)."""
+    mismatch: Mismatch | None = None
+    """How the true vehicle and mocap differ from ``params``/``mocap``/the mission's fan; None:
+    the vehicle is the design model."""
+
+    @property
+    def plant_params(self) -> VehicleParams:
+        """The true vehicle's parameters."""
+        return self.params if self.mismatch is None else plant_params(self.params, self.mismatch)
+
+    @property
+    def plant_mocap(self) -> MocapSimConfig:
+        """The true mocap system (latency and noise)."""
+        m = self.mismatch
+        if m is None:
+            return self.mocap
+        return replace(
+            self.mocap,
+            latency_s=self.mocap.latency_s if m.mocap_latency_s is None else m.mocap_latency_s,
+            position_noise_std_m=(
+                self.mocap.position_noise_std_m if m.mocap_noise_m is None else m.mocap_noise_m
+            ),
+        )
 
 
 @dataclass(frozen=True)
@@ -113,11 +143,14 @@ class SimResult:
 
 
 def make_attitude(name: str, setup: SimSetup) -> AttitudeController:
-    """The vehicle's attitude loop by name."""
+    """The vehicle's attitude loop by name, on the true vehicle (mismatched bandwidth too)."""
+    controllers, params = setup.controllers, setup.plant_params
+    if setup.mismatch is not None:
+        controllers = plant_controllers(controllers, setup.mismatch)
     if name == "px4":
-        return Px4LikeAttitude(setup.controllers.px4_attitude, setup.params)
+        return Px4LikeAttitude(controllers.px4_attitude, params)
     if name == "cfo-mcc":
-        return CfoMccAttitude(setup.controllers.cfo_mcc, setup.params)
+        return CfoMccAttitude(controllers.cfo_mcc, params)
     raise UsageError(
         f"--attitude {name!r}: unknown attitude loop (allowed: {', '.join(ATTITUDE_LOOPS)})"
     )
@@ -167,12 +200,19 @@ def initial_state(mission: Mission, reference: Reference, params: VehicleParams)
     )
 
 
+TickHook = Callable[[float, TickResult, RigidBodyState], None]
+"""Called on every control tick that produced a setpoint: (mission time s, the tick, the true
+state at the tick)."""
+
+
 def run_sim(
     setup: SimSetup,
     log_path: Path | None,
     progress: Callable[[float], None] | None = None,
+    tick_hook: TickHook | None = None,
 ) -> SimResult:
-    """Fly ``setup`` on virtual time; write the log to ``log_path`` (closed on every exit).
+    """Fly ``setup`` on virtual time; write the log to ``log_path`` (closed on every exit);
+    ``tick_hook`` sees every control tick (metrics without a log).
 
     With ``px4`` (:data:`PX4_CONTROLLER`) the ground station's tick sends the reference as a
     position target and PX4's side (:class:`~groundstation.sim.px4_onboard.Px4Onboard`: EKF2 on
@@ -198,21 +238,24 @@ def run_sim(
         pipeline = ControlPipeline(reference, controller, estimator, setup.params)
         controller_name = controller.name
     attitude = make_attitude(setup.attitude, setup)
-    dist = make_disturbance(mission, setup.params, setup.seed)
+    plant = setup.plant_params
+    mocap = setup.plant_mocap
+    plant_m = mission if setup.mismatch is None else plant_mission(mission, setup.mismatch)
+    dist = make_disturbance(plant_m, plant, setup.seed)
     shift = setup.preroll_s
     vehicle = SimulatedVehicle(
-        setup.params,
+        plant,
         attitude,
         physics_hz=setup.physics_hz,
         disturbance=_TimeShifted(dist, shift) if dist is not None else None,
-        initial=initial_state(mission, reference, setup.params),
+        initial=initial_state(mission, reference, plant),
     )
     rng = np.random.default_rng(setup.seed + 1_000_003)
     hz = setup.physics_hz
-    mocap_every = max(1, round(hz / setup.mocap.rate_hz))
+    mocap_every = max(1, round(hz / mocap.rate_hz))
     control_every = max(1, round(hz / mission.rate_hz))
     px4_every = max(1, round(hz / setup.px4.rate_hz))
-    latency_ticks = max(0, round(setup.mocap.latency_s * hz))
+    latency_ticks = max(0, round(mocap.latency_s * hz))
     end_tick = round((shift + mission.duration_s) * hz)
     never = end_tick + 1
     dt = 1.0 / hz
@@ -224,6 +267,8 @@ def run_sim(
             "mission_start_t_s": repr(shift),
             "mocap_latency_s": repr(setup.mocap.latency_s),
         }
+        if setup.mismatch is not None:
+            extra.update({k: repr(v) for k, v in setup.mismatch.as_row().items()})
         if onboard is not None:
             extra["px4_position_rate_hz"] = repr(setup.px4.rate_hz)
             extra["px4_ekf2_evp_noise_m"] = repr(setup.px4.evp_noise_m)
@@ -247,10 +292,12 @@ def run_sim(
         )
     pose_log = _PoseLog(log, topic_pose) if log is not None else None
     tick_log = TickLog(mission, setup.mocap.body)
+    # The command the vehicle starts with is its own hover (the true thrust curve).
     command = VehicleCommand(
         q_world_body_sp=vehicle.state.q_world_body,
-        thrust_normalized=setup.params.thrust_n_to_normalized(vehicle.state.thrust_n),
+        thrust_normalized=plant.thrust_n_to_normalized(vehicle.state.thrust_n),
     )
+    fallbacks = 0
     pending: deque[tuple[int, PoseSample]] = deque()
     latencies: list[float] = []
     ticks = 0
@@ -274,7 +321,7 @@ def run_sim(
                 # The mocap needs the true pose only; the whole state is read at control ticks.
                 pose_t, p_true, q_true = vehicle.pose()
                 pending.append(
-                    (k + latency_ticks, _mocap_sample(pose_t, p_true, q_true, setup.mocap, noise))
+                    (k + latency_ticks, _mocap_sample(pose_t, p_true, q_true, mocap, noise))
                 )
                 next_sample += mocap_every
             if onboard is not None:
@@ -320,6 +367,7 @@ def run_sim(
                 if res is not None:
                     ticks += 1
                     latencies.append(lat)
+                    fallbacks = res.output.diagnostics.fallback_count
                     if pipeline is not None:
                         qw, qx, qy, qz = res.setpoint.q_world_body.tolist()
                         command = VehicleCommand(
@@ -328,6 +376,8 @@ def run_sim(
                                 res.setpoint.thrust_n
                             ),
                         )
+                    if tick_hook is not None:
+                        tick_hook(mission_t, res, vehicle.state)
                     if log is not None:
                         rec = TickRecord.from_tick(
                             t,
@@ -354,7 +404,7 @@ def run_sim(
         sim_time_s=end_tick * dt,
         wall_time_s=wall,
         ticks=ticks,
-        fallback_count=0,
+        fallback_count=fallbacks,
         step_latency_s=tuple(latencies),
         final_state=vehicle.state,
     )

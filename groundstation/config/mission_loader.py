@@ -8,6 +8,7 @@ Layout (see missions/*.toml for commented examples)::
     [disturbance.fan]  position_m, direction, force_n, reference_distance_m, spread_deg,
                        gust_fraction, gust_time_constant_s, start_s
     [takeoff] | [point_to_point] | [circle] | [fan]   the trial's own table (matching kind)
+    [[wall]]       optional keep-out walls: axis = "x"|"y"|"z", max_m = v (p <= v) or min_m = v
 
 Every number has a documented bound (``core/limits.py``; the error names it). Validation costs
 the same whatever the values: the geofence is checked against the reference's exact extent (its
@@ -31,12 +32,15 @@ from groundstation.core.missions import (
     SimDisturbance,
     TakeoffTrial,
     Trial,
+    Wall,
     Waypoint,
     circle_end_angle_rad,
 )
 from groundstation.errors import MissionError
 
 KINDS = ("takeoff", "point_to_point", "circle", "fan")
+MAX_WALLS = 6
+"""At most one wall per side of the box."""
 
 
 def load_mission(path: str | Path) -> Mission:
@@ -71,6 +75,7 @@ def _mission_from_table(t: Table, text: str) -> Mission:
     fence = Geofence(lo, hi)
 
     disturbance = _disturbance(t.optional_table("disturbance"))
+    walls = _walls(t, fence) if t.has("wall") else ()
     trial = _trial(t, kind)
     for other in KINDS:
         if other != kind and t.has(other):
@@ -93,9 +98,38 @@ def _mission_from_table(t: Table, text: str) -> Mission:
         trial=trial,
         source=t.source,
         text=text,
+        walls=walls,
     )
     _check_inside_fence(t, mission)
     return mission
+
+
+def _walls(t: Table, fence: Geofence) -> tuple[Wall, ...]:
+    """The ``[[wall]]`` entries: one axis and one side each, strictly inside the geofence."""
+    tables = t.tables("wall")
+    if len(tables) > MAX_WALLS:
+        raise t.error("wall", f"{len(tables)} walls", f"at most {MAX_WALLS} allowed")
+    walls: list[Wall] = []
+    for w in tables:
+        axis = w.string("axis", choices=("x", "y", "z"))
+        if w.has("max_m") == w.has("min_m"):
+            raise w.fail(
+                f"{w.field_name('max_m')} / {w.field_name('min_m')}: give exactly one "
+                "(max_m = v keeps p <= v, min_m = v keeps p >= v)"
+            )
+        key = "max_m" if w.has("max_m") else "min_m"
+        value = w.number(key, bound=lim.POSITION_M)
+        i = "xyz".index(axis)
+        if not fence.min_m[i] < value < fence.max_m[i]:
+            raise w.error(
+                key,
+                value,
+                f"must lie strictly inside the geofence on {axis}, "
+                f"({fence.min_m[i]:g}, {fence.max_m[i]:g}) m",
+            )
+        w.done()
+        walls.append(Wall(axis=axis, position_m=value, keep_below=key == "max_m"))
+    return tuple(walls)
 
 
 def _disturbance(d: Table | None) -> SimDisturbance:
@@ -295,3 +329,10 @@ def _check_inside_fence(t: Table, mission: Mission) -> None:
                 f"geofence = {list(fence.min_m)}..{list(fence.max_m)}: the reference leaves it "
                 f"at {where}, p = {[round(float(c), 3) for c in p]} m"
             )
+        for i, wall in enumerate(mission.walls):
+            if not wall.allows(p):
+                raise t.fail(
+                    f"wall[{i}] ({wall.describe()}): the reference crosses it at {where}, "
+                    f"p = {[round(float(c), 3) for c in p]} m (a wall must leave the "
+                    "reference on its allowed side)"
+                )

@@ -9,6 +9,10 @@ to it first; the fast sim starts the vehicle there (on the ground for ``takeoff`
 - ``circle``: constant-speed laps around a centre at a height; the angular rate ramps up and down
   with a smoothstep (zero slope at both ends), so the reference acceleration is continuous.
 - ``fan``: hover at a point while a fan blows (the fan is part of the simulated disturbance).
+
+Any mission may add keep-out walls (``[[wall]]``): planes normal to a world axis the vehicle must
+stay on one side of. They and the geofence form the position box X the MPC and the Tube-MPC
+impose as a state constraint (:meth:`Mission.state_bounds_m`); with no wall X is the geofence.
 """
 
 from __future__ import annotations
@@ -39,6 +43,36 @@ class Geofence:
             lo <= float(p) <= hi
             for lo, p, hi in zip(self.min_m, p_world_m, self.max_m, strict=True)
         )
+
+
+AXES = ("x", "y", "z")
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A keep-out wall: the plane ``p[axis] = position_m`` (world ENU), the vehicle on one side."""
+
+    axis: str
+    """World axis normal to the wall: "x", "y" or "z"."""
+    position_m: float
+    """Where the plane crosses that axis, m."""
+    keep_below: bool
+    """True: the vehicle must keep ``p[axis] <= position_m`` (file key ``max_m``); False:
+    ``p[axis] >= position_m`` (``min_m``)."""
+
+    @property
+    def index(self) -> int:
+        """0, 1 or 2 for x, y, z."""
+        return AXES.index(self.axis)
+
+    def allows(self, p_world_m: FloatArray | Vec3) -> bool:
+        """True if the point is on the allowed side (the plane included)."""
+        v = float(p_world_m[self.index])
+        return v <= self.position_m if self.keep_below else v >= self.position_m
+
+    def describe(self) -> str:
+        """``"x <= 1.02 m"``."""
+        return f"{self.axis} {'<=' if self.keep_below else '>='} {self.position_m:g} m"
 
 
 @dataclass(frozen=True)
@@ -134,6 +168,20 @@ class Mission:
     """Path of the file it was loaded from."""
     text: str = field(default="", repr=False)
     """The file's text (recorded in log metadata)."""
+    walls: tuple[Wall, ...] = ()
+    """Keep-out walls inside the geofence (none: the state constraint is the geofence)."""
+
+    def state_bounds_m(self) -> tuple[FloatArray, FloatArray]:
+        """(lower (3,), upper (3,)) world ENU, m: the position box X of the MPCs, the geofence
+        cut by every wall (exactly the geofence when there is none)."""
+        lo = np.array(self.geofence.min_m, dtype=np.float64)
+        hi = np.array(self.geofence.max_m, dtype=np.float64)
+        for w in self.walls:
+            if w.keep_below:
+                hi[w.index] = min(hi[w.index], w.position_m)
+            else:
+                lo[w.index] = max(lo[w.index], w.position_m)
+        return lo, hi
 
     @property
     def step_like(self) -> bool:

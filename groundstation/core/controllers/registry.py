@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from groundstation.core.controllers.base import PositionController
 from groundstation.core.controllers.lqr import LqrController
 from groundstation.core.controllers.mpc import build_mpc
@@ -43,7 +41,7 @@ def make_controller(
         return PidController(config.pid, period_s, drag_per_s(params))
     if name == "lqr":
         return LqrController(config.lqr, period_s, drag_per_s(params))
-    bounds = (np.array(mission.geofence.min_m), np.array(mission.geofence.max_m))
+    bounds = mission.state_bounds_m()  # the geofence, cut by the mission's keep-out walls
     if name == "mpc":
         return build_mpc(config.mpc, params, period_s, bounds)
     if name == "tube-mpc":

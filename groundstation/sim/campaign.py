@@ -198,7 +198,7 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
     m["variant"] = spec.variant
     m["airframe"] = cal.params.airframe
     m["fallbacks"] = res.fallback_count
-    if spec.controller == "tube-mpc":
+    if spec.controller.startswith("tube-mpc"):  # with -dob and -adaptive
         m.update(_tube_counts(spec.log_path))
     m["wall_time_s"] = res.wall_time_s
     m["realtime_factor"] = res.realtime_factor

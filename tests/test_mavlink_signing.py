@@ -1,14 +1,17 @@
 """MAVLink 2 signing on both ends of the link, without sockets: frames are built with pymavlink
 encoders (a ground station with or without the key, or with another key) and fed to the
 endpoints' datagram entry point; the mock PX4 behind the vehicle side says what was obeyed.
+One test runs the mock vehicle service on a loopback socket, for what it sends on its own.
 """
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import itertools
 import logging
 import os
+import socket
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +36,14 @@ from groundstation.edges.mavlink.signing import (
 from groundstation.edges.mavlink.udp import MavlinkUdpEndpoint
 from groundstation.edges.mavlink.vehicle_messages import CommandAckOut, Outbound, Received
 from groundstation.edges.mavlink.wire import MavCmd, MavResult
+from groundstation.mock.foreign_dialect import (
+    ForeignMavlinkMessage,
+    current_event_sequence,
+    link_node_status,
+    time_estimate_to_target,
+)
 from groundstation.mock.px4 import MockPx4, MockPx4Config
+from groundstation.mock.service import MockConfig, MockMocapConfig, MockVehicleService
 
 REPO = Path(__file__).resolve().parents[1]
 KEY = SigningKey(bytes(range(1, 33)))
@@ -206,6 +216,77 @@ def test_what_the_signing_vehicle_sends_is_signed_with_increasing_timestamps() -
     assert all(b > a for a, b in itertools.pairwise(stamps))
     # 10 us units since 2015-01-01, from the wall clock (within the +1 per message).
     assert abs(stamps[0] - (UNIX_NOW - EPOCH_2015_UNIX_S) * 100_000) <= 3
+
+
+FOREIGN_IDS = [8, 380, 411]
+"""LINK_NODE_STATUS, TIME_ESTIMATE_TO_TARGET, CURRENT_EVENT_SEQUENCE: outside our dialect."""
+
+
+def _signed_by(f: bytes, key: SigningKey) -> bool:
+    """Whether frame ``f`` carries a valid signature with ``key`` (checked here, by the spec's
+    formula: pymavlink's parser never checks the signature of an id outside its dialect)."""
+    signed = bool(f[2] & mavlink2.MAVLINK_IFLAG_SIGNED)
+    return signed and f[-6:] == hashlib.sha256(key.secret + f[:-6]).digest()[:6]
+
+
+def _msg_id(f: bytes) -> int:
+    return int.from_bytes(f[7:10], "little")
+
+
+def test_the_vehicles_foreign_dialect_frames_are_signed_as_everything_else() -> None:
+    v = Vehicle()
+    foreign = [link_node_status(1000, 5, 6), time_estimate_to_target(), current_event_sequence(3)]
+    hb = v.link.pack(v.link.mav.heartbeat_encode(2, 12, 0, 0, 3))
+    frames = [v.link.pack(ForeignMavlinkMessage(m)) for m in foreign]
+    frames.append(v.link.pack(v.link.mav.heartbeat_encode(2, 12, 0, 0, 3)))
+    assert [_msg_id(f) for f in frames[:3]] == FOREIGN_IDS
+    assert all(_signed_by(f, KEY) and not _signed_by(f, OTHER_KEY) for f in [hb, *frames])
+    assert [f[4] for f in [hb, *frames]] == [(hb[4] + k) % 256 for k in range(5)]  # one stream
+    assert {f[-13] for f in [hb, *frames]} == {hb[-13]}  # one link id
+    stamps = [int.from_bytes(f[-12:-6], "little") for f in [hb, *frames]]
+    assert all(b > a for a, b in itertools.pairwise(stamps))
+    # A vehicle without a key sends them unsigned, as before.
+    plain = Vehicle(key=None)
+    assert not plain.link.pack(ForeignMavlinkMessage(foreign[0]))[2] & 1
+
+
+def test_the_mock_service_signs_the_foreign_dialect_frames_it_sends() -> None:
+    # The service's own sending path: ~1.5 s of a signing mock on loopback, every datagram
+    # caught and handed to a ground endpoint holding the key.
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.settimeout(0.0)
+    datagrams: list[bytes] = []
+
+    async def scenario() -> None:
+        link = VehicleLinkConfig(
+            bind_host="127.0.0.1", bind_port=0, target_port=sock.getsockname()[1], signing_key=KEY
+        )
+        service = MockVehicleService(MockConfig(link=link, mocap=MockMocapConfig(enabled=False)))
+        await service.start()
+        try:
+            for _ in range(60):  # the foreign messages come once a second, from 1 s
+                await asyncio.sleep(0.05)
+                while True:
+                    try:
+                        datagrams.append(sock.recv(4096))
+                    except BlockingIOError:
+                        break
+                if any(int.from_bytes(d[7:10], "little") == 411 for d in datagrams):
+                    break
+        finally:
+            await service.stop()
+
+    try:
+        asyncio.run(scenario())
+    finally:
+        sock.close()
+    ids = [_msg_id(d) for d in datagrams]
+    assert [i for i in ids if i in FOREIGN_IDS] == FOREIGN_IDS, ids
+    unsigned = [i for i, d in zip(ids, datagrams, strict=True) if not _signed_by(d, KEY)]
+    assert unsigned == [], f"message ids sent unsigned or wrongly signed: {unsigned}"
+    stamps = [int.from_bytes(d[-12:-6], "little") for d in datagrams]
+    assert all(b > a for a, b in itertools.pairwise(stamps))  # one signing stream
 
 
 # ------------------------------------------------------------------------------ the ground side

@@ -7,14 +7,19 @@ TIME_ESTIMATE_TO_TARGET.hpp``) and CURRENT_EVENT_SEQUENCE (411, the events inter
 ``src/modules/mavlink/mavlink_events.cpp``). Lengths and CRC extras are those of the MAVLink
 XML's generated C headers (MAVLINK_MSG_ID_<NAME>_LEN / _CRC), so a client that knows the
 messages (MAVSDK) checks them as valid; one that does not sees a well-formed unknown id.
+
+They are framed by pymavlink's own MAVLink 2 framing (:class:`ForeignMavlinkMessage`), so the
+endpoint that sends everything else packs them too: the same sequence numbers, and signed with
+the link's key when signing is on, as PX4 signs every message it sends.
 """
 
 from __future__ import annotations
 
 import struct
 from dataclasses import dataclass
+from typing import Any
 
-from pymavlink.generator.mavcrc import x25crc
+from pymavlink.dialects.v20 import development as mavlink2
 
 
 @dataclass(frozen=True)
@@ -66,26 +71,22 @@ def current_event_sequence(sequence: int) -> ForeignMessage:
     )
 
 
+class ForeignMavlinkMessage(mavlink2.MAVLink_message):
+    """A :class:`ForeignMessage` as a pymavlink message: ``pack(mav)`` frames it as pymavlink
+    frames the messages it knows (trailing zero bytes of the payload truncated, CRC extra, and
+    signed when ``mav`` signs), so ``MavlinkUdpEndpoint.pack`` sends it like any other."""
+
+    def __init__(self, msg: ForeignMessage) -> None:
+        super().__init__(msg.msg_id, msg.name)
+        self._foreign = msg
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        """The MAVLink 2 frame, stamped with ``mav``'s ids and sequence number."""
+        return bytes(self._pack(mav, self._foreign.crc_extra, self._foreign.payload))
+
+
 def frame(msg: ForeignMessage, seq: int, system_id: int, component_id: int) -> bytes:
-    """The MAVLink 2 frame (unsigned; trailing zero bytes of the payload truncated, as MAVLink 2
-    senders do)."""
-    payload = msg.payload
-    n = len(payload)
-    while n > 1 and payload[n - 1] == 0:
-        n -= 1
-    payload = payload[:n]
-    header = struct.pack(
-        "<BBBBBBBHB",
-        0xFD,
-        len(payload),
-        0,
-        0,
-        seq & 0xFF,
-        system_id,
-        component_id,
-        msg.msg_id & 0xFFFF,
-        msg.msg_id >> 16,
-    )
-    crc = x25crc(header[1:] + payload)
-    crc.accumulate(bytes([msg.crc_extra]))
-    return header + payload + struct.pack("<H", crc.crc)
+    """The unsigned MAVLink 2 frame of ``msg`` with sequence number ``seq``."""
+    mav = mavlink2.MAVLink(None, srcSystem=system_id, srcComponent=component_id)
+    mav.seq = seq & 0xFF
+    return ForeignMavlinkMessage(msg).pack(mav)

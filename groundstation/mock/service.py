@@ -64,7 +64,7 @@ from groundstation.mock.faults import MockFaults as MockFaults
 from groundstation.mock.faults import RuntimeDisturbance
 from groundstation.mock.faults import apply_fault_changes as apply_fault_changes
 from groundstation.mock.faults import parse_fault_spec as parse_fault_spec
-from groundstation.mock.foreign_dialect import frame
+from groundstation.mock.foreign_dialect import ForeignMavlinkMessage
 from groundstation.mock.px4 import MockPx4, MockPx4Config
 
 _log = logging.getLogger(__name__)
@@ -454,17 +454,15 @@ class MockVehicleService:
             await asyncio.sleep(max(0.0, delay))
 
     def _send_foreign(self, t: float) -> None:
-        """PX4's messages outside the dialect, as raw frames (the codec cannot encode them);
-        a link that is down or losing packets drops them too."""
+        """PX4's messages outside the dialect (the codec cannot encode them); a link that is
+        down or losing packets drops them too."""
         stats = self._link.stats()
         due = self._px4.foreign_messages(t, stats.messages_out, stats.messages_in)
         imp = self._link.impairment
         for msg in due:
             if imp.down or imp.down_out or (imp.loss > 0.0 and self._rng.random() < imp.loss):
                 continue
-            mav = self._link.mav
-            data = frame(msg, mav.seq, mav.srcSystem, mav.srcComponent)
-            mav.seq = (mav.seq + 1) % 256
+            data = self._link.pack(ForeignMavlinkMessage(msg))  # signed as every other frame
             self._link.transmit(data, self._link.destinations())
 
     def _pose_at(self, t: float) -> tuple[Vec3, Quat]:

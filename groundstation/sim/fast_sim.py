@@ -33,6 +33,7 @@ from groundstation.core.attitude.px4_like import Px4LikeAttitude
 from groundstation.core.controllers.px4_position import default_gains, px4_tick_result
 from groundstation.core.controllers.registry import PX4_CONTROLLER, make_controller
 from groundstation.core.controllers.suite import ControllersConfig
+from groundstation.core.controllers.tube_mpc_adaptive import controller_events
 from groundstation.core.disturbance import Disturbance, Fan, PaperSigma, SumOfDisturbances
 from groundstation.core.estimator import PoseEstimator
 from groundstation.core.log_time import stamp
@@ -364,6 +365,9 @@ def run_sim(
                     assert onboard is not None
                     res = _px4_tick(t, mission_t, estimator, reference, onboard, command, setup)
                 lat = time.perf_counter() - w0
+                if pipeline is not None and log is not None:
+                    for ev in controller_events(pipeline.controller):
+                        log.event(t, ev.kind, ev.message, ev.level)
                 if res is not None:
                     ticks += 1
                     latencies.append(lat)

@@ -209,3 +209,10 @@ def build_tube_mpc_adaptive(
         return build_tube_mpc(tube, vehicle, period_s, w, position_bounds_m)
 
     return AdaptiveTubeMpcController(build(disturbance), build, config, designer)
+
+
+def controller_events(controller: object) -> list[ControllerEvent]:
+    """The events a controller has for ``/events`` since the last call (none for most)."""
+    if isinstance(controller, AdaptiveTubeMpcController):
+        return controller.drain_events()
+    return []

@@ -132,7 +132,12 @@ class Pipeline:
             self._px4.reset()
             self._px4_last_t_s = None
 
-    def pose(self, t_s: float, p_world_m: Sequence[float], q_world_body: Sequence[float]) -> bool:
+    def pose(
+        self,
+        t_s: float,
+        p_world_m: Sequence[float] | FloatArray,
+        q_world_body: Sequence[float] | FloatArray,
+    ) -> bool:
         """One measured pose valid at ``t_s``: position world ENU (m), attitude body FLU ->
         world ENU (w, x, y, z). False if it was refused (not newer than the last one)."""
         p = np.asarray(p_world_m, dtype=float)

@@ -1,0 +1,117 @@
+"""Our controllers inside RotorPy (groundstation/sim/rotorpy_sim.py): every controller flies
+every mission, shortened, on RotorPy's Crazyflie; the calibration derived from RotorPy's
+parameters is the vehicle RotorPy flies; frames agree."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from groundstation.config.mission_loader import load_mission
+from groundstation.core.missions import CircleTrial, Mission, PointToPointTrial, Waypoint
+from groundstation.core.params import GRAVITY_MPS2
+from groundstation.sim.rotorpy_sim import (
+    ROTORPY_CONTROLLERS,
+    SE3_CONTROLLER,
+    RotorPySetup,
+    crazyflie_params,
+    hover_rotor_speed_radps,
+    rotorpy_crazyflie,
+    run_rotorpy,
+)
+
+REPO = Path(__file__).resolve().parents[1]
+MISSIONS = REPO / "missions"
+CALIBRATION = str(REPO / "calibration")
+OURS = tuple(c for c in ROTORPY_CONTROLLERS if c != SE3_CONTROLLER)
+
+
+def _short(name: str) -> tuple[Mission, float]:
+    """The mission file, shortened to a couple of seconds (CI), and the trial time to fly."""
+    m = load_mission(MISSIONS / f"{name}.toml")
+    tr = m.trial
+    if isinstance(tr, PointToPointTrial):
+        # One 1 m step at 0.3 s, flown until 0.2 s before the step back.
+        holds = (0.3, 2.4, 0.5)
+        wps = tuple(Waypoint(w.p_world_m, h) for w, h in zip(tr.waypoints, holds, strict=True))
+        m = dataclasses.replace(m, trial=dataclasses.replace(tr, waypoints=wps))
+        return m, 2.5
+    if isinstance(tr, CircleTrial):
+        m = dataclasses.replace(m, trial=dataclasses.replace(tr, start_s=0.2, ramp_s=1.0))
+        return m, 2.0
+    return m, (2.5 if m.kind == "takeoff" else 1.0)
+
+
+CASES = [(mission, c) for mission in ("takeoff", "point_to_point", "circle", "fan") for c in OURS]
+CASES.append(("circle", SE3_CONTROLLER))
+
+
+@pytest.mark.parametrize(("mission", "controller"), CASES)
+def test_every_controller_flies_every_mission_in_rotorpy(mission: str, controller: str) -> None:
+    m, duration = _short(mission)
+    r = run_rotorpy(RotorPySetup(m, controller, CALIBRATION, preroll_s=0.3, duration_s=duration))
+    p = r.params
+    assert not r.left_geofence
+    assert r.fallbacks == 0
+    assert r.ticks >= round((0.3 + duration) * m.rate_hz)
+    assert r.tracking.samples >= round(duration * m.rate_hz)
+    # Commanded thrust within the calibration's limits (ours) and below full throttle (all).
+    lo, hi = r.thrust_range_n
+    if controller != SE3_CONTROLLER:
+        assert p.min_thrust_n - 1e-9 <= lo and hi <= p.max_thrust_n + 1e-9
+    assert lo > 0.0 and hi <= p.full_throttle_thrust_n
+    assert r.max_rotor_speed_fraction <= 1.0
+    assert r.max_tilt_rad < p.max_tilt_rad + 0.1
+    if mission in ("circle", "fan"):
+        # Smooth references from a start on the reference: millimetres to a few centimetres.
+        assert r.tracking.rmse_m < 0.05
+        assert r.tracking.max_error_m < 0.1
+    else:
+        # A 1 m step: never further than the step, and past 90 % of it (the 10-90 % rise
+        # done) 2.2 s after it, with 1.1 s the least u_max = 3.5 m/s^2 allows.
+        assert r.tracking.max_error_m < 1.05
+        assert r.final_error_m < 0.1
+
+
+def test_the_derived_calibration_is_rotorpys_crazyflie() -> None:
+    quad = rotorpy_crazyflie()
+    p = crazyflie_params(quad)
+    assert p.mass_kg == quad["mass"]
+    assert p.inertia_kgm2 == (quad["Ixx"], quad["Iyy"], quad["Izz"])
+    w_hover = hover_rotor_speed_radps(quad)
+    assert 4 * quad["k_eta"] * w_hover**2 == pytest.approx(p.hover_thrust_n, rel=1e-12)
+    full = 4 * quad["k_eta"] * quad["rotor_speed_max"] ** 2
+    assert p.full_throttle_thrust_n == pytest.approx(full, rel=1e-12)
+    assert p.thrust_time_constant_s == quad["tau_m"]
+    assert p.drag_translational_nspm[0] == pytest.approx(4 * w_hover * quad["k_d"], rel=1e-12)
+    assert p.max_thrust_n < p.full_throttle_thrust_n and p.min_thrust_n < p.hover_thrust_n
+
+
+def test_rotorpy_frames_are_ours() -> None:
+    """A level hover at heading psi: RotorPy's scalar-last quaternion is ours reordered, and
+    its body z (thrust) is world z up, against gravity along -z."""
+    from rotorpy.vehicles.multirotor import Multirotor
+    from scipy.spatial.transform import Rotation
+
+    quad = rotorpy_crazyflie()
+    psi = 0.7
+    q_xyzw = np.array([0.0, 0.0, math.sin(psi / 2), math.cos(psi / 2)])
+    v = Multirotor(quad, control_abstraction="cmd_ctatt", aero=False)
+    state = {
+        "x": np.array([0.0, 0.0, 1.0]),
+        "v": np.zeros(3),
+        "q": q_xyzw,
+        "w": np.zeros(3),
+        "wind": np.zeros(3),
+        "rotor_speeds": np.full(4, hover_rotor_speed_radps(quad)),
+    }
+    thrust = 1.2 * quad["mass"] * GRAVITY_MPS2
+    for _ in range(24):
+        state = v.step(state, {"cmd_thrust": thrust, "cmd_q": q_xyzw}, 1 / 240)
+    assert state["v"][2] > 0.0 and abs(state["v"][0]) < 1e-6 and abs(state["v"][1]) < 1e-6
+    r = Rotation.from_quat(state["q"]).as_matrix()
+    assert math.atan2(r[1, 0], r[0, 0]) == pytest.approx(psi, abs=1e-6)

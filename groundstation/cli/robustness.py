@@ -14,11 +14,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
-from groundstation.config.calibration_dir import calibration_argument
+from groundstation.config.calibration_dir import calibration_argument, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.registry import SIM_CONTROLLERS
 from groundstation.errors import UsageError
-from groundstation.sim.campaign import TRIALS, default_jobs, load_calibration_for
+from groundstation.sim.campaign import TRIALS, config_form, default_jobs, load_calibration_for
 from groundstation.sim.fast_sim import ATTITUDE_LOOPS
 from groundstation.sim.mismatch import MismatchRanges
 from groundstation.sim.robustness import DEFAULT_ROWS, run_all, runs_for, split_row, write_csv
@@ -152,7 +152,11 @@ def run(args: argparse.Namespace) -> int:
         f"Draws: {MismatchRanges().describe()}. Every controller is designed on the nominal "
         "calibration; RMSE is of the true position against the reference at the control ticks "
         "of the trial window; statistics are over the draws (a failed run counts as inf), the "
-        "nominal column is the undisturbed model's run with the same seed."
+        "nominal column is the undisturbed model's run with the same seed. MPC and Tube-MPC "
+        f"rows without a suffix: {config_form(load_calibration(airframes[0][1]).controllers)}; "
+        "'+offset-free': input reference and a constant input-disturbance estimate. 'wall s/run' "
+        "is a run's wall time in its worker (the machine's load included), 'CPU s/run' its "
+        "process CPU time (controller design included)."
     )
     report = write_report(results, summary, out, header, plots)
     if args.json:

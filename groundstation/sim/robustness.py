@@ -227,7 +227,7 @@ def run_one(run: RobustRun) -> dict[str, Any]:
         row["mm_thrust_lag_s"] = setup.params.thrust_time_constant_s
         row["mm_mocap_latency_s"] = setup.mocap.latency_s
         row["mm_mocap_noise_m"] = setup.mocap.position_noise_std_m
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     try:
         run_sim(setup, None, tick_hook=metrics)
     except _Diverged:
@@ -238,6 +238,7 @@ def run_one(run: RobustRun) -> dict[str, Any]:
         row["error"] = f"{type(exc).__name__}: {exc}"
     row.update(metrics.row())
     row["wall_time_s"] = time.perf_counter() - t0
+    row["cpu_time_s"] = time.process_time() - c0
     return row
 
 
@@ -320,6 +321,7 @@ CSV_COLUMNS = (
     "diverged",
     "error",
     "wall_time_s",
+    "cpu_time_s",
 )
 """One row per run (the draw's factors as ``mm_<factor>``; empty cells are n/a)."""
 

@@ -32,6 +32,8 @@ SUMMARY_KEYS = (
     "crashed_runs",
     "geofence_runs",
     "error_runs",
+    "wall_time_mean_s",
+    "cpu_time_mean_s",
 )
 """Fields of a summary record (``--json``)."""
 
@@ -79,6 +81,8 @@ def summarize(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "crashed_runs": sum(1 for r in draws if r["crashed"]),
                 "geofence_runs": sum(1 for r in draws if r["geofence_ticks"]),
                 "error_runs": sum(1 for r in draws if r["error"]),
+                "wall_time_mean_s": float(np.mean([r["wall_time_s"] for r in group])),
+                "cpu_time_mean_s": float(np.mean([r["cpu_time_s"] for r in group])),
             }
         )
     return out
@@ -170,9 +174,9 @@ def notes(summary: list[dict[str, Any]], rows: list[dict[str, Any]]) -> list[str
 WHY_NOTES = [
     "Why Tube-MPC need not win here: its tube is sized for the additive disturbance set W of "
     "disturbance.toml on the nominal model. A mass or thrust-curve error is a state- and "
-    "input-dependent disturbance of up to ~0.3 g on z (a 30 % heavier vehicle fed the nominal "
-    "hover thrust), far outside W, so the tube's guarantee does not hold and the tube-exit "
-    "column says how often the error left it. What rejects such a bias is integral action or a "
+    "input-dependent disturbance: a 30 % heavier vehicle fed the nominal hover thrust falls "
+    "short by 0.3 g / 1.3 = 2.3 m/s^2 on z, far outside W, so the tube's guarantee does not "
+    "hold, and the tube-exit column says how often the error left it. What rejects such a bias is integral action or a "
     "disturbance estimate (PID's integrator, Tube-MPC's integral ancillary law, the offset-free "
     "rows), not the tube.",
     "Nothing was tuned for this campaign: every controller keeps the calibration's gains and "
@@ -195,7 +199,8 @@ def write_report(
     lines = [f"# Robustness under model mismatch\n\n{header}\n"]
     cols = (
         "controller | nominal RMSE | RMSE median | RMSE p95 | max error | constraint viol. runs | "
-        "tube exits (median % ticks) | fallback runs | diverged | crashed | geofence runs | raised"
+        "tube exits (median % ticks) | fallback runs | diverged | crashed | geofence runs | raised "
+        "| wall s/run | CPU s/run"
     )
     keys = sorted({(s["airframe"], s["trial"]) for s in summary}, key=lambda k: (k[0], k[1]))
     for airframe, trial in keys:
@@ -218,6 +223,8 @@ def write_report(
                 _fmt(s["crashed_runs"]),
                 _fmt(s["geofence_runs"]),
                 _fmt(s["error_runs"]),
+                _fmt(s["wall_time_mean_s"], 2),
+                _fmt(s["cpu_time_mean_s"], 2),
             ]
             lines.append("| " + " | ".join(cells) + " |")
         for p in plots.get((airframe, trial), []):

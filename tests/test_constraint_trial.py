@@ -88,6 +88,11 @@ def _models(ctl) -> list[tuple[np.ndarray, np.ndarray]]:
     return [(m.A, m.B.reshape(2)) for m in ctl.models]
 
 
+MPC_SEEDS = (1, 3)
+"""Seeds (sigma kinds: random extremes, upper bound held) the MPC also flies in the design-model
+test: enough to show the trial is constraint-active, at a fifth of the MPC's full cost."""
+
+
 @pytest.fixture(scope="module")
 def setting():
     cal = load_calibration(CALIBRATION)
@@ -124,8 +129,8 @@ def test_missions_without_walls_keep_the_geofence_as_the_constraint() -> None:
 def test_tube_never_violates_on_the_design_model_with_sigma_in_w(setting) -> None:
     """>= 1e4 steps (10 runs of the whole wall mission, 1024 ticks each) of sigma in W: the
     true state stays in X (wall, fence, |v| <= v_max), the error in S, every QP solved, and the
-    nominal is pressed onto X_bar's bound (the constraint is active). MPC on the same sigma
-    sequences crosses the wall."""
+    nominal is pressed onto X_bar's bound (the constraint is active). MPC on two of the same
+    sigma sequences (random extremes; the upper bound held) crosses the wall."""
     cal, mission = setting
     tube = make_controller("tube-mpc", cal.controllers, cal.params, mission)
     mpc = make_controller("mpc", cal.controllers, cal.params, mission)
@@ -147,6 +152,8 @@ def test_tube_never_violates_on_the_design_model_with_sigma_in_w(setting) -> Non
         assert np.all(x[:, :, 0] <= hi + 1e-9) and np.all(x[:, :, 0] >= lo - 1e-9), seed
         assert np.all(np.abs(x[:, :, 1]) <= v_max + 1e-9), seed
         pressed += int(np.max(run["nominal"][:, 1]) >= tube.design.axes[1].X_bar.upper[0] - 1e-6)
+        if seed not in MPC_SEEDS:
+            continue
         t = np.arange(x.shape[0]) / mission.rate_hz
         m_run = _fly_design_model(mpc, mission, sigma)
         mpc_violations += count_violations(
@@ -242,3 +249,51 @@ def test_bad_walls_are_one_line_errors(wall: str, needle: str) -> None:
         parse_mission(text, "wall.toml")
     msg = str(exc.value)
     assert needle in msg and "\n" not in msg and msg.startswith("wall.toml: ")
+
+
+def _row(case: str, ctrl: str, seed: int, violations: int, depth: float) -> dict:
+    return {
+        "case": case,
+        "controller": ctrl,
+        "seed": seed,
+        "disturbance_in_W": case == "sigma",
+        "violations": violations,
+        "max_depth_m": depth,
+        "time_outside_s": 0.1 * violations,
+        "velocity_samples_outside": 0,
+        "fallbacks": 2 * violations,
+        "tube_exit_pct": 0.0 if ctrl == "tube-mpc" else None,
+        "sigma_eff_min_mps2": -0.5,
+        "sigma_eff_max_mps2": 1.0,
+        "sigma_eff_outside_pct": 10.0,
+        "rmse_m": 0.02,
+        "log": "x.mcap",
+    }
+
+
+def test_report_shows_every_seed_for_every_controller(tmp_path) -> None:
+    from groundstation.sim.constraint_campaign import write_csv, write_report
+
+    rows = [
+        _row("sigma", "tube-mpc", 0, 0, 0.0),
+        _row("sigma", "tube-mpc", 1, 0, 0.0),
+        _row("sigma", "mpc", 0, 1, 0.0123),
+        _row("sigma", "mpc", 1, 0, 0.0),
+    ]
+    text = write_report(rows, tmp_path, "header").read_text(encoding="utf-8")
+    assert "## sigma (injected disturbance in W: yes)" in text
+    assert "| mpc | 2 | 1 | 1 | 0.0123 |" in text
+    assert "| 0 | 0 / 0.0 / 0 | 1 / 12.3 / 2 |" in text
+    assert "| 1 | 0 / 0.0 / 0 | 0 / 0.0 / 0 |" in text
+    assert "sigma: tube-mpc violated X in 0 of 2 runs." in text
+    assert "sigma: mpc violated X in 1 of 2 runs (seeds [0], deepest 0.0123 m)." in text
+    write_csv(rows, tmp_path / "c.csv")
+    assert (tmp_path / "c.csv").read_text(encoding="utf-8").count("\n") == 5
+
+
+def test_constraints_command_refuses_a_mission_without_a_wall(capsys) -> None:
+    from groundstation.cli.main import main
+
+    code = main(["constraints", "--mission", str(REPO / "missions" / "circle.toml"), "--out", "."])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "no [[wall]] table" in err[0]

@@ -1,8 +1,11 @@
 """MPC baseline: the Tube-MPC's cost, horizon and solver without the tube.
 
 The measured state is the initial state, the constraints are the untightened |u| <= u_max,
-|v| <= v_max (and the geofence, if given; the reference is clipped into it), and the first move
-is applied. With ``disturbance_model = "input"`` an estimated input disturbance is cancelled
+|v| <= v_max (and the position box, if given: the mission's geofence cut by its keep-out walls,
+``Mission.state_bounds_m``; the reference is clipped into it), and the first move is applied.
+The state constraints are hard, as the Tube-MPC's are (the same problem without the tube, so the
+comparison isolates the tube): once the measured state is beyond a bound and cannot be brought
+back in one step, the QP is infeasible and the fallback below flies the tick (counted). With ``disturbance_model = "input"`` an estimated input disturbance is cancelled
 (clamped to +-u_max / 2, as the MPC knows no sigma bound). Failure of the QP
 (any OSQP status but "solved") takes a safe fallback, logged in the status and counted: the
 LQR law about the previous plan shifted by the ticks elapsed, ``u = u_plan - K (x - x_plan)``,

@@ -14,7 +14,9 @@ Initial nominal state (``TubeMpcConfig.initial_nominal``):
   formulation), S_in a polygon inscribed in S (its vertices are vertices of S), so the
   guarantee holds as well and the nominal state follows the measurement.
 
-The reference is clipped into X_bar before it enters the cost (a target outside the geofence
+X is the position box handed in (the mission's geofence cut by its keep-out walls) and
+|v| <= v_max; the tightened constraints are hard, which is what the guarantee is stated for. The
+reference is clipped into X_bar before it enters the cost (a target outside the geofence
 would pull the plan into the bound at speed). There is no terminal constraint set (the issue asks
 for the DARE terminal cost only), so recursive feasibility is not proven: a QP that turns out
 infeasible takes the fallback below. With ``disturbance_model = "input"`` the estimate d_hat is

@@ -115,3 +115,29 @@ def test_rotorpy_frames_are_ours() -> None:
     assert state["v"][2] > 0.0 and abs(state["v"][0]) < 1e-6 and abs(state["v"][1]) < 1e-6
     r = Rotation.from_quat(state["q"]).as_matrix()
     assert math.atan2(r[1, 0], r[0, 0]) == pytest.approx(psi, abs=1e-6)
+
+
+def test_without_rotorpy_one_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    import sys
+
+    from groundstation.errors import UsageError
+    from groundstation.sim.rotorpy_sim import require_rotorpy
+
+    monkeypatch.setitem(sys.modules, "rotorpy", None)  # import rotorpy -> ImportError
+    with pytest.raises(UsageError, match=r"needs the rotorpy package .*pip install"):
+        require_rotorpy()
+
+
+def test_campaign_notes_compare_every_row_with_se3() -> None:
+    from groundstation.sim.rotorpy_campaign import rotorpy_notes, row_label
+
+    results = [
+        {"trial": "circle", "controller": row_label(c), "rmse_m": v, "wall_time_s": 1.0}
+        for c, v in (("tube-mpc", 0.004), ("lqr", 0.006), (SE3_CONTROLLER, 0.012))
+    ]
+    notes = rotorpy_notes(results)
+    assert row_label(SE3_CONTROLLER) == "rotorpy:se3"
+    assert notes[0] == (
+        "RotorPy circle: RMSE vs SE3Control 12.0 mm: tube-mpc 4.0 mm (0.33x), lqr 6.0 mm (0.50x)."
+    )
+    assert "rotorpy:tube-mpc 4.0 mm (by hand 3.7)" in notes[1]

@@ -89,6 +89,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         "'offset-free'",
     )
     p.add_argument("--jobs", type=int, default=0, help="worker processes (default: one per core)")
+    p.add_argument(
+        "--simulator",
+        choices=("fast", "rotorpy"),
+        default="fast",
+        help="fast: our fast sim (default); rotorpy: RotorPy's Crazyflie (dev dependency), "
+        "RotorPy's SE3Control beside ours, one nominal run per trial and controller (--seeds, "
+        "--attitude and --variants do not apply)",
+    )
     p.add_argument("--out", required=True, help="output directory")
     p.add_argument("--json", action="store_true", help="print all metrics as JSON")
     p.set_defaults(func=run)
@@ -97,6 +105,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the campaign and write the report."""
+    if args.simulator == "rotorpy":
+        from groundstation.cli import rotorpy_campaign
+
+        return rotorpy_campaign.run(args, args.jobs or default_jobs())
     controllers = _names(args.controllers, SIM_CONTROLLERS, "--controllers")
     trials = _names(args.trials, TRIALS, "--trials")
     if args.seeds < 1:

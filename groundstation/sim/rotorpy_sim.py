@@ -449,11 +449,13 @@ def _true_state(t_s: float, state: Mapping[str, Any], thrust_n: float) -> RigidB
 def _open_log(
     path: Path, setup: RotorPySetup, params: VehicleParams, cal: Calibration
 ) -> LogWriter:
-    rotorpy = require_rotorpy()
+    from importlib.metadata import version
+
+    require_rotorpy()
     extra = {
         "mission_start_t_s": repr(setup.preroll_s),
         "mocap_latency_s": "0.0",
-        "simulator": f"rotorpy {getattr(rotorpy, '__version__', '')}".strip(),
+        "simulator": f"rotorpy {version('rotorpy')}",
         "rotorpy_vehicle": "crazyflie_params, cmd_ctatt",
         "physics_hz": repr(setup.physics_hz),
         "wind_world_mps": repr(list(setup.wind_world_mps)),

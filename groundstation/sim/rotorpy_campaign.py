@@ -1,0 +1,182 @@
+"""``campaign --simulator rotorpy``: every controller on every trial inside RotorPy, with
+RotorPy's own SE3Control beside them, written as the fast-sim campaign writes its results
+(``sim/campaign.py``: metrics.csv, report.md, per-run MCAP logs and plots).
+
+RotorPy runs are deterministic (true pose, no noise, no simulated disturbance: nominal), so each
+(trial, controller) is flown once; rows are labelled ``rotorpy:<controller>`` and
+``rotorpy:se3``. Metrics come from the logs through ``analysis.trial.analyze_log``, the code
+behind every other campaign row.
+"""
+
+from __future__ import annotations
+
+import statistics
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from groundstation.analysis.trial import analyze_log
+from groundstation.config.mission_loader import load_mission
+from groundstation.sim.rotorpy_sim import (
+    CRAZYFLIE_AIRFRAME,
+    SE3_CONTROLLER,
+    RotorPySetup,
+    require_rotorpy,
+    run_rotorpy,
+)
+
+ROW_PREFIX = "rotorpy:"
+"""Label prefix of RotorPy rows (``rotorpy:tube-mpc``; RotorPy's SE3Control is ``rotorpy:se3``)."""
+
+HAND_CIRCLE_RMSE_M: dict[str, float] = {
+    "tube-mpc": 0.0037,
+    "pid": 0.0043,
+    "lqr": 0.0055,
+    "mpc": 0.0072,
+    SE3_CONTROLLER: 0.0135,
+}
+"""Issue 14's figures, tried by hand before this adapter existed: nominal circle RMSE in RotorPy
+(true pose at 120 Hz, control at 30 Hz)."""
+
+
+def row_label(controller: str) -> str:
+    """``rotorpy:<controller>``; RotorPy's SE3Control is ``rotorpy:se3``."""
+    return ROW_PREFIX + ("se3" if controller == SE3_CONTROLLER else controller)
+
+
+@dataclass(frozen=True)
+class RotorPyRun:
+    """One RotorPy run of a campaign."""
+
+    mission_path: str
+    """Mission file."""
+    controller: str
+    """One of ``rotorpy_sim.ROTORPY_CONTROLLERS``."""
+    calibration: str | None
+    """Calibration directory (controllers.toml, disturbance.toml; the vehicle is RotorPy's)."""
+    log_path: str
+    """Where the run's log goes."""
+
+
+def rotorpy_runs(
+    missions_dir: Path,
+    trials: list[str],
+    controllers: list[str],
+    calibration: str | None,
+    out: Path,
+) -> list[RotorPyRun]:
+    """Every (trial, controller) with SE3Control added last, logs under ``out/runs``; fails in
+    one line before any worker starts if rotorpy is missing or a mission file is bad."""
+    require_rotorpy()
+    runs = out / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    names = [c for c in controllers if c != SE3_CONTROLLER] + [SE3_CONTROLLER]
+    specs = []
+    for trial in trials:
+        path = missions_dir / f"{trial}.toml"
+        load_mission(path)
+        for c in names:
+            log = runs / f"{trial}-{row_label(c).replace(':', '-')}.mcap"
+            specs.append(RotorPyRun(str(path), c, calibration, str(log)))
+    return specs
+
+
+def _run_one(spec: RotorPyRun) -> dict[str, Any]:
+    """Worker: fly one run in RotorPy and analyze its log."""
+    mission = load_mission(spec.mission_path)
+    res = run_rotorpy(RotorPySetup(mission, spec.controller, spec.calibration), Path(spec.log_path))
+    m = analyze_log(spec.log_path).as_json()
+    m.update(
+        {
+            "trial": mission.name,
+            "controller": row_label(spec.controller),
+            "variant": "",
+            "airframe": CRAZYFLIE_AIRFRAME,
+            "seed": 0,
+            "fallbacks": res.fallbacks,
+            "wall_time_s": res.wall_time_s,
+            "realtime_factor": res.sim_time_s / res.wall_time_s if res.wall_time_s > 0 else None,
+            "max_rotor_speed_fraction": res.max_rotor_speed_fraction,
+            "left_geofence": res.left_geofence,
+        }
+    )
+    return m
+
+
+def run_rotorpy_campaign(
+    specs: list[RotorPyRun], jobs: int, progress: Callable[[int, int], None] | None = None
+) -> list[dict[str, Any]]:
+    """Run every spec on ``jobs`` processes; results in the order of ``specs``."""
+    results: list[dict[str, Any] | None] = [None] * len(specs)
+    if jobs <= 1:
+        for i, spec in enumerate(specs):
+            results[i] = _run_one(spec)
+            if progress:
+                progress(i + 1, len(specs))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as pool:
+            futures = {pool.submit(_run_one, s): i for i, s in enumerate(specs)}
+            for done, fut in enumerate(as_completed(futures), start=1):
+                results[futures[fut]] = fut.result()
+                if progress:
+                    progress(done, len(specs))
+    return [r for r in results if r is not None]
+
+
+def rotorpy_header(n_runs: int, jobs: int, wall_s: float) -> str:
+    """The report's opening paragraph: what was flown and how."""
+    return (
+        f"Simulator: RotorPy (rotorpy {_version()}), its Crazyflie (Multirotor, cmd_ctatt: "
+        "collective thrust and attitude into RotorPy's attitude PD, 240 Hz steps). "
+        f"{n_runs} runs (one per trial and controller: deterministic), {jobs} workers, "
+        f"{wall_s:.1f} s wall. True pose at 120 Hz into our estimator, control at the mission's "
+        "rate (30 Hz); our controllers designed on the calibration derived from RotorPy's "
+        "crazyflie_params (airframe rotorpy-crazyflie); 'rotorpy:se3' is RotorPy's own "
+        "SE3Control on the same estimate, reference and rate. Nominal: the missions' simulated "
+        "sigma and fan are not applied (the fan trial is a hover)."
+    )
+
+
+def rotorpy_notes(results: list[dict[str, Any]]) -> list[str]:
+    """Each controller's RMSE against SE3Control per trial, and the circle against the issue's
+    figures tried by hand (where they differ, the note says by how much)."""
+    rmse: dict[tuple[str, str], float] = {}
+    for r in results:
+        if r.get("rmse_m") is not None:
+            rmse[(r["trial"], r["controller"])] = float(r["rmse_m"])
+    notes = []
+    for trial in dict.fromkeys(r["trial"] for r in results):
+        se3 = rmse.get((trial, row_label(SE3_CONTROLLER)))
+        if se3 is None or se3 <= 0.0:
+            continue
+        ours = sorted(
+            (v, c) for (t, c), v in rmse.items() if t == trial and c != row_label(SE3_CONTROLLER)
+        )
+        parts = ", ".join(
+            f"{c[len(ROW_PREFIX) :]} {1e3 * v:.1f} mm ({v / se3:.2f}x)" for v, c in ours
+        )
+        notes.append(f"RotorPy {trial}: RMSE vs SE3Control {1e3 * se3:.1f} mm: {parts}.")
+    hand = []
+    for c, h in HAND_CIRCLE_RMSE_M.items():
+        v = rmse.get(("circle", row_label(c)))
+        if v is not None:
+            hand.append(f"{row_label(c)} {1e3 * v:.1f} mm (by hand {1e3 * h:.1f})")
+    if hand:
+        notes.append("RotorPy circle against issue 14's hand-wired trial: " + ", ".join(hand) + ".")
+    walls = [float(r["wall_time_s"]) for r in results if r.get("wall_time_s")]
+    if walls:
+        notes.append(
+            f"RotorPy run wall time: median {statistics.median(walls):.1f} s, max "
+            f"{max(walls):.1f} s per run (RotorPy's solve_ivp step dominates)."
+        )
+    return notes
+
+
+def _version() -> str:
+    """The installed rotorpy distribution's version (the package has no ``__version__``)."""
+    from importlib.metadata import version
+
+    require_rotorpy()
+    return version("rotorpy")

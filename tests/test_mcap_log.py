@@ -156,6 +156,45 @@ def test_writer_errors_are_log_errors(tmp_path: Path) -> None:
             LogWriter("/dev/full", META)
 
 
+class _FullDisk:
+    """Stands in for the SDK writer once the disk is full: every flush and close fails."""
+
+    def __init__(self, writer: object) -> None:
+        self.writer = writer
+
+    def flush(self) -> None:
+        raise RuntimeError("No space left on device (os error 28)")
+
+    def close(self) -> None:
+        raise RuntimeError("No space left on device (os error 28)")
+
+
+@pytest.mark.parametrize("with_handler", [False, True])
+def test_a_full_disk_stops_the_log_once(tmp_path: Path, with_handler: bool) -> None:
+    errors: list[LogError] = []
+    log = LogWriter(tmp_path / "a.mcap", META, on_error=errors.append if with_handler else None)
+    real = log._writer
+    log._writer = _FullDisk(real)  # type: ignore[assignment]
+    log.write("/estimate", 0.0, {"t_s": 0.0})
+    if with_handler:
+        log.write("/estimate", 1.0, {"t_s": 1.0})  # the flush fails: handed over, not raised
+    else:
+        with pytest.raises(LogError, match="logging stopped"):
+            log.write("/estimate", 1.0, {"t_s": 1.0})
+    for k in range(2, 5):  # dropped: the log stopped
+        log.write("/estimate", float(k), {"t_s": float(k)})
+    log.close()
+    real.close()
+    assert [str(e) for e in errors] == (
+        [
+            f"{tmp_path / 'a.mcap'}: cannot write log (No space left on device (os error 28)): "
+            "logging stopped"
+        ]
+        if with_handler
+        else []
+    )
+
+
 def test_a_message_is_logged_as_it_was_when_written(tmp_path: Path) -> None:
     # The writer hands messages to the MCAP library in bursts, but encodes each one at once.
     path = tmp_path / "a.mcap"

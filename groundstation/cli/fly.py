@@ -2,7 +2,8 @@
 
 Exit codes: 0 trial flown and landed; 2 the flight ended early (failsafe, abort) with the vehicle
 landed and disarmed; 3 could not arm; 4 stop requested but the landing was not confirmed in time;
-5 link to PX4 lost; 130 / 143 stopped by SIGINT / SIGTERM after landing.
+5 link to PX4 lost; 6 flown and landed but the log could not be written to its end (disk full;
+it reads up to the failure); 130 / 143 stopped by SIGINT / SIGTERM after landing.
 """
 
 from __future__ import annotations

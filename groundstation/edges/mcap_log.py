@@ -270,6 +270,12 @@ def schema_for_topic(topic: str) -> str:
 class LogWriter:
     """Writes one MCAP file. Use as a context manager, or call :meth:`close` on every path.
 
+    A write that fails (a full disk) stops the log: the file keeps what was flushed, later
+    writes are dropped, and the failure is raised once as LogError from whichever call met it,
+    or, given ``on_error``, handed to it instead (a live flight must not have a log failure
+    surface inside its control tick or its callbacks). Creating the file and writing its
+    metadata raise in either case.
+
     Metadata records are written first, in the order given (the SDK skips an empty record, so a
     name whose mapping is empty is absent from the file), after an attachment that holds their
     digest (:func:`~groundstation.edges.mcap_read.metadata_digest`): MCAP protects metadata only
@@ -287,6 +293,7 @@ class LogWriter:
         chunk_size: int = 64 * 1024,
         flush_interval_s: float = 0.5,
         live: LiveViewConfig | None = None,
+        on_error: Callable[[LogError], None] | None = None,
     ) -> None:
         # Imported here, not with the module: readers (analysis, reports) never load the SDK,
         # which registers an exit hook when it is imported.
@@ -321,6 +328,7 @@ class LogWriter:
         self._live_interval_s = math.inf if live is None else live.hand_over_interval_s
         self._next_live_t = math.inf if live is None else -math.inf
         self._closed = False
+        self._on_error = on_error
         records = {name: dict(data) for name, data in metadata.items() if data}
         try:
             self._writer.attach(
@@ -421,9 +429,14 @@ class LogWriter:
             self._writer.flush()
         except RuntimeError as exc:
             # A full disk fails every later write too: stop writing (the file keeps what was
-            # flushed, read as incomplete) and raise once, so the flight goes on without a log.
+            # flushed, read as incomplete) and report once, so the flight goes on without a log.
             self._closed = True
-            raise LogError(f"{self.path}: cannot write log ({exc}): logging stopped") from None
+            self._failed(LogError(f"{self.path}: cannot write log ({exc}): logging stopped"))
+
+    def _failed(self, error: LogError) -> None:
+        if self._on_error is None:
+            raise error from None
+        self._on_error(error)
 
     def close(self) -> None:
         """Write the summary and close the file (idempotent)."""
@@ -435,7 +448,7 @@ class LogWriter:
         try:
             self._writer.close()
         except RuntimeError as exc:
-            raise LogError(f"{self.path}: cannot finish log ({exc})") from None
+            self._failed(LogError(f"{self.path}: cannot finish log ({exc})"))
         finally:
             self._stop_live()
 

@@ -29,6 +29,12 @@ class RunEnd:
     """What to log about it (None: nothing)."""
 
 
+def with_log_failure(code: int, log_failed: bool) -> int:
+    """The exit code once the log is closed: LOG_FAILED where the run would have exited OK and
+    its log failed; the flight's own outcome (ended early, a signal stop...) otherwise."""
+    return ExitCode.LOG_FAILED if log_failed and code == ExitCode.OK else code
+
+
 def run_end(
     s: LiveSettings,
     now_s: float,

@@ -47,9 +47,9 @@ from groundstation.edges.mavlink.wire import LandedState
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.mocap_zenoh import MocapSubscriber, post_to_loop
 from groundstation.edges.run_metadata import build_metadata
-from groundstation.errors import UsageError
+from groundstation.errors import LogError, UsageError
 from groundstation.live.commands import CommandDesk
-from groundstation.live.ending import StopRequest, run_end
+from groundstation.live.ending import StopRequest, run_end, with_log_failure
 from groundstation.live.events import Event
 from groundstation.live.operator import AutoOperator
 from groundstation.live.preflight import PreflightRefusal, preflight_check
@@ -130,6 +130,7 @@ class LiveService:
         self._link_msgs: deque[float] = deque()
         self._operator = -1
         self._log: LogWriter | None = None
+        self._log_failed = False
         self._link: Px4Link | None = None
         self._mocap: MocapSubscriber | None = None
         self._supervisor: Supervisor | None = None
@@ -183,6 +184,7 @@ class LiveService:
                 },
             ),
             live=s.foxglove,
+            on_error=self._on_log_error,
         )
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -252,7 +254,13 @@ class LiveService:
             for sig in (signal.SIGINT, signal.SIGTERM):
                 with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                     self._loop.remove_signal_handler(sig)
-        return self._exit_code
+        return with_log_failure(self._exit_code, self._log_failed)
+
+    def _on_log_error(self, exc: LogError) -> None:
+        """The log stopped (a full disk): the flight goes on as it was, without it. Not a tick
+        error: the tick's setpoint was sent before its messages were logged."""
+        self._log_failed = True
+        _log.error("%s", exc)
 
     def request_stop(self, signum: int | None = None) -> None:
         """SIGINT/SIGTERM: land (or hand to PX4 land) if flying, then stop. A second request

@@ -46,6 +46,9 @@ class ExitCode(IntEnum):
     """Stop requested but the landing was not confirmed in time."""
     LINK_LOST = 5
     """Auto mode: link to PX4 lost after an abort."""
+    LOG_FAILED = 6
+    """Flown and landed (as for OK) but the log could not be written to its end (a full disk):
+    it reads up to the failure. Any other code outranks it."""
 
 
 @dataclass(frozen=True)

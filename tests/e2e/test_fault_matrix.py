@@ -39,6 +39,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(180)]
 
 EXIT_OK = 0
 EXIT_ENDED_EARLY = 2
+EXIT_LOG_FAILED = 6
 FENCE_ALLOWANCE_M = 0.3
 """How far outside the geofence the vehicle may ever be, m."""
 TOUCHDOWN_SPEED_MAX_MPS = 1.0
@@ -519,8 +520,9 @@ def test_disk_full_while_logging(
     new_lab: Callable[[str], Lab], truth: Callable[[Lab], TruthRecorder]
 ) -> None:
     """The log's file reaches RLIMIT_FSIZE mid-flight (writes fail with EFBIG, as on a full
-    disk): the flight goes on without its log, lands, and the log reads up to the fault
-    (incomplete, not damaged)."""
+    disk): the flight goes on without its log, lands, fly exits 6 (log failed), and the log
+    reads up to the fault (incomplete, not damaged). The failure is no tick error: the tick's
+    setpoint was sent before its messages met the full disk, and no hover setpoint follows."""
     lab = new_lab("disk_full")
     lab.start_mock()
     rec = truth(lab)
@@ -528,10 +530,12 @@ def test_disk_full_while_logging(
     flight = lab.fly(mission, "lqr", preexec_fn=_limit_file_size(1_500_000))
     code = flight.wait(120.0)
     check_pass(lab, None, rec, mission)
-    assert code in (EXIT_OK, EXIT_ENDED_EARLY), flight.proc.stderr()[-3000:]
+    stderr = flight.proc.stderr()
+    assert code == EXIT_LOG_FAILED, stderr[-3000:]
     size = os.path.getsize(flight.log_path)
     assert size <= 1_500_000
     log = read_log(flight.log_path)
     assert log.damage is None, log.damage
     assert log.topic("/vehicle/telemetry")
-    assert "logging stopped" in flight.proc.stderr()
+    assert stderr.count("logging stopped") == 1, stderr[-3000:]
+    assert "control tick failed" not in stderr and "tick_error" not in stderr, stderr[-3000:]

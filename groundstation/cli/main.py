@@ -24,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
         constraints,
         demo,
         fly,
+        mocap_bridge,
         mock,
         replay,
         robustness,
@@ -53,6 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
         replay,
         calibrate,
         router,
+        mocap_bridge,
     ):
         module.register(sub)
     return parser

@@ -142,3 +142,46 @@ def test_set_mocap_rate_sets_expected_and_minimum(tmp_path: Path) -> None:
     cfg = load_mocap_config(dst)
     assert abs(cfg.gate.expected_rate_hz - 1000.0) < 1e-9
     assert abs(cfg.gate.min_rate_hz - 800.0) < 1e-9
+
+
+def test_soak_latency_recorder_pairs_poses_in_fixed_memory() -> None:
+    from groundstation.bench.soak import _BoundedLatency
+    from groundstation.edges.mavlink.vehicle_messages import AttitudeTargetIn
+
+    def target(seq: int) -> AttitudeTargetIn:
+        # fly --tag-setpoints: the newest pose's sequence number in time_boot_ms.
+        return AttitudeTargetIn(1, 1, seq / 1e3, 0, None, None, 0.5)
+
+    rec = _BoundedLatency(keep=100)
+    for seq in range(100_000):
+        t_pub = 0.01 * seq
+        rec.on_mocap(seq, t_pub, 0.0)
+        # Pose seq's setpoint arrives 2 ms (odd seq) or 4 ms (even seq) after its publish.
+        rec.on_target(t_pub + (0.002 if seq % 2 else 0.004), target(seq))
+    assert len(rec._published) == 100
+    assert rec.latency_s.count == 100_000 and rec.unmatched == 0
+    p10, p90 = rec.latency_s.percentile(10), rec.latency_s.percentile(90)
+    assert p10 is not None and abs(p10 - 0.002) <= 0.002 * 0.005 + 1e-9
+    assert p90 is not None and abs(p90 - 0.004) <= 0.004 * 0.005 + 1e-9
+    # A setpoint of a pose older than the kept window is counted, not paired.
+    rec.on_target(1e3, target(5))
+    assert rec.unmatched == 1 and rec.latency_s.count == 100_000
+
+
+def test_fly_command_targets_the_mock_port(tmp_path: Path) -> None:
+    from groundstation.bench.e2e_flight import fly_command
+
+    cmd = fly_command(
+        tmp_path / "m.toml",
+        cal_dir=tmp_path / "cal",
+        gs_port=14999,
+        log_path=tmp_path / "l.mcap",
+        controller="lqr",
+        realtime=True,
+        extra=["--no-dashboard"],
+    )
+    assert cmd[:5] == [sys.executable, "-m", "groundstation", "fly", str(tmp_path / "m.toml")]
+    assert cmd[cmd.index("--vehicle") + 1] == "udpin://127.0.0.1:14999"
+    assert cmd[cmd.index("--controller") + 1] == "lqr"
+    assert "--json" in cmd and "--tag-setpoints" in cmd and "--no-dashboard" in cmd
+    assert cmd[-1] == "--realtime"

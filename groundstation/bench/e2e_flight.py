@@ -28,7 +28,7 @@ import os
 import socket
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,20 +43,28 @@ from groundstation.edges.ports import free_port
 from groundstation.edges.realtime import set_policy_all_threads, to_normal_priority
 from groundstation.errors import BenchError
 from groundstation.mock.px4_config import MockPx4Config
-from groundstation.mock.service import MockConfig, MockHooks, MockVehicleService
+from groundstation.mock.service import (
+    MockConfig,
+    MockHooks,
+    MockMocapConfig,
+    MockVehicleService,
+)
 
 Progress = Callable[[str], None]
 
 
-def hover_mission_text(name: str, rate_hz: float, duration_s: float) -> str:
-    """A hover trial at (0, 0, 1) m without simulated disturbance (a ``fan`` trial, no fan)."""
+def bench_mission_text(
+    name: str, kind: str, rate_hz: float, section: str, *, duration_s: float | None = None
+) -> str:
+    """A bench mission of ``kind`` (``section``: the kind's own table) in the +-1.8 m lab
+    geofence, without simulated disturbance."""
+    duration = "" if duration_s is None else f"duration_s = {duration_s}\n"
     return f"""[mission]
 name = "{name}"
-kind = "fan"
+kind = "{kind}"
 rate_hz = {rate_hz}
 yaw_deg = 0.0
-duration_s = {duration_s}
-
+{duration}
 [geofence]
 min_m = [-1.8, -1.8, 0.0]
 max_m = [1.8, 1.8, 2.0]
@@ -64,9 +72,14 @@ max_m = [1.8, 1.8, 2.0]
 [disturbance]
 paper_sigma = false
 
-[fan]
-hover_m = [0.0, 0.0, 1.0]
-"""
+{section}"""
+
+
+def hover_mission_text(name: str, rate_hz: float, duration_s: float) -> str:
+    """A hover trial at (0, 0, 1) m without simulated disturbance (a ``fan`` trial, no fan)."""
+    return bench_mission_text(
+        name, "fan", rate_hz, "[fan]\nhover_m = [0.0, 0.0, 1.0]\n", duration_s=duration_s
+    )
 
 
 def _pct(xs: Sequence[float], q: float) -> float | None:
@@ -106,39 +119,18 @@ class RunSpec:
     headless Chromium holds the dashboard open during the trial)."""
 
 
-async def fly_once(
-    spec: RunSpec,
+def fly_command(
+    mission: Path,
     *,
     cal_dir: Path,
-    work: Path,
+    gs_port: int,
+    log_path: Path,
     controller: str,
     realtime: bool,
-    timeout_s: float,
-) -> dict[str, Any]:
-    gs_port = free_port()
-    duration = spec.ticks / spec.rate_hz + 1.0
-    name = f"bench_{int(spec.rate_hz)}hz_{spec.tick_source}_{spec.dashboard}"
-    mission = work / f"{name}.toml"
-    mission.write_text(hover_mission_text(name, spec.rate_hz, duration))
-    log_path = work / f"{name}.mcap"
-    cal = load_calibration(str(cal_dir))
-    rec = _Recorder()
-    mock = MockVehicleService(
-        MockConfig(
-            link=VehicleLinkConfig(bind_host="127.0.0.1", bind_port=0, target_port=gs_port),
-            params=cal.params,
-            controllers=cal.controllers,
-            mocap_config=load_mocap_config(cal_dir / "mocap.toml"),
-            # PX4's 30 s EKF2 alignment shortened: the bench measures flight, not boot.
-            px4=MockPx4Config(ekf2_fusion_delay_s=3.0, ev_alignment_s=1.0),
-        ),
-        hooks=MockHooks(on_mocap_published=rec.on_mocap, on_attitude_target=rec.on_target),
-    )
-    await mock.start()
-    if realtime:
-        # After the mock's set-up (numba may compile its physics on a fresh machine: seconds of
-        # CPU that must not run at RT priority), like fly --realtime.
-        set_policy_all_threads(os.SCHED_FIFO, 10)
+    extra: Sequence[str] = (),
+) -> list[str]:
+    """The ``groundstation fly`` command line of a bench flight against the mock on
+    ``gs_port`` (JSON summary, tagged setpoints, ``extra`` options)."""
     cmd = [
         sys.executable,
         "-m",
@@ -155,55 +147,147 @@ async def fly_once(
         str(log_path),
         "--json",
         "--tag-setpoints",
-        "--tick-source",
-        spec.tick_source,
+        *extra,
     ]
-    dashboard_port = free_port(socket.SOCK_STREAM)
-    if spec.dashboard == "off":
-        cmd.append("--no-dashboard")
-    else:
-        cmd += ["--dashboard-port", str(dashboard_port)]
     if realtime:
         cmd.append("--realtime")
-    proc = await asyncio.create_subprocess_exec(
-        *cmd,
-        stdout=asyncio.subprocess.PIPE,
-        stderr=asyncio.subprocess.PIPE,
-        # Not the bench's SCHED_FIFO: fly raises itself (--realtime) after its set-up.
-        preexec_fn=to_normal_priority if realtime else None,
+    return cmd
+
+
+@dataclass
+class MockFlight:
+    """A running bench flight: the mock vehicle (this process) and ``fly`` (a subprocess)."""
+
+    mock: MockVehicleService
+    proc: asyncio.subprocess.Process
+    mocap_timing: dict[str, Any] = field(default_factory=dict)
+    """The mock's mocap publisher timing (``MockVehicleService.status``), filled on exit."""
+
+
+@contextlib.asynccontextmanager
+async def mock_and_fly(
+    cmd: Sequence[str],
+    *,
+    cal_dir: Path,
+    gs_port: int,
+    hooks: MockHooks,
+    realtime: bool,
+    mocap: MockMocapConfig | None = None,
+) -> AsyncIterator[MockFlight]:
+    """Start the mock vehicle for ``cal_dir`` (MAVLink to ``gs_port``) and ``cmd`` against it
+    (pipes for its output); on the way out ``fly`` is killed if still running, the mock stopped
+    and this process's scheduling policy set back to normal."""
+    cal = load_calibration(str(cal_dir))
+    mock = MockVehicleService(
+        MockConfig(
+            link=VehicleLinkConfig(bind_host="127.0.0.1", bind_port=0, target_port=gs_port),
+            params=cal.params,
+            controllers=cal.controllers,
+            mocap_config=load_mocap_config(cal_dir / "mocap.toml"),
+            mocap=MockMocapConfig() if mocap is None else mocap,
+            # PX4's 30 s EKF2 alignment shortened: the bench measures flight, not boot.
+            px4=MockPx4Config(ekf2_fusion_delay_s=3.0, ev_alignment_s=1.0),
+        ),
+        hooks=hooks,
     )
-    browser: asyncio.subprocess.Process | None = None
-    browser_connected_t: float | None = None
+    await mock.start()
+    flight: MockFlight | None = None
     try:
-        if spec.dashboard == "browser":
-            browser, browser_connected_t = await _open_browser(
-                f"http://127.0.0.1:{dashboard_port}", proc, name
-            )
-        out, err = await asyncio.wait_for(proc.communicate(), timeout_s)
-    except TimeoutError:
-        proc.kill()
-        _, err = await proc.communicate()
-        tail = err.decode(errors="replace").strip().splitlines()[-3:]
-        raise BenchError(
-            f"bench flight {name}: fly did not finish in {timeout_s:.0f} s; its last lines: "
-            + " | ".join(tail)
-        ) from None
+        if realtime:
+            # After the mock's set-up (numba may compile its physics on a fresh machine: seconds
+            # of CPU that must not run at RT priority), like fly --realtime.
+            set_policy_all_threads(os.SCHED_FIFO, 10)
+        proc = await asyncio.create_subprocess_exec(
+            *cmd,
+            stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.PIPE,
+            # Not the bench's SCHED_FIFO: fly raises itself (--realtime) after its set-up.
+            preexec_fn=to_normal_priority if realtime else None,
+        )
+        flight = MockFlight(mock, proc)
+        try:
+            yield flight
+        finally:
+            if proc.returncode is None:
+                proc.kill()
+                await proc.wait()
     finally:
-        if proc.returncode is None:
-            proc.kill()
-            await proc.wait()
-        if browser is not None:
-            await _close_browser(browser)
-        mocap_timing = mock.status()["mocap_timing"]
+        timing = mock.status()["mocap_timing"]
+        if flight is not None:
+            flight.mocap_timing = timing
         await mock.stop()
         if realtime:
             set_policy_all_threads(os.SCHED_OTHER, 0)
+
+
+def fly_result(
+    name: str, proc: asyncio.subprocess.Process, out: bytes, err: bytes
+) -> dict[str, Any]:
+    """``fly``'s JSON summary; a BenchError with its last lines if it failed (exit 2, a flight
+    ended early by a failsafe, still has figures)."""
     text = out.decode()
     if proc.returncode not in (0, 2) or "{" not in text:
-        # 2 = the flight ended early (a failsafe): its figures are still figures.
         tail = err.decode(errors="replace").strip().splitlines()[-15:]
         raise BenchError(f"bench flight {name}: fly exited {proc.returncode}:\n" + "\n".join(tail))
-    summary = json.loads(text[text.index("{") :])
+    summary: dict[str, Any] = json.loads(text[text.index("{") :])
+    return summary
+
+
+async def fly_once(
+    spec: RunSpec,
+    *,
+    cal_dir: Path,
+    work: Path,
+    controller: str,
+    realtime: bool,
+    timeout_s: float,
+) -> dict[str, Any]:
+    gs_port = free_port()
+    duration = spec.ticks / spec.rate_hz + 1.0
+    name = f"bench_{int(spec.rate_hz)}hz_{spec.tick_source}_{spec.dashboard}"
+    mission = work / f"{name}.toml"
+    mission.write_text(hover_mission_text(name, spec.rate_hz, duration))
+    log_path = work / f"{name}.mcap"
+    rec = _Recorder()
+    dashboard_port = free_port(socket.SOCK_STREAM)
+    extra = ["--tick-source", spec.tick_source]
+    extra += (
+        ["--no-dashboard"] if spec.dashboard == "off" else ["--dashboard-port", str(dashboard_port)]
+    )
+    cmd = fly_command(
+        mission,
+        cal_dir=cal_dir,
+        gs_port=gs_port,
+        log_path=log_path,
+        controller=controller,
+        realtime=realtime,
+        extra=extra,
+    )
+    hooks = MockHooks(on_mocap_published=rec.on_mocap, on_attitude_target=rec.on_target)
+    browser_connected_t: float | None = None
+    async with mock_and_fly(
+        cmd, cal_dir=cal_dir, gs_port=gs_port, hooks=hooks, realtime=realtime
+    ) as flight:
+        proc = flight.proc
+        browser: asyncio.subprocess.Process | None = None
+        try:
+            if spec.dashboard == "browser":
+                browser, browser_connected_t = await _open_browser(
+                    f"http://127.0.0.1:{dashboard_port}", proc, name
+                )
+            out, err = await asyncio.wait_for(proc.communicate(), timeout_s)
+        except TimeoutError:
+            proc.kill()
+            _, err = await proc.communicate()
+            tail = err.decode(errors="replace").strip().splitlines()[-3:]
+            raise BenchError(
+                f"bench flight {name}: fly did not finish in {timeout_s:.0f} s; its last lines: "
+                + " | ".join(tail)
+            ) from None
+        finally:
+            if browser is not None:
+                await _close_browser(browser)
+    summary = fly_result(name, proc, out, err)
     result = _analyze(spec, log_path, rec, summary, t_from=browser_connected_t)
     result["dashboard"] = spec.dashboard
     if spec.dashboard == "browser" and result["trial_ticks"] < spec.ticks // 2:
@@ -218,7 +302,7 @@ async def fly_once(
         if e["kind"] == "fsm" and e["message"].startswith("fault")
     ]
     # The source's own period jitter (the mock's publisher): what mocap-started ticks inherit.
-    result["mock_mocap_period_jitter_p99_ms"] = mocap_timing["jitter_p99_ms"]
+    result["mock_mocap_period_jitter_p99_ms"] = flight.mocap_timing["jitter_p99_ms"]
     return result
 
 

@@ -27,22 +27,30 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import json
 import math
 import os
 import re
 import socket
-import sys
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections import OrderedDict
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from groundstation.bench.e2e_flight import Progress, RunSpec, _analyze, _Recorder
+from groundstation.bench.e2e_flight import (
+    Progress,
+    RunSpec,
+    _analyze,
+    _Recorder,
+    bench_mission_text,
+    fly_command,
+    fly_result,
+    mock_and_fly,
+)
 from groundstation.bench.proc_watch import (
     ProcSample,
     cpu_hogs,
@@ -52,19 +60,13 @@ from groundstation.bench.proc_watch import (
     sample,
 )
 from groundstation.config.calibration_copy import make_calibration_dir
-from groundstation.config.calibration_dir import load_calibration
-from groundstation.config.mocap_config import load_mocap_config
-from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
+from groundstation.edges.mavlink.px4_vehicle_side import AttitudeTargetIn
 from groundstation.edges.mcap_log import read_log
 from groundstation.edges.ports import free_port
-from groundstation.edges.realtime import (
-    realtime_permitted,
-    set_policy_all_threads,
-    to_normal_priority,
-)
+from groundstation.edges.realtime import realtime_permitted
 from groundstation.errors import BenchError, UsageError
-from groundstation.mock.px4_config import MockPx4Config
-from groundstation.mock.service import MockConfig, MockHooks, MockMocapConfig, MockVehicleService
+from groundstation.live.stats import QuantileSketch
+from groundstation.mock.service import MockHooks, MockMocapConfig
 
 MISSED_TICKS_TARGET = 1e-3
 """Load bench target: missed control ticks below 0.1 % of the deadlines."""
@@ -78,20 +80,11 @@ _CIRCLE_OVERHEAD_S = 1.0 + 2.0 * 3.0
 def circle_mission_text(name: str, rate_hz: float, trial_s: float) -> str:
     """A circle (radius 1 m at 1 m, 0.5 m/s) of about ``trial_s`` s, no simulated disturbance."""
     laps = max(0.05, (trial_s - _CIRCLE_OVERHEAD_S) / _LAP_S)
-    return f"""[mission]
-name = "{name}"
-kind = "circle"
-rate_hz = {rate_hz}
-yaw_deg = 0.0
-
-[geofence]
-min_m = [-1.8, -1.8, 0.0]
-max_m = [1.8, 1.8, 2.0]
-
-[disturbance]
-paper_sigma = false
-
-[circle]
+    return bench_mission_text(
+        name,
+        "circle",
+        rate_hz,
+        f"""[circle]
 center_m = [0.0, 0.0]
 radius_m = 1.0
 height_m = 1.0
@@ -99,7 +92,8 @@ speed_mps = 0.5
 laps = {laps:.6f}
 ramp_s = 3.0
 start_s = 1.0
-"""
+""",
+    )
 
 
 def set_mocap_rate(mocap_toml: Path, rate_hz: float) -> None:
@@ -136,6 +130,30 @@ class SoakFlight:
     """Period of the /proc samples, s."""
 
 
+class _BoundedLatency:
+    """Pose publish -> setpoint arrival at the mock, in fixed memory (the soak's hooks): the
+    last ``keep`` publish times by pose sequence, and a quantile sketch of the latencies."""
+
+    def __init__(self, keep: int = 4096) -> None:
+        self._published: OrderedDict[int, float] = OrderedDict()
+        self._keep = keep
+        self.latency_s = QuantileSketch()
+        self.unmatched = 0
+        """Setpoints whose pose was not among the last ``keep`` published (or had no tag)."""
+
+    def on_mocap(self, seq: int, t_pub: float, _t_source: float) -> None:
+        self._published[seq] = t_pub
+        if len(self._published) > self._keep:
+            self._published.popitem(last=False)
+
+    def on_target(self, t_arrival: float, msg: AttitudeTargetIn) -> None:
+        t_pub = self._published.get(round(msg.t_boot_s * 1e3))
+        if t_pub is None:
+            self.unmatched += 1
+        else:
+            self.latency_s.add(t_arrival - t_pub)
+
+
 async def _fly(
     spec: SoakFlight,
     *,
@@ -149,104 +167,127 @@ async def _fly(
     mission = work / f"{spec.name}.toml"
     mission.write_text(circle_mission_text(spec.name, spec.rate_hz, spec.trial_s))
     log_path = work / f"{spec.name}.mcap"
-    cal = load_calibration(str(cal_dir))
-    rec = _Recorder()
-    hooks = (
-        MockHooks(on_mocap_published=rec.on_mocap, on_attitude_target=rec.on_target)
-        if spec.record_latency
-        else MockHooks()
+    rec = _Recorder() if spec.record_latency else _BoundedLatency()
+    cmd = fly_command(
+        mission,
+        cal_dir=cal_dir,
+        gs_port=gs_port,
+        log_path=log_path,
+        controller=controller,
+        realtime=realtime,
+        extra=["--dashboard-port", str(free_port(socket.SOCK_STREAM))],
     )
-    mock = MockVehicleService(
-        MockConfig(
-            link=VehicleLinkConfig(bind_host="127.0.0.1", bind_port=0, target_port=gs_port),
-            params=cal.params,
-            controllers=cal.controllers,
-            mocap_config=load_mocap_config(cal_dir / "mocap.toml"),
-            mocap=MockMocapConfig(rate_hz=spec.mocap_rate_hz),
-            # PX4's 30 s EKF2 alignment shortened: the bench measures flight, not boot.
-            px4=MockPx4Config(ekf2_fusion_delay_s=3.0, ev_alignment_s=1.0),
-        ),
-        hooks=hooks,
-    )
-    cmd = [
-        sys.executable,
-        "-m",
-        "groundstation",
-        "fly",
-        str(mission),
-        "--controller",
-        controller,
-        "--calibration",
-        str(cal_dir),
-        "--vehicle",
-        f"udpin://127.0.0.1:{gs_port}",
-        "--log",
-        str(log_path),
-        "--json",
-        "--tag-setpoints",
-        "--dashboard-port",
-        str(free_port(socket.SOCK_STREAM)),
-    ]
-    if realtime:
-        cmd.append("--realtime")
     timeout_s = spec.trial_s + 180.0
     samples: list[ProcSample] = []
-    hog_cpu: list[float | None] = []
+    load_1min: list[float] = []
     with cpu_hogs(spec.hogs) as hogs:
         t_hogs = time.monotonic()
-        await mock.start()
-        if realtime:
-            set_policy_all_threads(os.SCHED_FIFO, 10)
-        proc = await asyncio.create_subprocess_exec(
-            *cmd,
-            stdout=asyncio.subprocess.PIPE,
-            stderr=asyncio.subprocess.PIPE,
-            preexec_fn=to_normal_priority if realtime else None,
-        )
-        talk = asyncio.ensure_future(proc.communicate())
-        try:
-            t_end = time.monotonic() + timeout_s
-            next_progress = time.monotonic() + 60.0
-            while not talk.done():
-                if time.monotonic() > t_end:
-                    raise BenchError(
-                        f"bench flight {spec.name}: fly did not finish in {timeout_s:.0f} s"
-                    )
-                s = sample(proc.pid, log_path)
-                if s is not None:
-                    samples.append(s)
-                    if progress is not None and s.t_s >= next_progress:
-                        next_progress = s.t_s + 60.0
-                        progress(_progress_line(spec, samples))
-                await asyncio.wait({talk}, timeout=spec.sample_every_s)
-            out, err = talk.result()
-        finally:
-            if proc.returncode is None:
-                proc.kill()
-                with contextlib.suppress(Exception):
-                    await talk
-            mocap_timing = mock.status()["mocap_timing"]
-            await mock.stop()
-            if realtime:
-                set_policy_all_threads(os.SCHED_OTHER, 0)
-            hog_cpu = [cpu_seconds(h.pid) for h in hogs]
-            hog_wall = time.monotonic() - t_hogs
-    text = out.decode()
-    if proc.returncode not in (0, 2) or "{" not in text:
-        tail = err.decode(errors="replace").strip().splitlines()[-15:]
-        raise BenchError(
-            f"bench flight {spec.name}: fly exited {proc.returncode}:\n" + "\n".join(tail)
-        )
-    summary = json.loads(text[text.index("{") :])
+        async with mock_and_fly(
+            cmd,
+            cal_dir=cal_dir,
+            gs_port=gs_port,
+            hooks=MockHooks(on_mocap_published=rec.on_mocap, on_attitude_target=rec.on_target),
+            realtime=realtime,
+            mocap=MockMocapConfig(rate_hz=spec.mocap_rate_hz),
+        ) as flight:
+            proc = flight.proc
+            talk = asyncio.ensure_future(proc.communicate())
+            try:
+                t_end = time.monotonic() + timeout_s
+                next_progress = time.monotonic() + 60.0
+                while not talk.done():
+                    if time.monotonic() > t_end:
+                        raise BenchError(
+                            f"bench flight {spec.name}: fly did not finish in {timeout_s:.0f} s"
+                        )
+                    s = sample(proc.pid, log_path)
+                    if s is not None:
+                        samples.append(s)
+                        load_1min.append(os.getloadavg()[0])
+                        if progress is not None and s.t_s >= next_progress:
+                            next_progress = s.t_s + 60.0
+                            progress(_progress_line(spec, samples))
+                    await asyncio.wait({talk}, timeout=spec.sample_every_s)
+                out, err = talk.result()
+            finally:
+                if proc.returncode is None:
+                    proc.kill()
+                    with contextlib.suppress(Exception):
+                        await talk
+        hog_cpu = [cpu_seconds(h.pid) for h in hogs]
+        hog_wall = time.monotonic() - t_hogs
     return {
         "spec": asdict(spec),
         "exit_code": proc.returncode,
-        "summary": summary,
+        "summary": fly_result(spec.name, proc, out, err),
         "samples": samples,
+        "load_1min": load_1min,
         "rec": rec,
         "log_path": log_path,
-        "mock_mocap_timing": mocap_timing,
+        "mock_mocap_timing": flight.mocap_timing,
         "hog_cpu_fraction": [None if c is None else c / hog_wall for c in hog_cpu],
+    }
+
+
+@contextlib.contextmanager
+def _flown(
+    spec: SoakFlight,
+    *,
+    calibration: str | Path | None,
+    controller: str,
+    realtime: bool | None,
+    progress: Progress | None,
+) -> Iterator[dict[str, Any]]:
+    """Fly ``spec`` in a temporary directory (a calibration copy with the gate set to the mocap
+    rate); the run (:func:`_fly`, plus ``realtime`` and ``t0``) while its files still exist."""
+    use_rt = realtime_permitted() if realtime is None else realtime
+    if progress is not None:
+        progress(
+            f"bench {spec.name}: {spec.trial_s:g} s circle, mocap {spec.mocap_rate_hz:g} Hz, "
+            f"control {spec.rate_hz:g} Hz, {spec.hogs} CPU hogs, sample every "
+            f"{spec.sample_every_s:g} s, {'SCHED_FIFO' if use_rt else 'normal priority'}"
+        )
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix=f"gs-{spec.name}-") as tmp:
+        work = Path(tmp)
+        src = Path(calibration) if calibration is not None else Path("calibration")
+        cal_dir = make_calibration_dir(
+            work / "calibration", zenoh_port=free_port(socket.SOCK_STREAM), source=src
+        )
+        set_mocap_rate(cal_dir / "mocap.toml", spec.mocap_rate_hz)
+        run = asyncio.run(
+            _fly(
+                spec,
+                cal_dir=cal_dir,
+                work=work,
+                controller=controller,
+                realtime=use_rt,
+                progress=progress,
+            )
+        )
+        run["realtime"] = use_rt
+        run["t0"] = t0
+        yield run
+
+
+def _common(run: dict[str, Any], controller: str, faults: list[str]) -> dict[str, Any]:
+    """The figures both benches report first."""
+    spec = run["spec"]
+    loads = run["load_1min"]
+    return {
+        "controller": controller,
+        "realtime": run["realtime"],
+        "cpu_count": os.cpu_count(),
+        "load_average": list(os.getloadavg()),
+        "load_1min_during_run": (
+            {"mean": float(np.mean(loads)), "max": float(np.max(loads))} if loads else None
+        ),
+        "trial_s": spec["trial_s"],
+        "rate_hz": spec["rate_hz"],
+        "mocap_rate_hz": spec["mocap_rate_hz"],
+        "wall_time_s": time.monotonic() - run["t0"],
+        "exit_code": run["exit_code"],
+        "failsafe_events": faults,
     }
 
 
@@ -281,15 +322,6 @@ def _ms(x: float | None) -> float | None:
     return None if x is None else 1e3 * x
 
 
-def _setup(work: Path, calibration: str | Path | None, mocap_rate_hz: float) -> Path:
-    src = Path(calibration) if calibration is not None else Path("calibration")
-    cal_dir = make_calibration_dir(
-        work / "calibration", zenoh_port=free_port(socket.SOCK_STREAM), source=src
-    )
-    set_mocap_rate(cal_dir / "mocap.toml", mocap_rate_hz)
-    return cal_dir
-
-
 # ---- the two benches ------------------------------------------------------------------------
 
 
@@ -308,27 +340,10 @@ def bench_load(
     missed-tick count and fraction, step and end-to-end latency p50/p99 (JSON-able)."""
     if duration_s < 10.0 or hogs < 0:
         raise UsageError(f"load: duration {duration_s} s, {hogs} hogs: need >= 10 s and >= 0 hogs")
-    use_rt = realtime_permitted() if realtime is None else realtime
     spec = SoakFlight("bench_load", duration_s, rate_hz, mocap_rate_hz, hogs, True, 2.0)
-    if progress is not None:
-        progress(
-            f"bench load: {duration_s:g} s circle, mocap {mocap_rate_hz:g} Hz, control "
-            f"{rate_hz:g} Hz, {hogs} CPU hogs, {'SCHED_FIFO' if use_rt else 'normal priority'}"
-        )
-    t0 = time.monotonic()
-    with tempfile.TemporaryDirectory(prefix="gs-bench-load-") as tmp:
-        work = Path(tmp)
-        cal_dir = _setup(work, calibration, mocap_rate_hz)
-        run = asyncio.run(
-            _fly(
-                spec,
-                cal_dir=cal_dir,
-                work=work,
-                controller=controller,
-                realtime=use_rt,
-                progress=progress,
-            )
-        )
+    with _flown(
+        spec, calibration=calibration, controller=controller, realtime=realtime, progress=progress
+    ) as run:
         log_path: Path = run["log_path"]
         summary = run["summary"]
         a = _analyze(RunSpec(rate_hz, "mocap", 0), log_path, run["rec"], summary)
@@ -347,19 +362,10 @@ def bench_load(
     fly_deadlines = summary.get("ticks", 0) + fly_missed
     fraction = missed / deadlines if deadlines else None
     return {
-        "controller": controller,
-        "realtime": use_rt,
-        "cpu_count": os.cpu_count(),
-        "load_average": list(os.getloadavg()),
-        "trial_s": duration_s,
-        "rate_hz": rate_hz,
-        "mocap_rate_hz": mocap_rate_hz,
+        **_common(run, controller, faults),
         "mock_mocap_period_jitter_p99_ms": run["mock_mocap_timing"]["jitter_p99_ms"],
         "hogs": hogs,
         "hog_cpu_fraction": run["hog_cpu_fraction"],
-        "wall_time_s": time.monotonic() - t0,
-        "exit_code": run["exit_code"],
-        "failsafe_events": faults,
         "trial_ticks": a["trial_ticks"],
         "missed_ticks_in_trial": missed,
         "missed_fraction_in_trial": fraction,
@@ -400,27 +406,10 @@ def bench_soak(
         raise UsageError(
             f"soak: duration {duration_s} s: must be in [60, 3500] (a mission is at most an hour)"
         )
-    use_rt = realtime_permitted() if realtime is None else realtime
     spec = SoakFlight("bench_soak", duration_s, rate_hz, mocap_rate_hz, 0, False, sample_every_s)
-    if progress is not None:
-        progress(
-            f"bench soak: {duration_s:g} s circle, mocap {mocap_rate_hz:g} Hz, control "
-            f"{rate_hz:g} Hz, sample every {sample_every_s:g} s"
-        )
-    t0 = time.monotonic()
-    with tempfile.TemporaryDirectory(prefix="gs-bench-soak-") as tmp:
-        work = Path(tmp)
-        cal_dir = _setup(work, calibration, mocap_rate_hz)
-        run = asyncio.run(
-            _fly(
-                spec,
-                cal_dir=cal_dir,
-                work=work,
-                controller=controller,
-                realtime=use_rt,
-                progress=progress,
-            )
-        )
+    with _flown(
+        spec, calibration=calibration, controller=controller, realtime=realtime, progress=progress
+    ) as run:
         t_start, t_end, faults = _trial_window(run["log_path"])
     samples: list[ProcSample] = run["samples"]
     t_end = min(t_end, samples[-1].t_s) if samples else t_end
@@ -438,18 +427,10 @@ def bench_soak(
 
     summary = run["summary"]
     fly_missed = summary.get("missed_ticks", 0)
+    rec: _BoundedLatency = run["rec"]
     return {
-        "controller": controller,
-        "realtime": use_rt,
-        "cpu_count": os.cpu_count(),
-        "load_average": list(os.getloadavg()),
-        "trial_s": duration_s,
+        **_common(run, controller, faults),
         "trial_flown_s": t_end - t_start,
-        "rate_hz": rate_hz,
-        "mocap_rate_hz": mocap_rate_hz,
-        "wall_time_s": time.monotonic() - t0,
-        "exit_code": run["exit_code"],
-        "failsafe_events": faults,
         "samples_in_trial": len(in_trial),
         "fly_rss_slope_mb_per_10min": slope("fly_rss_kb"),
         "dashboard_rss_slope_mb_per_10min": slope("dashboard_rss_kb"),
@@ -469,7 +450,13 @@ def bench_soak(
         ),
         "missed_ticks_whole_run": fly_missed,
         "ticks_whole_run": summary.get("ticks"),
+        "step_latency_p50_ms": _ms(summary.get("step_latency_p50_s")),
         "step_latency_p99_ms": _ms(summary.get("step_latency_p99_s")),
+        # Whole flight (take-off and landing too), in fixed memory: the soak keeps no pose list.
+        "e2e_publish_to_mock_samples": rec.latency_s.count,
+        "e2e_publish_to_mock_unmatched": rec.unmatched,
+        "e2e_publish_to_mock_p50_ms": _ms(rec.latency_s.percentile(50)),
+        "e2e_publish_to_mock_p99_ms": _ms(rec.latency_s.percentile(99)),
         "samples": [asdict(s) for s in samples],
     }
 

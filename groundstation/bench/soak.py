@@ -1,8 +1,9 @@
 """Load and soak benches of the live stack against the mock (``groundstation bench --only soak``).
 
 Both fly a circle with the real ``groundstation fly`` (a subprocess, dashboard served, no
-browser) against the mock vehicle in this process, as :mod:`groundstation.bench.e2e_flight`
-does, and sample ``fly`` from outside (``/proc``) every few seconds:
+browser) against the mock vehicle in this process, with the set-up of
+:mod:`groundstation.bench.e2e_flight` (:func:`~groundstation.bench.e2e_flight.mock_and_fly`), and
+sample ``fly`` from outside (``/proc``) every few seconds:
 
 * **load** (:func:`bench_load`): mocap at 1 kHz while CPU hogs (``python -c "while True:
   pass"`` at normal priority, as many as the host has cores by default two) run for the whole
@@ -14,7 +15,13 @@ does, and sample ``fly`` from outside (``/proc``) every few seconds:
   Figures: resident memory of ``fly``, of its dashboard process and of this process (the mock),
   as the least-squares slope over the second half of the trial (MB per 10 min); threads and
   file descriptors of ``fly``; the kernel's queues of ``fly``'s sockets (MAVLink UDP, zenoh TCP:
-  a receive queue that grows is a process that does not keep up), maximum and last.
+  a receive queue that grows is a process that does not keep up), maximum and last; step
+  latency p50/p99 (``fly``'s) and pose publish -> setpoint arrival at the mock p50/p99 over the
+  whole flight, kept in fixed memory (the last 4096 publish times, a quantile sketch) so that
+  the bench's own recording does not grow the mock's memory.
+
+Both report the 1-min load average sampled with every ``/proc`` sample (mean and maximum): on a
+shared host the other processes' load is part of what the figures measure.
 
 What the service does not expose from outside: the dashboard's snapshot queue is a bounded
 ``multiprocessing`` queue (8 entries, a full queue drops the snapshot and counts it in the
@@ -484,6 +491,7 @@ def format_load(r: dict[str, Any]) -> str:
             f"{f(r['e2e_publish_to_sent_p99_ms'])} ms over {r['e2e_publish_to_sent_samples']}, "
             f"-> at the mock {f(r['e2e_publish_to_mock_p50_ms'])}/{f(r['e2e_publish_to_mock_p99_ms'])} ms",
             f"  period jitter p50/p99 {f(r['period_jitter_p50_ms'])}/{f(r['period_jitter_p99_ms'])} ms"
+            f"; {_load_text(r)}"
             + (f"; ended early: {r['failsafe_events'][-1]}" if r["exit_code"] != 0 else ""),
         ]
     )
@@ -494,6 +502,9 @@ def format_soak(r: dict[str, Any]) -> str:
 
     def f(x: float | None) -> str:
         return "n/a" if x is None else f"{x:+.2f}"
+
+    def ms(x: float | None) -> str:
+        return "n/a" if x is None else f"{x:.2f}"
 
     def kb(d: dict[str, int]) -> str:
         return f"{d['first'] / 1024:.1f} -> {d['last'] / 1024:.1f} MiB (max {d['max'] / 1024:.1f})"
@@ -511,9 +522,19 @@ def format_soak(r: dict[str, Any]) -> str:
             f"{r['fly_socket_rx_bytes']['max']} B, tx {r['fly_socket_tx_bytes']['max']} B, mock rx "
             f"{r['mock_socket_rx_bytes']['max']} B; log {r['log_mb_per_10min'] or 0.0:.1f} MB per 10 min",
             f"  missed ticks (whole run) {r['missed_ticks_whole_run']} of {r['ticks_whole_run']} ticks"
+            f"; step latency p50/p99 {ms(r['step_latency_p50_ms'])}/{ms(r['step_latency_p99_ms'])}"
+            f" ms; pose publish -> at the mock p50/p99 {ms(r['e2e_publish_to_mock_p50_ms'])}/"
+            f"{ms(r['e2e_publish_to_mock_p99_ms'])} ms; {_load_text(r)}"
             + (f"; ended early: {r['failsafe_events'][-1]}" if r["exit_code"] != 0 else ""),
         ]
     )
+
+
+def _load_text(r: dict[str, Any]) -> str:
+    load = r["load_1min_during_run"]
+    if load is None:
+        return "load average n/a"
+    return f"1-min load average during the run mean {load['mean']:.1f}, max {load['max']:.1f}"
 
 
 def bench_load_and_soak(

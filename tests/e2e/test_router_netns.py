@@ -21,15 +21,21 @@ address -> its loopback), as a lab's jump host and ``ssh -L`` would carry it.
 Latency through the router (``E2E_P99_BOUND_MS``): pose publish -> setpoint on the wire, per
 setpoint, from fly's log: the pose's age at arrival (UNIX clock, the one clock all namespaces
 share, minus the mock's emulated exposure latency) + arrival -> setpoint sent (monotonic).
+
+The command itself on loopback: a client and a peer joined through it, SIGTERM's clean exit
+with its JSON, and one-line refusals (exit 2) of a malformed endpoint, a busy port and an
+address no interface has.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -47,7 +53,10 @@ from test_flights import TOL, assert_close, sim_metrics
 
 from groundstation.analysis.trial import analyze_log
 from groundstation.config.mission_loader import load_mission
+from groundstation.config.mocap_config import ZenohSettings, parse_mocap_config
 from groundstation.edges.mcap_log import read_log
+from groundstation.edges.mocap_zenoh import MocapPublisher, MocapSubscriber
+from groundstation.edges.ports import free_port
 from groundstation.edges.realtime import realtime_permitted, set_policy_all_threads
 from groundstation.mock.service import MockMocapConfig
 
@@ -375,3 +384,64 @@ def test_a_take_off_across_namespaces_joined_only_by_the_zenoh_router(
     assert summary["tick_errors"] == 0, summary
 
     assert p50 < E2E_P50_BOUND_MS and p99 < E2E_P99_BOUND_MS, (p50, p99)
+
+
+# ------------------------------------------------------------------------------ the command
+
+
+def _router_proc(tmp: Path, *args: str) -> subprocess.Popen[bytes]:
+    with open(tmp / "router.out", "wb") as fo, open(tmp / "router.err", "wb") as fe:
+        return subprocess.Popen([sys.executable, "-m", "groundstation", "router", *args],
+                                cwd=REPO, stdout=fo, stderr=fe)  # fmt: skip
+
+
+def test_router_joins_a_client_and_a_peer_and_stops_on_sigterm(tmp_path: Path) -> None:
+    """On loopback: fly's subscriber as a client, the mock's publisher as its counterpart peer,
+    both pointed at the router only; poses flow; SIGTERM ends it with exit 0 and its JSON."""
+    port = free_port(socket.SOCK_STREAM)
+    router = _router_proc(tmp_path, "--listen", f"tcp/127.0.0.1:{port}", "--json")
+    try:
+        _wait_for("the router to listen",
+                  lambda: "listening on" in (tmp_path / "router.err").read_text(), 30.0)  # fmt: skip
+        text = (REPO / "calibration" / "mocap.toml").read_text()
+        config = parse_mocap_config(text, base_dir=REPO / "calibration")
+        config = dataclasses.replace(config, zenoh=ZenohSettings(
+            mode="client", connect=(f"tcp/127.0.0.1:{port}",), listen=(),
+            multicast_scouting=False))  # fmt: skip
+        body = config.bodies[0]
+        got: list[int | None] = []
+        with (
+            MocapSubscriber(config, on_sample=lambda s: got.append(s.seq)),
+            MocapPublisher(config, drop_when_congested=False) as pub,
+        ):
+            assert pub.wait_for_subscribers(10.0), "no subscriber seen through the router"
+            for i in range(20):
+                pub.publish(body, time.time(), (0.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), i)
+                time.sleep(0.005)
+            _wait_for("20 poses through the router", lambda: len(got) >= 20, 5.0, 0.01)
+        assert got == list(range(20))
+        router.send_signal(signal.SIGTERM)
+        assert router.wait(timeout=10.0) == 0, (tmp_path / "router.err").read_text()
+    finally:
+        if router.poll() is None:
+            router.kill()
+    out = json.loads((tmp_path / "router.out").read_text())
+    kinds = sorted(s["whatami"] for s in out["sessions"])
+    assert kinds == ["client", "peer"], out
+    assert all(s["remote"].startswith("tcp/127.0.0.1:") for s in out["sessions"]), out
+
+
+def test_router_bad_endpoint_and_busy_port_are_one_line_and_exit_2(tmp_path: Path) -> None:
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        for args, message in (
+            (["--listen", "7447"], "not a zenoh endpoint"),
+            (["--listen", f"tcp/127.0.0.1:{port}"], "already in use"),
+            (["--listen", "tcp/10.255.255.254:7447"], "no interface of this host"),
+        ):
+            p = subprocess.run([sys.executable, "-m", "groundstation", "router", *args],
+                               cwd=REPO, capture_output=True, text=True, timeout=30)  # fmt: skip
+            lines = p.stderr.strip().splitlines()
+            assert p.returncode == 2 and len(lines) == 1 and message in lines[0], (args, p.stderr)

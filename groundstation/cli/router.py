@@ -108,22 +108,20 @@ class _Sessions:
         self._t0 = t0
         self._lock = threading.Lock()
         self._seen: list[SessionSeen] = []
+        self._link_dst: dict[str, str] = {}
+        """Remote locator per zid from link events: zenoh reports a session's transport and its
+        link from different threads, in either order."""
 
     def on_link(self, event: Any) -> None:
-        """A link opened: its address completes the session its transport opened (zenoh
-        reports the transport first), and the session is printed."""
-        link = event.link
+        """A link opened: its address completes its session, printed once both are known."""
         if event.kind != zenoh.SampleKind.PUT:
             return
-        zid = str(link.zid)
+        zid, dst = str(event.link.zid), str(event.link.dst)
         with self._lock:
-            for i, old in enumerate(self._seen):
-                if old.zid == zid and old.t_close_s is None and not old.remote:
-                    self._seen[i] = s = replace(old, remote=str(link.dst))
-                    break
-            else:
-                return
-        self._print("opened", s)
+            self._link_dst[zid] = dst
+            s = self._complete(zid)
+        if s is not None:
+            self._print("opened", s)
 
     def on_transport(self, event: Any) -> None:
         tr = event.transport
@@ -131,14 +129,32 @@ class _Sessions:
         with self._lock:
             if event.kind == zenoh.SampleKind.PUT:
                 self._seen.append(SessionSeen(zid, str(tr.whatami).lower(), "", now, None))
-                return
-            for i, old in enumerate(self._seen):
-                if old.zid == zid and old.t_close_s is None:
-                    self._seen[i] = s = replace(old, t_close_s=now)
-                    break
+                opened = self._complete(zid)
             else:
-                return
-        self._print("closed", s)
+                opened = None
+                self._link_dst.pop(zid, None)
+                for i, old in enumerate(self._seen):
+                    if old.zid == zid and old.t_close_s is None:
+                        self._seen[i] = closed = replace(old, t_close_s=now)
+                        break
+                else:
+                    return
+        if opened is not None:
+            self._print("opened", opened)
+        elif event.kind != zenoh.SampleKind.PUT:
+            self._print("closed", closed)
+
+    def _complete(self, zid: str) -> SessionSeen | None:
+        """The open session of ``zid`` given its link's address, if both are known now (call
+        with the lock held)."""
+        dst = self._link_dst.get(zid)
+        if dst is None:
+            return None
+        for i, old in enumerate(self._seen):
+            if old.zid == zid and old.t_close_s is None and not old.remote:
+                self._seen[i] = s = replace(old, remote=dst)
+                return s
+        return None
 
     def _print(self, verb: str, s: SessionSeen) -> None:
         t = s.t_open_s if s.t_close_s is None else s.t_close_s

@@ -78,14 +78,14 @@ COM_OF_LOSS_T_S = 1.0
 """The mock's (and the lab's) offboard-loss timeout."""
 CONTROLLER = "lqr"
 
-E2E_P50_BOUND_MS = 10.0
-"""Median pose publish -> setpoint sent through the router. The loopback bench asserts the same
-10 ms on its median (tests/e2e/test_flights.py); the router adds two TCP hops over veth and its
-own forwarding, tens of microseconds each."""
-E2E_P99_BOUND_MS = 25.0
-"""p99 of the same: the loopback bench's p99 on this loaded 2-core host (SCHED_FIFO) is a few ms
-to ~10 ms with the tick period's phase (33 ms ticks triggered by 120 Hz poses); the bound keeps
-it half the mocap gate's 50 ms staleness limit, past which poses would be refused."""
+E2E_P50_BOUND_MS = 5.0
+E2E_P99_BOUND_MS = 10.0
+"""Median and p99 of pose publish -> setpoint sent through the router. On loopback the same
+path (``groundstation bench --only e2e --ticks 300``, this 2-core host under load, SCHED_FIFO,
+30 Hz ticks on the mocap) measured p50 1.18 ms and p99 1.76 ms (publish -> arrival at the mock);
+the router adds two TCP hops over veth and its own forwarding, tens of microseconds each. The
+bounds leave about 5x the loopback p99 for a shared CI host and stay a fifth of the mocap gate's
+50 ms staleness limit, past which poses would be refused."""
 
 # Addresses: one /30 per link; .1 the router's end of a LAN link.
 LINKS = {
@@ -427,7 +427,7 @@ def test_router_joins_a_client_and_a_peer_and_stops_on_sigterm(tmp_path: Path) -
             router.kill()
     out = json.loads((tmp_path / "router.out").read_text())
     kinds = sorted(s["whatami"] for s in out["sessions"])
-    assert kinds == ["client", "peer"], out
+    assert kinds == ["client", "peer"], json.dumps(out)
     assert all(s["remote"].startswith("tcp/127.0.0.1:") for s in out["sessions"]), out
 
 

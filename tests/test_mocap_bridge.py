@@ -22,10 +22,12 @@ import pytest
 from groundstation.cli.main import main
 from groundstation.config.mocap_config import MocapConfig, parse_mocap_config
 from groundstation.core.mocap_gate import MocapSample
+from groundstation.edges import mocap_bridge
 from groundstation.edges.mocap_bridge import (
     MocapBridge,
     MocapSourceError,
     connect_source,
+    probe_server,
     source_config,
 )
 from groundstation.edges.mocap_zenoh import MocapPublisher, MocapSubscriber
@@ -89,6 +91,37 @@ def test_source_config_mock_defaults_and_options() -> None:
 def test_unknown_system_type_is_one_line() -> None:
     with pytest.raises(MocapSourceError, match="cannot connect to nokov"):
         connect_source("nokov", {})  # type: ignore[arg-type]
+
+
+def test_probe_refuses_an_absent_vicon_and_a_silent_natnet_server(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """libmotioncapture's own clients would wait for these forever with the GIL held."""
+    with socket.socket() as listener:
+        listener.bind(("127.0.0.1", 0))
+        listener.listen()
+        monkeypatch.setattr(mocap_bridge, "VICON_PORT", listener.getsockname()[1])
+        probe_server("vicon", {"hostname": "127.0.0.1"}, 2.0)  # a listener: accepted
+    with pytest.raises(MocapSourceError, match=r"no Vicon DataStream at 127\.0\.0\.1"):
+        probe_server("vicon", {"hostname": "127.0.0.1"}, 2.0)  # closed now: refused
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as server:
+        server.bind(("127.0.0.1", 0))
+        port = str(server.getsockname()[1])
+        cfg = {"hostname": "127.0.0.1", "port_command": port}
+        with pytest.raises(MocapSourceError, match=r"no NatNet server .* no answer"):
+            probe_server("optitrack", cfg, 0.3)  # bound, never answers
+
+        def answer() -> None:
+            data, peer = server.recvfrom(64)
+            assert data == b"\x00\x00\x00\x00"  # NAT_CONNECT, no payload
+            server.sendto(b"\x01\x00\x00\x00", peer)
+
+        server.settimeout(5.0)
+        server.recvfrom(64)  # the unanswered probe's datagram
+        t = threading.Thread(target=answer)
+        t.start()
+        probe_server("optitrack", cfg, 5.0)
+        t.join(5.0)
 
 
 def test_counters_missing_invalid_and_dropped_frames() -> None:

@@ -39,6 +39,7 @@ from groundstation.edges.mocap_bridge import (
     MocapBridge,
     MocapSystem,
     connect_source,
+    probe_server,
     source_config,
 )
 from groundstation.edges.mocap_codec import PAYLOAD_FORMATS, PayloadFormat
@@ -118,6 +119,14 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         metavar="S",
         help="print rate, latency and counters every S seconds (default 5; 0: never)",
     )
+    b.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="Vicon and OptiTrack: give up if the server has not answered within S seconds "
+        "(default 10)",
+    )
     b.add_argument("--duration", type=float, default=None, help="stop after this many seconds")
     b.add_argument("--json", action="store_true", help="print the totals as JSON at exit")
     b.set_defaults(func=run)
@@ -156,7 +165,11 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"--system {system} needs --host (the system's address)")
     if args.all_bodies and args.body:
         raise UsageError("--body and --all-bodies exclude each other")
-    for flag, value in (("--status-interval", args.status_interval), ("--duration", args.duration)):
+    for flag, value in (
+        ("--status-interval", args.status_interval),
+        ("--duration", args.duration),
+        ("--connect-timeout", args.connect_timeout),
+    ):
         if value is not None and not (0.0 <= value < 1e7):
             raise UsageError(f"{flag} {value}: must be a number of seconds >= 0")
     options = _options(args.option)
@@ -177,6 +190,9 @@ def run(args: argparse.Namespace) -> int:
         bodies=bodies or config.bodies,
         rate_hz=config.gate.expected_rate_hz,
     )
+    where = f"{system}{' at ' + args.host if args.host else ''}"
+    print(f"groundstation mocap bridge: connecting to {where}", file=sys.stderr, flush=True)
+    probe_server(system, cfg, args.connect_timeout)
     source = connect_source(system, cfg)
     publisher = MocapPublisher(config, settings=settings)
     publisher.start()
@@ -185,7 +201,7 @@ def run(args: argparse.Namespace) -> int:
     )
     what = "every body" if bodies is None else ", ".join(bodies)
     print(
-        f"groundstation mocap bridge: {system}{' at ' + args.host if args.host else ''} -> "
+        f"groundstation mocap bridge: {where} -> "
         f"zenoh {', '.join(settings.connect) or '(scouting)'} as {config.payload_format} "
         f"({args.frame} frame): {what}",
         file=sys.stderr,

@@ -22,6 +22,8 @@ the stamp. Latency counted here is the bridge's: frame returned -> every body pu
 from __future__ import annotations
 
 import math
+import socket
+import struct
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -82,6 +84,47 @@ def source_config(
         cfg["hostname"] = host
     cfg.update(options)
     return cfg
+
+
+VICON_PORT = 801
+"""Vicon DataStream SDK's TCP port."""
+NATNET_COMMAND_PORT = 1510
+"""Motive's NatNet command port (UDP), libmotioncapture's ``port_command`` default."""
+NAT_CONNECT = 0
+"""NatNet message id of a client's connect request (answered with NAT_SERVERINFO)."""
+
+
+def probe_server(system: MocapSystem, cfg: Mapping[str, str], timeout_s: float) -> None:
+    """Check that a Vicon or OptiTrack server answers before ``connect_source``.
+
+    libmotioncapture's Vicon and NatNet clients wait for their server with no timeout and
+    without releasing Python's GIL, so an absent server would hang the process beyond reach of
+    signals. Vicon: a TCP connection to port 801; OptiTrack: a NatNet NAT_CONNECT on the
+    command port, answered by any datagram. Other systems fail or return on their own.
+    """
+    host = cfg.get("hostname", "localhost")
+    if system == "vicon":
+        try:
+            socket.create_connection((host, VICON_PORT), timeout=timeout_s).close()
+        except OSError as exc:
+            raise MocapSourceError(
+                f"no Vicon DataStream at {host}:{VICON_PORT}: {exc.strerror or exc}"
+            ) from None
+    elif system == "optitrack":
+        try:
+            port = int(cfg.get("port_command", str(NATNET_COMMAND_PORT)))
+        except ValueError:
+            raise MocapSourceError(f"port_command {cfg['port_command']!r}: not a port") from None
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.settimeout(timeout_s)
+            try:
+                sock.sendto(struct.pack("<HH", NAT_CONNECT, 0), (host, port))
+                sock.recvfrom(65536)
+            except OSError as exc:  # TimeoutError included
+                why = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+                raise MocapSourceError(
+                    f"no NatNet server (Motive) at {host}:{port} within {timeout_s:g} s: {why}"
+                ) from None
 
 
 def connect_source(system: MocapSystem, cfg: Mapping[str, str]) -> Any:

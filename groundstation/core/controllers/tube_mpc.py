@@ -92,6 +92,22 @@ def inscribed_polygon(s: Zonotope, n_directions: int = INNER_POLYGON_DIRECTIONS)
     return HPolytope(normals, np.sum(normals * poly, axis=1))
 
 
+def into_box(x: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
+    """Per-axis states ``x`` (3, 2) = (p, v) clipped into the box [lo, hi]; on an axis whose
+    position is clipped onto a bound, a velocity out through that bound is zeroed.
+
+    A nominal on a bound moving out of it leaves the box at the first step whatever u_bar in
+    U_bar does once Ts |v| exceeds the Ts^2 max|U_bar| / 2 it can brake (a few cm/s: mocap noise
+    on a vehicle resting below X_bar's floor), and every QP from it is infeasible; at rest on the
+    bound it may stay there.
+    """
+    out = np.clip(x, lo, hi)
+    below, above = x[:, 0] <= lo[:, 0], x[:, 0] >= hi[:, 0]
+    out[:, 1] = np.where(below, np.maximum(out[:, 1], 0.0), out[:, 1])
+    out[:, 1] = np.where(above, np.minimum(out[:, 1], 0.0), out[:, 1])
+    return out
+
+
 class TubeMpcController:
     """Tube-MPC (``PositionController``): nominal MPC in the tightened sets + ancillary law."""
 
@@ -215,7 +231,7 @@ class TubeMpcController:
             # x - c_S puts the first error at the centre of S; clipped into X_bar, because a
             # state outside it (on the ground below a geofence floor at z = 0, say) would make
             # the first QPs infeasible. (In "optimize" mode this is only the no-plan fallback.)
-            x_nom0 = np.clip(x - self._s_center, self._xbar_lo, self._xbar_hi)
+            x_nom0 = into_box(x - self._s_center, self._xbar_lo, self._xbar_hi)
         else:
             x_nom0 = self._nominal
         sol = self.qp.solve(x if optimize else x_nom0, xd, ud)

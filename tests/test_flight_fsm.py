@@ -156,6 +156,15 @@ AIR = replace(GOOD, armed=True, offboard=True, on_ground=False)
             "",
             "",
         ),
+        # on the ground at the start point (a take-off trial): the trial starts at once
+        (
+            at("armed"),
+            replace(GOOD, armed=True, offboard=True, near_start=True, command="start_trial"),
+            "trial",
+            "trial",
+            "",
+            "",
+        ),
         (
             at("armed"),
             replace(GOOD, armed=True, offboard=True, command="abort"),

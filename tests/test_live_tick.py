@@ -114,13 +114,24 @@ CASES = [
     (
         "take-off runs the controller",
         FsmState(state=FlightState.ARMED),
-        inputs(1.0, 0.0, FLYING, command="takeoff"),
+        inputs(1.0, 0.0, FLYING, command="takeoff", x=0.5),
         FlightState.TAKEOFF,
         Output.CONTROL,
         "takeoff",
         None,
         "takeoff: accepted",
         "state:takeoff",
+    ),
+    (
+        "on the ground at the take-off trial's start, take-off starts the trial",
+        FsmState(state=FlightState.ARMED),
+        inputs(1.0, 0.0, FLYING, command="takeoff"),
+        FlightState.TRIAL,
+        Output.CONTROL,
+        "trial",
+        None,
+        "takeoff: accepted",
+        "state:trial",
     ),
     (
         "a geofence breach hands to PX4 land",
@@ -255,7 +266,7 @@ def test_level_setpoints_carry_idle_on_the_ground_and_hover_in_a_hold() -> None:
 def test_the_controller_sees_the_given_estimate_and_the_takeoff_move_starts_where_it_is() -> None:
     tick = make_tick()
     tick.fsm.memory = FsmState(state=FlightState.ARMED)
-    out = tick.step(inputs(5.0, 0.02, FLYING, command="takeoff"))
+    out = tick.step(inputs(5.0, 0.02, FLYING, command="takeoff", x=0.5))
     res = out.sent.control
     assert res is not None
     assert res.estimate.p_world_m[2] == 0.02 and res.estimate.t_s == 5.0
@@ -264,6 +275,24 @@ def test_the_controller_sees_the_given_estimate_and_the_takeoff_move_starts_wher
     # A tick later the move has advanced by one period on its own clock.
     out = tick.step(inputs(5.1, 0.03, FLYING))
     assert out.sent.reference_t_s == pytest.approx(0.1, abs=1e-12)
+
+
+def test_a_trial_straight_from_the_ground_starts_at_mission_time_zero_on_a_reset_controller(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.ARMED)
+    resets: list[float] = []
+    monkeypatch.setattr(tick.controller, "reset", lambda: resets.append(1.0))
+    out = tick.step(inputs(1.0, 0.01, FLYING, command="takeoff"))
+    assert out.state == FlightState.TRIAL and tick.trial_t0_s == 1.0
+    assert out.sent.mission_t_s == 0.0 and out.sent.control is not None
+    assert "trial_start" in [e.kind for e in out.events]
+    assert resets == [1.0]
+    # Off the start point the take-off flies there first.
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.ARMED)
+    assert tick.step(inputs(1.0, 0.0, FLYING, command="takeoff", x=0.3)).state == "takeoff"
 
 
 def test_a_trial_runs_on_mission_time_and_ends_in_a_landing() -> None:
@@ -300,7 +329,7 @@ def test_the_px4_baseline_sends_position_targets() -> None:
     assert target is not None and target.v_world_mps is None
     assert out.sent.setpoint is not None  # logged beside it
     tick.fsm.memory = FsmState(state=FlightState.ARMED)
-    out = tick.step(inputs(2.0, 0.0, FLYING, command="takeoff"))
+    out = tick.step(inputs(2.0, 0.0, FLYING, command="takeoff", x=0.5))
     assert out.sent.output == Output.POSITION and out.sent.control is None
     assert out.sent.reference is not None and out.sent.timed
     target = out.sent.position_target

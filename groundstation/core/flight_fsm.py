@@ -4,6 +4,7 @@ States and transitions (table-tested in tests/test_flight_fsm.py)::
 
     idle --arm--> preflight --checks ok, stream > 1 s, OFFBOARD, arm ACK + armed--> armed
     armed --takeoff--> takeoff --at start point for hold time--> trial --trial done--> landing
+    armed --takeoff, on the ground at the start point (a take-off trial)--> trial
     landing --touchdown--> landed (disarm once PX4 reports landed)   any --abort--> abort
     preflight --checks fail for preflight_grace_s / arm refused past deadline--> idle (reason shown)
 
@@ -509,6 +510,13 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         if not i.offboard:
             return _enter(m, FlightState.IDLE, now), Action(
                 Stream.NONE, Px4Request.DISARM, event="PX4 left OFFBOARD on the ground"
+            )
+        if (cmd == "takeoff" or cmd == "start_trial") and i.near_start and i.on_ground:
+            # A start point on the ground (a take-off trial): there is nothing to fly to, and a
+            # take-off towards it could not arrive (a controller that keeps a margin above the
+            # floor, as Tube-MPC's tightened set does, hovers that margin away from it).
+            return _enter(m, FlightState.TRIAL, now), Action(
+                Stream.TRIAL, start_trial=True, event="trial start (on the ground at its start)"
             )
         if cmd == "takeoff" or cmd == "start_trial":
             return _enter(m, FlightState.TAKEOFF, now, near_since_s=None, takeoff_late=False), (

@@ -255,6 +255,9 @@ class ControlTick:
             result = f"{i.command}: accepted"
         if action.start_trial:
             self.trial_t0_s = now
+            if prev != FlightState.TAKEOFF and self.controller is not None:
+                # Straight from the ground: no take-off move has reset it since its last flight.
+                self.controller.reset()
             events.append(Event("trial_start", f"trial {s.mission.name} starts"))
         if self.trial_t0_s is not None and state not in (FlightState.TRIAL, FlightState.HOLD):
             # A mocap hold pauses nothing: the mission clock runs on, the trial resumes after it.

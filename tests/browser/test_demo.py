@@ -98,6 +98,8 @@ def demo(tmp_path: Path) -> Iterator[dict[str, object]]:
             except subprocess.TimeoutExpired:
                 proc.kill()
                 proc.wait(timeout=10)
+        # What the demo, the service and the mock printed, for a failure's post-mortem.
+        (tmp_path / "demo.out").write_text("".join(lines))
 
 
 def _take_control(page: Page, url: str) -> None:
@@ -125,6 +127,35 @@ def _start_trial(page: Page) -> None:
         except AssertionError:
             continue
     raise AssertionError("the flight did not start within 90 s of clicks on 'Start trial'")
+
+
+def _expect_flight(page: Page, demo: dict[str, object], state: str, timeout_ms: float) -> None:
+    """Wait for "Flight: <state>" on ``page``; if it does not come, fail with the flight's events
+    from the log (the demo is stopped to close it): the panel shows only where the flight ended."""
+    try:
+        expect(page.get_by_text(f"Flight: {state}")).to_be_visible(timeout=timeout_ms)
+    except AssertionError as e:
+        try:
+            events = [f"{m['t_s']:.2f} {m['kind']}: {m['message']}" for m in _events(demo)]
+        except (OSError, ValueError, KeyError, subprocess.TimeoutExpired) as why:
+            # The post-mortem must not hide the failure it explains.
+            events = [f"(no events: {why!r})"]
+        raise AssertionError(
+            f"no 'Flight: {state}' within {timeout_ms / 1000:g} s; the flight's events:\n"
+            + "\n".join(events[-60:])
+        ) from e
+
+
+def _events(demo: dict[str, object]) -> list[dict[str, object]]:
+    """The demo's /events, after stopping it."""
+    proc = demo["proc"]
+    assert isinstance(proc, subprocess.Popen)
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=60)
+    return [
+        m for m in read_log(Path(str(demo["log"]))).topic("/events") if m["kind"] != "missed_ticks"
+    ]
 
 
 def _stop_and_read_log(demo: dict[str, object]) -> LogData:
@@ -188,7 +219,7 @@ def test_demo_flies_the_mission_and_controller_selected_in_the_panel(
         expect(controller).to_have_value("lqr")
 
         _start_trial(page)
-        expect(page.get_by_text("Flight: trial")).to_be_visible(timeout=60_000)
+        _expect_flight(page, demo, "trial", 60_000)
 
         # In the air a pick is refused with the reason, and the selector goes back.
         controller.click()
@@ -197,7 +228,7 @@ def test_demo_flies_the_mission_and_controller_selected_in_the_panel(
             timeout=10_000
         )
         expect(controller).to_have_value("lqr", timeout=10_000)
-        expect(page.get_by_text("Flight: landed")).to_be_visible(timeout=60_000)
+        _expect_flight(page, demo, "landed", 60_000)
     finally:
         ctx.close()
     log = _stop_and_read_log(demo)
@@ -207,6 +238,8 @@ def test_demo_flies_the_mission_and_controller_selected_in_the_panel(
         "mission takeoff (missions/takeoff.toml, takeoff, 30 Hz, 12 s) with lqr",
     ]
     assert ("trial_start", "trial takeoff starts") in events
+    # The take-off trial starts where the vehicle stands: no take-off phase before it.
+    assert ("fsm", "trial start (on the ground at its start)") in events, events
     assert ("trial_end", "trial takeoff ends (trial end)") in events
     diagnostics = log.topic("/control/diagnostics")
     assert diagnostics and {d["controller"] for d in diagnostics} == {"lqr"}
@@ -231,7 +264,8 @@ def test_browsers_crowding_in_and_the_operator_leaving_mid_flight_change_nothing
         page.get_by_role("option", name="missions/takeoff.toml", exact=True).click()
         expect(page.get_by_text("Mission: takeoff")).to_be_visible(timeout=15_000)
         _start_trial(page)
-        expect(page.get_by_text("Flight: trial")).to_be_visible(timeout=60_000)
+        # _start_trial returns once preflight shows; preflight may take preflight_timeout_s (25 s).
+        _expect_flight(page, demo, "trial", 60_000)
         # Mid-trial: four browsers at once (small windows: each renders in software on the same
         # two cores), then the operator's browser closes.
         for _ in range(4):
@@ -241,7 +275,7 @@ def test_browsers_crowding_in_and_the_operator_leaving_mid_flight_change_nothing
         ctx.close()
         watcher = crowd[-1].pages[0]
         watcher.get_by_text("You are client").wait_for(timeout=60_000)
-        expect(watcher.get_by_text("Flight: landed")).to_be_visible(timeout=90_000)
+        _expect_flight(watcher, demo, "landed", 90_000)
     finally:
         for c in crowd:
             c.close()
@@ -250,6 +284,7 @@ def test_browsers_crowding_in_and_the_operator_leaving_mid_flight_change_nothing
     log = _stop_and_read_log(demo)
     events = [(e["kind"], e["message"]) for e in log.topic("/events")]
     assert ("trial_end", "trial takeoff ends (trial end)") in events, events
+    assert ("fsm", "trial start (on the ground at its start)") in events, events
     faults = [m for k, m in events if k == "fsm" and m.startswith("fault")]
     assert faults == [], faults
     starts = [e["t_s"] for e in log.topic("/events") if e["kind"] == "trial_start"]

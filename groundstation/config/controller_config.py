@@ -73,6 +73,10 @@ def _mpc_from(table: Table) -> MpcConfig:
     return MpcConfig(
         horizon_np=_int(table, "horizon_np", REQUIRED, lim.HORIZON_STEPS),
         control_horizon_nc=_int(table, "control_horizon_nc", REQUIRED, lim.HORIZON_STEPS),
+        # the rate the step counts are stated at (a mission's control rate range)
+        design_rate_hz=table.number(
+            "design_rate_hz", d.design_rate_hz, min_value=1.0, max_value=500.0
+        ),
         q=_matrix2(table, "q"),
         r=table.number("r", positive=True, bound=lim.POSITIVE_WEIGHT),
         u_max_mps2=table.number("u_max_mps2", positive=True, bound=lim.ACCEL_LIMIT_MPS2),

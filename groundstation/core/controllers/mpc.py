@@ -45,10 +45,11 @@ def preview_targets(
     state_lower: FloatArray | None = None,
     state_upper: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(xd (3, 2 Np), ud (3, Nc), x_now (3, 2)) from the preview rows 0..Np.
+    """(xd (3, 2 Np), ud (3, n_in), x_now (3, 2)) from the preview rows 0..Np.
 
     xd interleaves (p, v) of rows 1..Np per axis; ud is 0 or, with ``model_input``, the input
-    that makes the model follow the reference, ``a_d + (K_i/m) v_d`` at rows 0..Nc-1. A preview
+    that makes the model follow the reference, ``a_d + (K_i/m) v_d`` at rows 0..n_in-1 (``nc``
+    = n_in, the periods the free moves cover: Nc times the move block). A preview
     shorter than Np + 1 rows is extended with its last row (the reference holds still).
     ``state_lower`` / ``state_upper`` (3, 2) clip the reference into the (tightened) state set:
     a reference outside the geofence would otherwise pull the plan into the bound at speed,
@@ -86,10 +87,10 @@ def measured_state(estimate: Estimate) -> FloatArray:
     return x
 
 
-def expand_moves(moves: FloatArray, np_: int) -> FloatArray:
-    """(3, Nc) moves -> (3, Np) inputs, the last move held."""
+def expand_moves(moves: FloatArray, np_: int, block_steps: int = 1) -> FloatArray:
+    """(3, Nc) moves -> (3, Np) inputs, move j over periods j b..j b + b - 1, the last held."""
     nc = moves.shape[1]
-    idx = np.minimum(np.arange(np_), nc - 1)
+    idx = np.minimum(np.arange(np_) // block_steps, nc - 1)
     return moves[:, idx]
 
 
@@ -155,7 +156,9 @@ class MpcController:
     ) -> None:
         self.config = config
         self.period_s = float(period_s)
-        self.horizon_steps = config.horizon_np
+        self.steps = config.horizon_at(self.period_s)
+        """Np, moves and move block at this period (the horizon kept in time)."""
+        self.horizon_steps = self.steps.prediction_steps
         self._drag = np.asarray(drag_per_s, dtype=np.float64).reshape(3)
         p_lo, p_hi = _position_bounds(position_bounds_m)
         self.models: tuple[DiscreteAxisModel, ...] = tuple(
@@ -184,18 +187,19 @@ class MpcController:
         """(3, 2) LQR gains of the fallback law, u = u_plan - K (x - x_plan)."""
         self.qp = CondensedTrackingQp(
             (data[0], data[1], data[2]),
-            config.horizon_np,
-            config.control_horizon_nc,
+            self.steps.prediction_steps,
+            self.steps.moves,
             q,
             config.r,
             config.osqp,
+            self.steps.block_steps,
         )
         self._a = np.array([m.A for m in self.models])
         self._b = np.array([m.B.reshape(2) for m in self.models])
         umax = np.full(3, config.u_max_mps2)
         self.disturbance: InputDisturbanceEstimator | None = (
             InputDisturbanceEstimator(
-                self._a, self._b, config.disturbance_filter_gain, -0.5 * umax, 0.5 * umax
+                self._a, self._b, config.filter_gain_at(self.period_s), -0.5 * umax, 0.5 * umax
             )
             if config.disturbance_model == "input"
             else None
@@ -221,8 +225,8 @@ class MpcController:
             return safe_output(self.fallback_count, "non-finite-estimate")
         xd, ud, x_ref_now = preview_targets(
             preview,
-            cfg.horizon_np,
-            cfg.control_horizon_nc,
+            self.steps.prediction_steps,
+            self.steps.input_steps,
             self._drag,
             cfg.input_reference == "model",
             self._x_lo,
@@ -237,7 +241,9 @@ class MpcController:
         if sol.result.ok:
             traj = self.qp.predict(x, sol.moves)
             self._plan_states = traj
-            self._plan_inputs = expand_moves(sol.moves, cfg.horizon_np)
+            self._plan_inputs = expand_moves(
+                sol.moves, self.steps.prediction_steps, self.steps.block_steps
+            )
             self._plan_age = 0
             u = np.clip(sol.moves[:, 0], -umax, umax)
             status = "ok"
@@ -275,7 +281,7 @@ class MpcController:
         self, x: FloatArray, x_ref_now: FloatArray, u_ref_now: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """LQR about the shifted plan, or about the reference once the plan is used up."""
-        np_ = self.config.horizon_np
+        np_ = self.steps.prediction_steps
         umax = self.config.u_max_mps2
         age = self._plan_age
         if self._plan_states is not None and self._plan_inputs is not None and age < np_:

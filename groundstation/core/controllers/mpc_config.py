@@ -32,12 +32,22 @@ error over one second costs as much as the position error itself. That rule is a
 fixed before any campaign was run (the textbook starting point of LQI design), not a value
 searched for a figure.
 
+Horizon in time (``MpcConfig.horizon_at``): Np, Nc and the offset-free filter gain are stated
+at ``design_rate_hz`` (30 Hz, the paper's rate: Np = 10 is 1/3 s, Nc = 5 moves of 1/30 s). At
+another control rate the horizon keeps its time (Np = 40 at 120 Hz) and each of the Nc moves is
+held over the periods of one design step (4 at 120 Hz), so the QP keeps 3 Nc variables while the
+plan is re-solved every period; the input cost sums R over every period a move is held. The
+model, the LQR gains and the tube are computed at the control period itself (Q and R weigh one
+period each, so their ratio, and with it the continuous-time design they approximate, does not
+change with the rate).
+
 Validation raises :class:`ControllerConfigError` naming ``source`` (file and table), the field,
 the value and what is allowed, on one line.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -133,13 +143,36 @@ class OsqpSettings:
 
 
 @dataclass(frozen=True)
+class HorizonSteps:
+    """The MPC horizon counted in control periods (:meth:`MpcConfig.horizon_at`)."""
+
+    prediction_steps: int
+    """Np at this period: predicted states x(k+1..k+Np)."""
+    moves: int
+    """Free input moves of the QP."""
+    block_steps: int
+    """Control periods each move is held over (1 at the design rate); inputs after
+    ``moves * block_steps`` periods hold the last move."""
+
+    @property
+    def input_steps(self) -> int:
+        """Control periods covered by the free moves (the input cost's length)."""
+        return self.moves * self.block_steps
+
+
+@dataclass(frozen=True)
 class MpcConfig:
     """The MPC problem: horizons, weights, limits, solver. Shared by MPC and Tube-MPC."""
 
     horizon_np: int = 10
-    """Np, prediction horizon (steps of the control period)."""
+    """Np, prediction horizon in steps of ``1 / design_rate_hz`` (the horizon's time is
+    ``Np / design_rate_hz``, kept at every control rate: :meth:`horizon_at`)."""
     control_horizon_nc: int = 5
-    """Nc <= Np, free input moves; inputs after Nc are held at the last move."""
+    """Nc <= Np, free input moves, each one step of ``1 / design_rate_hz`` long (held over the
+    control periods of that step); inputs after Nc are held at the last move."""
+    design_rate_hz: float = 30.0
+    """The control rate the step-counted values (Np, Nc, ``disturbance_filter_gain``) are
+    stated at, Hz (the paper's 30 Hz). At that rate they are used as given."""
     q: Matrix2 = PAPER_Q
     """Q, state weight on (p - p_d, v - v_d), symmetric PSD (units 1/m^2, s^2/m^2)."""
     r: float = 0.1
@@ -155,7 +188,9 @@ class MpcConfig:
     disturbance_model: str = "none"
     """"none": the paper's form; "input": estimate and cancel a constant input disturbance."""
     disturbance_filter_gain: float = 0.05
-    """L in (0, 1] of the disturbance estimate's first-order filter (time constant Ts / L)."""
+    """L in (0, 1] of the disturbance estimate's first-order filter per step of
+    ``1 / design_rate_hz`` (decay (1 - L) per step; :meth:`filter_gain_at` gives the per-period
+    gain with the same decay per second at another rate)."""
     osqp: OsqpSettings = field(default_factory=OsqpSettings)
     """Solver settings."""
     source: str = "MpcConfig: "
@@ -178,6 +213,8 @@ class MpcConfig:
                 self.control_horizon_nc,
                 f"must be an integer in [1, horizon_np = {self.horizon_np}]",
             )
+        if not (np.isfinite(self.design_rate_hz) and self.design_rate_hz > 0.0):
+            raise _fail(s, "design_rate_hz", self.design_rate_hz, "must be a finite number > 0")
         check_psd(s, "q", self.q)
         if not (np.isfinite(self.r) and self.r > 0.0):
             raise _fail(s, "r", self.r, "must be a finite number > 0")
@@ -203,6 +240,45 @@ class MpcConfig:
                 s, "disturbance_filter_gain", self.disturbance_filter_gain, "must be in (0, 1]"
             )
         self.osqp.validate(f"{s}osqp.")
+
+    @property
+    def horizon_s(self) -> float:
+        """The prediction horizon, s: ``Np / design_rate_hz``."""
+        return self.horizon_np / self.design_rate_hz
+
+    def horizon_at(self, period_s: float) -> HorizonSteps:
+        """Np, Nc and the move block at control period ``period_s`` (the horizon kept in time).
+
+        Np = round(horizon_s / Ts); each move is held over b = round(Ts_design / Ts) >= 1
+        periods (move blocking: the QP keeps Nc moves at a faster rate), Nc = min(Nc, Np // b).
+        At ``design_rate_hz`` this is (Np, Nc, 1), today's problem exactly. Raises
+        ControllerConfigError (one line) when the horizon is shorter than 2 periods.
+        """
+        s = self.source
+        if not (np.isfinite(period_s) and period_s > 0.0):
+            raise _fail(s, "period_s", period_s, "must be a finite number > 0")
+        ratio = self.design_rate_hz * period_s  # Ts / Ts_design
+        np_ = self.horizon_np if ratio == 1.0 else round(self.horizon_np / ratio)
+        if np_ < 2:
+            raise _fail(
+                s,
+                "horizon_np",
+                self.horizon_np,
+                f"the horizon {self.horizon_s:g} s is {self.horizon_s / period_s:.3g} periods "
+                f"of {period_s:g} s; allowed: a horizon of >= 2 control periods (horizon_np >= "
+                f"{math.ceil(2.0 * ratio - 1e-9)} at design_rate_hz = {self.design_rate_hz:g})",
+            )
+        block = max(1, round(1.0 / ratio))
+        nc = max(1, min(self.control_horizon_nc, np_ // block))
+        return HorizonSteps(prediction_steps=np_, moves=nc, block_steps=block)
+
+    def filter_gain_at(self, period_s: float) -> float:
+        """``disturbance_filter_gain`` per control period ``period_s``: the gain L' with
+        (1 - L')^(1 / Ts) = (1 - L)^(design_rate_hz), L itself at the design rate."""
+        ratio = self.design_rate_hz * period_s
+        if ratio == 1.0:
+            return self.disturbance_filter_gain
+        return float(1.0 - (1.0 - self.disturbance_filter_gain) ** ratio)
 
     @property
     def q_matrix(self) -> np.ndarray:

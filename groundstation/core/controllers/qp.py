@@ -1,8 +1,10 @@
 """The QP behind MPC and Tube-MPC: condensed over the horizon, all three axes in one OSQP problem.
 
 Per axis a, with stacked predictions ``X_a = Phi x0_a + Gamma u_a`` (rows i = 1..Np of (p, v),
-inputs after Nc held at the last move, ``u_a`` the Nc moves), the cost
-``(X_a - Xd_a)' Qbar (X_a - Xd_a) + (u_a - ud_a)' Rbar (u_a - ud_a)`` is a QP in ``u_a``
+``u_a`` the Nc moves, move j applied over the b periods jb..jb+b-1 (move blocking; b = 1 at
+the design rate), inputs after Nc b periods held at the last move), the cost
+``(X_a - Xd_a)' Qbar (X_a - Xd_a) + (M u_a - ud_a)' Rbar (M u_a - ud_a)`` (M (Nc b, Nc) the
+blocking map, ud_a the input reference of each of those periods) is a QP in ``u_a``
 (initial state fixed) or in ``(x0_a, u_a)`` (initial nominal state free, Tube-MPC "optimize").
 The axes are independent, so the Hessian is block diagonal; one OSQP problem holds all three
 (one call per tick costs less than three). Everything that depends only on the configuration
@@ -190,8 +192,11 @@ class AxisPrediction:
     """(2 Np, Nc): effect of the moves, move Nc-1 held to the end of the horizon."""
 
 
-def axis_prediction(model: DiscreteAxisModel, np_: int, nc: int) -> AxisPrediction:
-    """Build Phi and Gamma for one axis (input j < Nc is move j; j >= Nc repeats move Nc-1)."""
+def axis_prediction(
+    model: DiscreteAxisModel, np_: int, nc: int, block_steps: int = 1
+) -> AxisPrediction:
+    """Build Phi and Gamma for one axis: the input of period j is move min(j // b, Nc - 1),
+    b = ``block_steps`` (b = 1: input j < Nc is move j, later inputs repeat move Nc-1)."""
     a, b = model.A, model.B.reshape(2)
     phi = np.zeros((2 * np_, 2))
     gamma = np.zeros((2 * np_, nc))
@@ -201,7 +206,7 @@ def axis_prediction(model: DiscreteAxisModel, np_: int, nc: int) -> AxisPredicti
     for i in range(1, np_ + 1):
         phi[2 * (i - 1) : 2 * i] = powers[i]
         for j in range(i):  # input applied at step j reaches x_i through A^(i-1-j) B
-            move = min(j, nc - 1)
+            move = min(j // block_steps, nc - 1)
             gamma[2 * (i - 1) : 2 * i, move] += powers[i - 1 - j] @ b
     return AxisPrediction(phi=phi, gamma=gamma)
 
@@ -247,13 +252,22 @@ class CondensedTrackingQp:
         q: FloatArray,
         r: float,
         settings: OsqpSettings,
+        block_steps: int = 1,
     ) -> None:
         self.np_ = np_
         self.nc = nc
+        self.block_steps = block_steps
+        """Periods each move is held over (move blocking)."""
+        n_in = nc * block_steps
+        self.input_steps = n_in
+        """Periods of the input cost, Nc b: the columns of the input reference ud."""
+        # blocking map M: the input of period i is move i // b
+        m_map = np.zeros((n_in, nc))
+        m_map[np.arange(n_in), np.arange(n_in) // block_steps] = 1.0
         self.free_x0 = axes[0].initial_set is not None
         if any((ax.initial_set is not None) != self.free_x0 for ax in axes):
             raise ValueError("either all axes or none have a free initial state")
-        self.predictions = tuple(axis_prediction(ax.model, np_, nc) for ax in axes)
+        self.predictions = tuple(axis_prediction(ax.model, np_, nc, block_steps) for ax in axes)
         nv = nc + (2 if self.free_x0 else 0)
         self._nv = nv
 
@@ -263,12 +277,14 @@ class CondensedTrackingQp:
         self._qbar = []
         for ax, pred in zip(axes, self.predictions, strict=True):
             qbar = block_diag(*([q] * (np_ - 1) + [ax.terminal_weight]))
-            rbar = r * np.eye(nc)
+            rbar = r * np.eye(n_in)
+            r_moves = m_map.T @ rbar @ m_map  # b R on each move's diagonal
             self._qbar.append(qbar)
             # Decision vector per axis: [x0 (2) if free] + moves (Nc); X = E z (+ Phi x0 if fixed).
             e = np.hstack([pred.phi, pred.gamma]) if self.free_x0 else pred.gamma
-            r_full = block_diag(np.zeros((2, 2)), rbar) if self.free_x0 else rbar
+            r_full = block_diag(np.zeros((2, 2)), r_moves) if self.free_x0 else r_moves
             sel_u = np.hstack([np.zeros((nc, 2)), np.eye(nc)]) if self.free_x0 else np.eye(nc)
+            sel_u = m_map @ sel_u  # decision vector -> the input of each period
             h_blocks.append(e.T @ qbar @ e + r_full)
             # f = E' Qbar (Phi x0 - Xd) - S_u' Rbar ud   (the Phi x0 term only if x0 is fixed)
             fx.append(e.T @ qbar @ pred.phi if not self.free_x0 else np.zeros((nv, 2)))
@@ -345,7 +361,8 @@ class CondensedTrackingQp:
         self, x0: FloatArray, xd: FloatArray, ud: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
         """(q, l, u, constant) for initial/measured states x0 (3, 2), references xd (3, 2 Np)
-        (rows i = 1..Np of (p, v) interleaved) and input references ud (3, Nc)."""
+        (rows i = 1..Np of (p, v) interleaved) and input references ud (3, Nc b), one per
+        period of the moves."""
         x0_all = x0.reshape(6)
         xd_all = xd.reshape(-1)
         ud_all = ud.reshape(-1)
@@ -356,7 +373,8 @@ class CondensedTrackingQp:
         return q, lo, hi, const
 
     def solve(self, x0: FloatArray, xd: FloatArray, ud: FloatArray) -> TrackingSolution:
-        """Solve for states x0 (3, 2) (measured or nominal), references xd (3, 2 Np), ud (3, Nc)."""
+        """Solve for states x0 (3, 2) (measured or nominal), references xd (3, 2 Np), ud
+        (3, Nc b)."""
         q, lo, hi, const = self.vectors(x0, xd, ud)
         res = self._problem.solve(q, lo, hi)
         if not res.ok or res.z is None:

@@ -118,7 +118,9 @@ class TubeMpcController:
         self.design = design
         self.period_s = design.period_s
         mpc = config.mpc
-        self.horizon_steps = mpc.horizon_np
+        self.steps = mpc.horizon_at(design.period_s)
+        """Np, moves and move block at the tube's period (the horizon kept in time)."""
+        self.horizon_steps = self.steps.prediction_steps
         self._drag = np.asarray(design.drag_per_s, dtype=np.float64)
         q, r = mpc.q_matrix, mpc.r_matrix
         data = []
@@ -140,11 +142,12 @@ class TubeMpcController:
             )
         self.qp = CondensedTrackingQp(
             (data[0], data[1], data[2]),
-            mpc.horizon_np,
-            mpc.control_horizon_nc,
+            self.steps.prediction_steps,
+            self.steps.moves,
             q,
             mpc.r,
             mpc.osqp,
+            self.steps.block_steps,
         )
         self.integral = design.axes[0].ancillary == "integral"
         """True for the integral ancillary law (augmented error (p, v, z))."""
@@ -171,7 +174,7 @@ class TubeMpcController:
             InputDisturbanceEstimator(
                 self._a,
                 self._b,
-                mpc.disturbance_filter_gain,
+                mpc.filter_gain_at(design.period_s),
                 np.array(design.disturbance.sigma_lower_mps2),
                 np.array(design.disturbance.sigma_upper_mps2),
             )
@@ -207,7 +210,7 @@ class TubeMpcController:
     def step(self, t_s: float, estimate: Estimate, preview: Preview) -> ControlOutput:
         """Plan the nominal inputs, apply u = u_bar - K (x - x_bar), clamp to U."""
         mpc = self.config.mpc
-        np_ = mpc.horizon_np
+        np_ = self.steps.prediction_steps
         x = measured_state(estimate)
         if not np.isfinite(x).all():
             self.fallback_count += 1
@@ -215,7 +218,7 @@ class TubeMpcController:
         xd, ud, x_ref_now = preview_targets(
             preview,
             np_,
-            mpc.control_horizon_nc,
+            self.steps.input_steps,
             self._drag,
             mpc.input_reference == "model",
             self._xbar_lo,
@@ -239,7 +242,7 @@ class TubeMpcController:
             x_nom0 = sol.x0
             traj = self.qp.predict(x_nom0, sol.moves)
             self._plan_states = traj
-            self._plan_inputs = expand_moves(sol.moves, np_)
+            self._plan_inputs = expand_moves(sol.moves, np_, self.steps.block_steps)
             self._plan_age = 0
             u_bar = sol.moves[:, 0]
             status = "ok"
@@ -307,7 +310,7 @@ class TubeMpcController:
         self, x: FloatArray, x_nom0: FloatArray, x_ref_now: FloatArray, u_ref_now: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(x_bar, u_bar, logged plan) when the QP failed: the shifted plan, else the reference."""
-        np_ = self.config.mpc.horizon_np
+        np_ = self.steps.prediction_steps
         age = self._plan_age
         have_plan = self._plan_states is not None and self._plan_inputs is not None
         if have_plan and age < np_:

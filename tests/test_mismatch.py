@@ -36,10 +36,11 @@ MOCAP = MocapSimConfig()
 
 
 def _run(controller: str, mismatch: Mismatch | None, duration_s: float = 2.0) -> dict[str, Any]:
+    mission = dataclasses.replace(load_mission(FAN), duration_s=duration_s)
     return run_one(
         RobustRun(
-            str(FAN), duration_s, controller, "", str(REPO / "calibration"), "default", "px4",
-            0, 7, mismatch,
+            mission, controller, "", CAL.params, CAL.controllers, "default", "px4", 0, 7,
+            mismatch,
         )
     )  # fmt: skip
 
@@ -85,8 +86,9 @@ def test_draws_are_in_their_ranges_and_reproducible() -> None:
 
 def test_every_controller_airframe_and_trial_flies_the_same_draws() -> None:
     rows = ["tube-mpc", "mpc+offset-free", "lqr", "px4"]
-    airframes = [("default", None), ("sih", "sih-file")]
-    missions = [FAN, REPO / "missions" / "circle.toml"]
+    sih = load_calibration(str(REPO / "calibration" / "airframes" / "sih.toml"))
+    airframes = [("default", CAL.params, CAL.controllers), ("sih", sih.params, sih.controllers)]
+    missions = [load_mission(FAN), load_mission(REPO / "missions" / "circle.toml")]
     runs = runs_for(missions, rows, airframes, 4, 5, "px4", None, SIM_CONTROLLERS)
     assert len(runs) == len(rows) * len(airframes) * len(missions) * (4 + 1)
     by_draw: dict[int, set[tuple[int, Mismatch | None]]] = {}

@@ -111,14 +111,14 @@ def run(args: argparse.Namespace) -> int:
     for t in trials:
         if t not in TRIALS:
             raise UsageError(f"--trials {t!r}: unknown (allowed: {', '.join(TRIALS)})")
+    # Every file is read here, once, before any worker starts (a bad one fails in one line).
     airframes = []
     for name in _names(args.airframes, "--airframes", "default, or a file of airframes/"):
         cal_arg = calibration_argument(args.calibration, name)
         load_calibration_for(cal_arg, ("offset-free",))
-        airframes.append((name, cal_arg))
-    missions = [Path(args.missions) / f"{t}.toml" for t in trials]
-    for m in missions:
-        load_mission(m)  # a bad file fails here, before any worker starts
+        cal = load_calibration(cal_arg)
+        airframes.append((name, cal.params, cal.controllers))
+    missions = [load_mission(Path(args.missions) / f"{t}.toml") for t in trials]
     runs = runs_for(
         missions,
         rows,
@@ -153,7 +153,7 @@ def run(args: argparse.Namespace) -> int:
         "calibration; RMSE is of the true position against the reference at the control ticks "
         "of the trial window; statistics are over the draws (a failed run counts as inf), the "
         "nominal column is the undisturbed model's run with the same seed. MPC and Tube-MPC "
-        f"rows without a suffix: {config_form(load_calibration(airframes[0][1]).controllers)}; "
+        f"rows without a suffix: {config_form(airframes[0][2])}; "
         "'+offset-free': input reference and a constant input-disturbance estimate. 'wall s/run' "
         "is a run's wall time in its worker (the machine's load included), 'CPU s/run' its "
         "process CPU time (controller design included)."

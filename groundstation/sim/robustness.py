@@ -12,6 +12,10 @@ tracking error (the ``campaign``'s figures use the measured position, as the lab
 are counted, never hidden: solver fallbacks, divergence (non-finite state, or an error above
 :data:`DIVERGED_M`, which ends the run), a crash (back on the ground after flying), geofence
 exits, and errors raised while building or flying.
+
+The mission and calibration files are read once, in the parent, before any worker starts: the
+runs carry the parsed objects, so every run flies the same configuration even if a file is
+edited while the campaign runs.
 """
 
 from __future__ import annotations
@@ -28,9 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.config.calibration_dir import load_calibration
-from groundstation.config.mission_loader import load_mission
+from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.missions import Mission, TakeoffTrial
+from groundstation.core.params import VehicleParams
 from groundstation.core.pipeline import TickResult
 from groundstation.core.vehicle import RigidBodyState
 from groundstation.errors import GroundstationError
@@ -79,16 +83,16 @@ def split_row(label: str, allowed: tuple[str, ...]) -> tuple[str, str]:
 class RobustRun:
     """One run of a robustness campaign."""
 
-    mission_path: str
-    """Mission file."""
-    duration_s: float | None
-    """Trial length override, s (None: the mission's)."""
+    mission: Mission
+    """The mission (its duration possibly overridden)."""
     controller: str
     """Controller name."""
     variant: str
     """Variant of MPC/Tube-MPC ("" = the calibration's form)."""
-    calibration: str | None
-    """The ``--calibration`` argument (a directory or an airframe file)."""
+    params: VehicleParams
+    """The airframe's calibration (the design; the true vehicle unless ``mismatch``)."""
+    controllers: ControllersConfig
+    """The calibration's controller configurations (``variant`` is applied on top)."""
     airframe: str
     """Airframe name (for the tables)."""
     attitude: str
@@ -193,16 +197,12 @@ class RunMetrics:
 
 def setup_of(run: RobustRun) -> tuple[SimSetup, str]:
     """The fast-sim setup of ``run`` and its row label."""
-    mission = load_mission(run.mission_path)
-    if run.duration_s is not None:
-        mission = dataclasses.replace(mission, duration_s=run.duration_s)
-    cal = load_calibration(run.calibration)
     setup = SimSetup(
-        mission=mission,
+        mission=run.mission,
         controller=run.controller,
         seed=run.seed,
-        params=cal.params,
-        controllers=variant_config(cal.controllers, run.variant),
+        params=run.params,
+        controllers=variant_config(run.controllers, run.variant),
         attitude=run.attitude,
         mismatch=run.mismatch,
     )
@@ -243,9 +243,9 @@ def run_one(run: RobustRun) -> dict[str, Any]:
 
 
 def runs_for(
-    missions: list[Path],
+    missions: list[Mission],
     rows: list[str],
-    airframes: list[tuple[str, str | None]],
+    airframes: list[tuple[str, VehicleParams, ControllersConfig]],
     draws: int,
     base_seed: int,
     attitude: str,
@@ -254,25 +254,24 @@ def runs_for(
     nominal: bool = True,
 ) -> list[RobustRun]:
     """Every (airframe, trial, row, draw) run; the draws and seeds are the same for every row,
-    trial and airframe (``airframes``: (name, --calibration argument) pairs)."""
+    trial and airframe (``airframes``: (name, calibrated params, controllers)); ``duration_s``
+    overrides every mission's length (the reference holds its end past the trial's own)."""
     mismatches = draw_mismatches(draws, base_seed)
     parsed = [split_row(r, allowed) for r in rows]
+    draw_list: list[tuple[int, Mismatch | None]] = [(NOMINAL_DRAW, None)] if nominal else []
+    draw_list += list(enumerate(mismatches))
     out = []
-    for name, cal in airframes:
-        for path in missions:
+    for name, params, controllers in airframes:
+        for mission in missions:
+            if duration_s is not None:
+                mission = dataclasses.replace(mission, duration_s=duration_s)
             for ctrl, variant in parsed:
-                if nominal:
+                for i, m in draw_list:
+                    seed = base_seed + max(i, 0)
                     out.append(
                         RobustRun(
-                            str(path), duration_s, ctrl, variant, cal, name, attitude,
-                            NOMINAL_DRAW, base_seed, None,
-                        )
-                    )  # fmt: skip
-                for i, m in enumerate(mismatches):
-                    out.append(
-                        RobustRun(
-                            str(path), duration_s, ctrl, variant, cal, name, attitude,
-                            i, base_seed + i, m,
+                            mission, ctrl, variant, params, controllers, name, attitude, i,
+                            seed, m,
                         )
                     )  # fmt: skip
     return out

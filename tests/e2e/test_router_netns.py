@@ -33,6 +33,7 @@ import dataclasses
 import inspect
 import json
 import os
+import re
 import shutil
 import signal
 import socket
@@ -109,6 +110,20 @@ def _netns_permitted() -> str | None:
     return None
 
 
+NS_PREFIX = "gsn"
+ROLES = ("router", "mocap", "gs", "viewer")
+
+
+def _delete_orphans() -> None:
+    """Delete this test's namespaces left by a run that was killed (no finalizer ran): named
+    ``gsn<pid>-<role>`` with no process ``pid`` alive."""
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=10)
+    for line in listed.stdout.splitlines():
+        m = re.fullmatch(rf"{NS_PREFIX}(\d+)-({'|'.join(ROLES)})", line.split(" ")[0])
+        if m is not None and not Path(f"/proc/{m.group(1)}").exists():
+            subprocess.run(["ip", "netns", "delete", m.group(0)], capture_output=True, timeout=10)
+
+
 @dataclass
 class Hosts:
     """The four namespaces; ``ns[role]`` is the namespace's name."""
@@ -132,8 +147,9 @@ def hosts() -> Iterator[Hosts]:
     why = _netns_permitted()
     if why is not None:
         pytest.fail(f"network namespaces unavailable: {why}")
-    tag = f"gsn{os.getpid()}"
-    h = Hosts({role: f"{tag}-{role}" for role in ("router", "mocap", "gs", "viewer")})
+    _delete_orphans()
+    tag = f"{NS_PREFIX}{os.getpid()}"
+    h = Hosts({role: f"{tag}-{role}" for role in ROLES})
     try:
         for name in h.ns.values():
             _ip("netns", "add", name)

@@ -18,7 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.analysis.trial import analyze_log
+from groundstation.config.calibration_dir import Calibration, load_calibration
 from groundstation.config.mission_loader import load_mission
+from groundstation.core.missions import Mission
 from groundstation.sim.rotorpy_sim import (
     CRAZYFLIE_AIRFRAME,
     SE3_CONTROLLER,
@@ -50,12 +52,13 @@ def row_label(controller: str) -> str:
 class RotorPyRun:
     """One RotorPy run of a campaign."""
 
-    mission_path: str
-    """Mission file."""
+    mission: Mission
+    """The mission (read once in the parent: a file edited mid-campaign changes no run)."""
     controller: str
     """One of ``rotorpy_sim.ROTORPY_CONTROLLERS``."""
-    calibration: str | None
-    """Calibration directory (controllers.toml, disturbance.toml; the vehicle is RotorPy's)."""
+    calibration: Calibration
+    """The calibration (controllers.toml, disturbance.toml; the vehicle is RotorPy's), read
+    once in the parent."""
     log_path: str
     """Where the run's log goes."""
 
@@ -68,24 +71,24 @@ def rotorpy_runs(
     out: Path,
 ) -> list[RotorPyRun]:
     """Every (trial, controller) with SE3Control added last, logs under ``out/runs``; fails in
-    one line before any worker starts if rotorpy is missing or a mission file is bad."""
+    one line before any worker starts if rotorpy is missing or a file is bad."""
     require_rotorpy()
+    cal = load_calibration(calibration)
     runs = out / "runs"
     runs.mkdir(parents=True, exist_ok=True)
     names = [c for c in controllers if c != SE3_CONTROLLER] + [SE3_CONTROLLER]
     specs = []
     for trial in trials:
-        path = missions_dir / f"{trial}.toml"
-        load_mission(path)
+        mission = load_mission(missions_dir / f"{trial}.toml")
         for c in names:
             log = runs / f"{trial}-{row_label(c).replace(':', '-')}.mcap"
-            specs.append(RotorPyRun(str(path), c, calibration, str(log)))
+            specs.append(RotorPyRun(mission, c, cal, str(log)))
     return specs
 
 
 def _run_one(spec: RotorPyRun) -> dict[str, Any]:
     """Worker: fly one run in RotorPy and analyze its log."""
-    mission = load_mission(spec.mission_path)
+    mission = spec.mission
     res = run_rotorpy(RotorPySetup(mission, spec.controller, spec.calibration), Path(spec.log_path))
     m = analyze_log(spec.log_path).as_json()
     m.update(

@@ -147,10 +147,12 @@ def crazyflie_params(quad: Mapping[str, Any]) -> VehicleParams:
     return params
 
 
-def crazyflie_calibration(calibration: str | None, quad: Mapping[str, Any]) -> Calibration:
-    """The calibration directory ``calibration`` (controllers, disturbance bounds) with the
-    vehicle replaced by RotorPy's Crazyflie."""
-    cal = load_calibration(calibration)
+def crazyflie_calibration(
+    calibration: str | Calibration | None, quad: Mapping[str, Any]
+) -> Calibration:
+    """The calibration ``calibration`` (a directory, or one already loaded: its controllers and
+    disturbance bounds) with the vehicle replaced by RotorPy's Crazyflie."""
+    cal = calibration if isinstance(calibration, Calibration) else load_calibration(calibration)
     return replace(cal, params=crazyflie_params(quad), vehicle_path=None)
 
 
@@ -162,8 +164,9 @@ class RotorPySetup:
     """The mission (its reference and control rate; its simulated disturbances are not used)."""
     controller: str
     """One of :data:`ROTORPY_CONTROLLERS`."""
-    calibration: str | None = None
-    """Calibration directory for controllers.toml and disturbance.toml (vehicle: RotorPy's)."""
+    calibration: str | Calibration | None = None
+    """Calibration directory, or one loaded, for controllers.toml and disturbance.toml (the
+    vehicle is RotorPy's)."""
     physics_hz: float = 240.0
     """RotorPy step rate, Hz: also its attitude PD's rate (RotorPy computes motor speeds once
     per step); a multiple of ``mocap_hz`` and of the mission's rate. RotorPy's own Environment

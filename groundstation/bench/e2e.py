@@ -38,11 +38,14 @@ def bench_end_to_end(
     ticks: int = 1000,
     rates_hz: Sequence[float] = (30.0, 60.0, 120.0),
     tick_sources: Sequence[str] = ("mocap", "clock"),
-    controller: str = "lqr",
+    controller: str = "tube-mpc",
     realtime: bool | None = None,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
     """Fly the bench flights and return the figures (JSON-able).
+
+    ``controller`` flies every rate; the default, Tube-MPC, keeps its horizon in time (Np = 10
+    at 30 Hz, 40 at 120 Hz, moves blocked: ``MpcConfig.horizon_at``).
 
     At the first rate every tick source is flown (latency and jitter at 30 Hz for both);
     the other rates fly the first tick source (the highest rate without missed ticks).
@@ -218,8 +221,9 @@ def format_end_to_end(result: dict[str, Any]) -> str:
             f"{f(r['latency_p50_ms'])}/{f(r['latency_p99_ms'])} ms over {r['paired_setpoints']} "
             f"setpoints, period jitter p50/p99 {f(r['period_jitter_p50_ms'])}/"
             f"{f(r['period_jitter_p99_ms'])} ms (mock mocap p99 "
-            f"{f(r['mock_mocap_period_jitter_p99_ms'])} ms), missed ticks "
-            f"{r['missed_ticks_in_trial']}"
+            f"{f(r['mock_mocap_period_jitter_p99_ms'])} ms), step p50/p99 "
+            f"{f(_step_ms(r, 50))}/{f(_step_ms(r, 99))} ms, missed ticks "
+            f"{r['missed_ticks_in_trial']} of {r['trial_ticks']}"
             + (f", ended early: {r['failsafe_events'][-1]}" if r["exit_code"] != 0 else "")
         )
     lines.append(
@@ -227,6 +231,12 @@ def format_end_to_end(result: dict[str, Any]) -> str:
         f" (clean runs at {result['rates_without_missed_ticks_hz']} Hz)"
     )
     return "\n".join(lines)
+
+
+def _step_ms(run: dict[str, Any], q: int) -> float | None:
+    """The flight's controller step latency percentile (fly's summary, whole run), ms."""
+    v = run.get("fly_summary", {}).get(f"step_latency_p{q}_s")
+    return None if v is None else 1e3 * float(v)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -237,7 +247,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--ticks", type=int, default=1000)
     p.add_argument("--rates", default="30,60,120", help="control rates, Hz, comma-separated")
     p.add_argument("--tick-sources", default="mocap,clock")
-    p.add_argument("--controller", default="lqr")
+    p.add_argument("--controller", default="tube-mpc")
     rt = p.add_mutually_exclusive_group()
     rt.add_argument("--realtime", dest="realtime", action="store_true", default=None)
     rt.add_argument("--no-realtime", dest="realtime", action="store_false")

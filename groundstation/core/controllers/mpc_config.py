@@ -250,7 +250,8 @@ class MpcConfig:
         """Np, Nc and the move block at control period ``period_s`` (the horizon kept in time).
 
         Np = round(horizon_s / Ts); each move is held over b = round(Ts_design / Ts) >= 1
-        periods (move blocking: the QP keeps Nc moves at a faster rate), Nc = min(Nc, Np // b).
+        periods (move blocking: the QP keeps Nc moves at a faster rate), Nc = min(Nc, Np // b);
+        below the design rate b = 1 and the Nc moves span more time (more freedom, not less).
         At ``design_rate_hz`` this is (Np, Nc, 1), today's problem exactly. Raises
         ControllerConfigError (one line) when the horizon is shorter than 2 periods.
         """

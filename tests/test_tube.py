@@ -380,3 +380,43 @@ def test_integral_form_needs_a_stabilizing_proportional_gain_too() -> None:
     with pytest.raises(ControllerConfigError) as exc:
         design_tube(cfg, DRAG, TS, PAPER_DISTURBANCE)
     assert "ancillary_q" in one_line(exc) and "axis x" in str(exc.value)
+
+
+TS_120 = 1.0 / 120.0
+"""The mocap rate: Tube-MPC's fastest control period."""
+
+
+@pytest.fixture(scope="module", params=["proportional", "integral"])
+def design_120(request):
+    cfg = TubeMpcConfig(ancillary=request.param)
+    return design_tube(cfg, DRAG, TS_120, PAPER_DISTURBANCE, FENCE)
+
+
+def test_tube_at_120_hz_is_computed_at_that_period_and_invariant(design_120) -> None:
+    """At Ts = 1/120 s: the model, W = B_d(Ts) [lo, hi] and the integrator step are those of
+    that period; A_K S (+) W inside S along 3000 directions, and the membership certificate
+    over 10^4 steps (83 s at 120 Hz) from vertices and interior points of S."""
+    rng = np.random.default_rng(120)
+    for ax, drag in zip(design_120.axes, DRAG, strict=True):
+        model = discretize_axis(drag, TS_120)
+        assert ax.model.period_s == TS_120
+        np.testing.assert_allclose(ax.model.A, model.A, rtol=1e-14)
+        np.testing.assert_allclose(ax.model.B, model.B, rtol=1e-14)
+        n = ax.error_dim
+        e_v = np.zeros(n)
+        e_v[1] = 1.0
+        np.testing.assert_allclose(ax.W.support(e_v), 0.6 * model.B[1, 0], rtol=1e-12)
+        np.testing.assert_allclose(ax.W.support(-e_v), 0.5 * model.B[1, 0], rtol=1e-12)
+        if n == 3:  # z+ = z + Ts (p - p_bar): A_aug = A_K + B_aug K
+            a_aug = ax.A_K + unit_input(ax)[:, None] @ ax.K
+            np.testing.assert_allclose(a_aug[2], [TS_120, 0.0, 1.0], atol=1e-12)
+        assert np.max(np.abs(np.linalg.eigvals(ax.A_K))) < 1.0
+        s = ax.S
+        d = rng.normal(size=(3000, n))
+        h_s = s.support_many(d)
+        image = s.linear_map(ax.A_K).minkowski_sum(ax.W)
+        assert np.all(image.support_many(d) <= h_s + 1e-12 * (1.0 + np.abs(h_s))), ax.axis
+        xi0 = rng.uniform(-1.0, 1.0, size=(6, s.n_generators))
+        xi0[:2] = np.sign(xi0[:2])  # vertices of S
+        sigma = disturbance_sequences(rng, *ax.sigma_bounds_mps2, 10_000, 6)
+        assert certify_invariance(ax, xi0, sigma) <= 1.0 + 1e-9, ax.axis

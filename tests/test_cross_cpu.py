@@ -4,7 +4,8 @@ kernels numpy dispatches.
 numpy picks kernels per CPU at import (AVX-512 here, AVX2 or SSE there) and those may differ in
 the last bit, which a closed loop can carry forward. The run is repeated in a subprocess with
 numpy's wider dispatch groups switched off (``NPY_DISABLE_CPU_FEATURES``), as on an older CPU.
-On one machine with the same kernels a seed gives a byte-identical log (tests/test_sim.py).
+On one machine with the same kernels a seed gives the same log, message for message, but for
+the wall-clock step latency (tests/test_sim.py).
 """
 
 from __future__ import annotations

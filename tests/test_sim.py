@@ -186,6 +186,21 @@ def test_same_seed_same_numbers(runs: Runs, tmp_path: Path) -> None:
     assert json.dumps(_without_path(a), sort_keys=True) == json.dumps(
         _without_path(b), sort_keys=True
     )
+    # Message by message, the same log: every channel, log time and field, but the one field
+    # that is the wall clock's (how long the step took on this machine).
+    first = read_log(runs.get("takeoff", "lqr", seed=0).log)
+    again = read_log(tmp_path / "again.mcap")
+    assert first.metadata["run"]["seed"] == again.metadata["run"]["seed"] == "0"
+    assert first.topics.keys() == again.topics.keys()
+    for topic, records in first.topics.items():
+        other = again.topics[topic]
+        assert records.log_time_ns == other.log_time_ns, topic
+        for m_a, m_b in zip(first.messages[topic], again.messages[topic], strict=True):
+            if topic == "/control/diagnostics":
+                m_a, m_b = dict(m_a), dict(m_b)
+                assert isinstance(m_a.pop("step_latency_s"), float | None)
+                m_b.pop("step_latency_s")
+            assert m_a == m_b, topic
 
 
 def test_different_seeds_differ(runs: Runs) -> None:

@@ -10,6 +10,7 @@ from dataclasses import replace
 import pytest
 
 from groundstation.core.flight_fsm import FlightStateMachine, FsmConfig, FsmInputs, FsmState, step
+from groundstation.core.live_view import CommandKind
 
 CFG = FsmConfig()
 
@@ -319,7 +320,7 @@ def test_full_flight_sequence_on_a_fake_clock() -> None:
     armed = offboard = False
     z = 0.0
     seen = [fsm.state]
-    cmd = "arm"
+    cmd: CommandKind | None = CommandKind.ARM
     arm_result = ""
     for _ in range(3000):
         inp = replace(
@@ -334,7 +335,7 @@ def test_full_flight_sequence_on_a_fake_clock() -> None:
             command=cmd,
             arm_result=arm_result,
         )
-        cmd = ""
+        cmd = None
         a = fsm.update(inp)
         if a.request == "offboard":
             offboard = True
@@ -344,7 +345,7 @@ def test_full_flight_sequence_on_a_fake_clock() -> None:
         if a.request == "disarm":
             armed = False
         if fsm.state == "armed":
-            cmd = "takeoff"
+            cmd = CommandKind.TAKEOFF
         if a.stream == "takeoff":
             z = min(1.0, z + 0.02)
         if a.stream == "landing":
@@ -498,10 +499,10 @@ def test_a_lost_px4_land_request_is_retried_until_px4_reports_it() -> None:
     t, dt = 0.0, 1.0 / 30.0
     requests: list[float] = []
     landing = False
-    cmd = "abort"
+    cmd: CommandKind | None = CommandKind.ABORT
     for _ in range(600):
         a = fsm.update(replace(AIR, now_s=t, px4_landing=landing, command=cmd))
-        cmd = ""
+        cmd = None
         if a.request == "px4_land":
             requests.append(t)
             landing = len(requests) >= 3
@@ -679,3 +680,10 @@ def test_a_pilot_who_takes_the_vehicle_is_never_asked_to_hand_it_back() -> None:
     assert m.pilot_took and requests == [None] * 200
     m, a = step(CFG, m, replace(AIR, now_s=30.0, offboard=False, armed=False))
     assert m.state == "landed" and not m.pilot_took
+
+
+def test_a_command_that_names_none_raises() -> None:
+    """A typo in a command is an error where it is made, not a tick that silently does nothing."""
+    with pytest.raises(ValueError, match="disarm"):
+        replace(GOOD, command="disarm")
+    assert replace(GOOD, command="arm").command is CommandKind.ARM

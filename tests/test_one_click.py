@@ -45,8 +45,8 @@ def test_a_refused_arm_drops_the_takeoff() -> None:
     assert r.sent == ["arm"]
 
 
-def test_arming_disarming_landing_or_aborting_by_hand_drops_the_takeoff() -> None:
-    for manual in ("arm", "disarm", "land", "abort"):
+def test_arming_landing_or_aborting_by_hand_drops_the_takeoff() -> None:
+    for manual in ("arm", "land", "abort"):
         r = Rig()
         r.click.update(snap("idle"))
         r.press()

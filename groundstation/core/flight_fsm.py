@@ -45,6 +45,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from enum import StrEnum
 
+from groundstation.core.live_view import CommandKind
+
 
 class FlightState(StrEnum):
     """The machine's states (see the module docstring for the transitions)."""
@@ -160,8 +162,8 @@ class FsmInputs:
     """Inside the mission's geofence box."""
     solver_fallbacks_in_row: int
     """Consecutive controller fallbacks."""
-    command: str = ""
-    """Operator/auto request this instant: arm, takeoff, start_trial, land, abort, stop; or ''."""
+    command: CommandKind | None = None
+    """Operator/auto request this instant (None: none)."""
     arm_result: str = ""
     """Result of the last arm attempt: '', 'accepted', 'rejected:<reason>'."""
     px4_landed: bool = False
@@ -170,6 +172,11 @@ class FsmInputs:
     """Within ``takeoff_wide_tolerance_m`` of the trial's start point."""
     pilot_mode: bool = False
     """PX4 is in a mode a pilot flies (MANUAL, STABILIZED, ACRO, ALTCTL, POSCTL): an RC switch."""
+
+    def __post_init__(self) -> None:
+        # A command given as text (a test's table) must name one: a typo raises here.
+        if self.command is not None and not isinstance(self.command, CommandKind):
+            object.__setattr__(self, "command", CommandKind(self.command))
 
 
 @dataclass(frozen=True)
@@ -374,7 +381,7 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
             return _enter(m, FlightState.LANDED, now), Action(
                 Stream.NONE, event="fault: PX4 disarmed during the flight: stopped streaming"
             )
-        if cmd in ("abort", "stop"):
+        if cmd in (CommandKind.ABORT, CommandKind.STOP):
             return _enter(m, FlightState.PX4_LAND, now), Action(
                 _stream_of(s, m), Px4Request.PX4_LAND, event=f"{cmd}: handing over to PX4 land"
             )
@@ -405,7 +412,7 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
             )
         return m, Action(Stream.HOLD)
 
-    if s in ("idle", "landed") and m.disarm_wanted and i.armed and cmd != "arm":
+    if s in ("idle", "landed") and m.disarm_wanted and i.armed and cmd != CommandKind.ARM:
         # Waiting for a disarm: on the ground in OFFBOARD keep PX4 fed (idle thrust) until the
         # HEARTBEAT says disarmed. A (normal) disarm is asked for only while PX4 reports landed,
         # since PX4 denies it before; PX4 may also disarm by itself (COM_DISARM_LAND).
@@ -429,7 +436,7 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         return m, Action(stream)
 
     if s == "idle" or s == "landed":
-        if cmd == "arm":
+        if cmd == CommandKind.ARM:
             if not i.link_up:
                 return m, Action(Stream.NONE, refusal="arm: refused: no link to PX4")
             if not i.preflight_ok:
@@ -445,14 +452,14 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                 arm_requested_s=None,
                 preflight_bad_s=None,
             ), Action(Stream.GROUND, event="preflight: streaming setpoints before OFFBOARD")
-        if cmd in ("takeoff", "start_trial"):
+        if cmd in (CommandKind.TAKEOFF, CommandKind.START_TRIAL):
             return m, Action(Stream.NONE, refusal=f"{cmd}: refused: arm first")
-        if cmd in ("land", "abort", "stop"):
+        if cmd in (CommandKind.LAND, CommandKind.ABORT, CommandKind.STOP):
             return m, Action(Stream.NONE)
         return m, Action(Stream.NONE)
 
     if s == "preflight":
-        if cmd in ("abort", "stop", "land"):
+        if cmd in (CommandKind.ABORT, CommandKind.STOP, CommandKind.LAND):
             return _enter(m, FlightState.IDLE, now), Action(
                 Stream.GROUND if i.armed and i.offboard else Stream.NONE,
                 Px4Request.DISARM if i.armed else None,
@@ -501,7 +508,7 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         return m, Action(Stream.GROUND)
 
     if s == "armed":
-        if cmd in ("abort", "stop", "land"):
+        if cmd in (CommandKind.ABORT, CommandKind.STOP, CommandKind.LAND):
             return _enter(m, FlightState.LANDED, now), Action(
                 Stream.GROUND, Px4Request.DISARM, event=f"{cmd}: disarming on the ground"
             )
@@ -511,18 +518,22 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
             return _enter(m, FlightState.IDLE, now), Action(
                 Stream.NONE, Px4Request.DISARM, event="PX4 left OFFBOARD on the ground"
             )
-        if (cmd == "takeoff" or cmd == "start_trial") and i.near_start and i.on_ground:
+        if (
+            (cmd == CommandKind.TAKEOFF or cmd == CommandKind.START_TRIAL)
+            and i.near_start
+            and i.on_ground
+        ):
             # A start point on the ground (a take-off trial): there is nothing to fly to, and a
             # take-off towards it could not arrive (a controller that keeps a margin above the
             # floor, as Tube-MPC's tightened set does, hovers that margin away from it).
             return _enter(m, FlightState.TRIAL, now), Action(
                 Stream.TRIAL, start_trial=True, event="trial start (on the ground at its start)"
             )
-        if cmd == "takeoff" or cmd == "start_trial":
+        if cmd == CommandKind.TAKEOFF or cmd == CommandKind.START_TRIAL:
             return _enter(m, FlightState.TAKEOFF, now, near_since_s=None, takeoff_late=False), (
                 Action(Stream.TAKEOFF, event="take-off")
             )
-        if cmd == "arm":
+        if cmd == CommandKind.ARM:
             return m, Action(Stream.GROUND, refusal="arm: refused: already armed")
         if now - m.since_s >= c.armed_timeout_s:
             return _enter(m, FlightState.IDLE, now), Action(
@@ -539,7 +550,7 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         )
 
     if s == "takeoff":
-        if cmd == "land":
+        if cmd == CommandKind.LAND:
             return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
                 Stream.LANDING, event="land requested"
             )
@@ -572,19 +583,19 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                     event=f"fault: take-off not within {c.takeoff_wide_tolerance_m:g} m of the "
                     f"start after {c.takeoff_land_timeout_s:g} s: landing",
                 )
-        if cmd in ("arm", "takeoff"):
+        if cmd in (CommandKind.ARM, CommandKind.TAKEOFF):
             return replace(m, near_since_s=near), Action(
                 Stream.TAKEOFF, event=event, refusal=f"{cmd}: refused: already flying"
             )
         return replace(m, near_since_s=near), Action(Stream.TAKEOFF, event=event)
 
     if s == "trial":
-        if cmd == "land" or i.trial_done:
+        if cmd == CommandKind.LAND or i.trial_done:
             return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
                 Stream.LANDING,
                 event="trial end" if i.trial_done else "land requested: trial cut short",
             )
-        if cmd in ("arm", "takeoff", "start_trial"):
+        if cmd in (CommandKind.ARM, CommandKind.TAKEOFF, CommandKind.START_TRIAL):
             return m, Action(Stream.TRIAL, refusal=f"{cmd}: refused: trial running")
         return m, Action(Stream.TRIAL)
 

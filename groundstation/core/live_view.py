@@ -14,6 +14,7 @@ disarmed, and shows the selection it actually has in ``mission_source``/``contro
 from __future__ import annotations
 
 from dataclasses import dataclass
+from enum import StrEnum
 
 import numpy as np
 
@@ -22,30 +23,52 @@ from groundstation.core.missions import Mission, Reference
 Vec3 = tuple[float, float, float]
 Quat = tuple[float, float, float, float]
 
-COMMAND_KINDS = (
-    "arm",
-    "takeoff",
-    "start_trial",
-    "land",
-    "abort",
-    "select_mission",
-    "select_controller",
-)
 
-SELECT_KINDS = ("select_mission", "select_controller")
+class CommandKind(StrEnum):
+    """What can be asked of the flight: a view's buttons and selectors, and the service's stop."""
+
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    START_TRIAL = "start_trial"
+    LAND = "land"
+    ABORT = "abort"
+    SELECT_MISSION = "select_mission"
+    SELECT_CONTROLLER = "select_controller"
+    STOP = "stop"
+    """The service's own (a signal, the end of the run): lands as abort does; never a view's."""
+
+
+COMMAND_KINDS = tuple(k for k in CommandKind if k is not CommandKind.STOP)
+"""What a view may send."""
+
+SELECT_KINDS = (CommandKind.SELECT_MISSION, CommandKind.SELECT_CONTROLLER)
 """Commands that change what is flown (mission, controller) rather than how it flies."""
+
+
+def command_kind(text: str) -> CommandKind | None:
+    """The view command named ``text`` (None if it names none: a view refuses it in one line)."""
+    try:
+        kind = CommandKind(text)
+    except ValueError:
+        return None
+    return kind if kind in COMMAND_KINDS else None
 
 
 @dataclass(frozen=True)
 class OperatorCommand:
     """A request from a view (a click)."""
 
-    kind: str
-    """One of COMMAND_KINDS."""
+    kind: CommandKind
+    """What is asked (a view sends one of COMMAND_KINDS)."""
     arg: str = ""
     """Mission path for select_mission, controller name for select_controller, else ''."""
     client_id: int = -1
     """The view's client that sent it (one operator holds control at a time)."""
+
+    def __post_init__(self) -> None:
+        # A kind given as text (a test, a pickled command from an older view) must name one.
+        if not isinstance(self.kind, CommandKind):
+            object.__setattr__(self, "kind", CommandKind(self.kind))
 
 
 @dataclass(frozen=True)

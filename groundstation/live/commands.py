@@ -8,7 +8,7 @@ import logging
 from collections import deque
 from collections.abc import Callable
 
-from groundstation.core.live_view import COMMAND_KINDS, SELECT_KINDS, OperatorCommand
+from groundstation.core.live_view import COMMAND_KINDS, SELECT_KINDS, CommandKind, OperatorCommand
 from groundstation.errors import GroundstationError
 from groundstation.live.events import Event
 from groundstation.live.selection import Selection, SelectionBuilder, request_refusal
@@ -37,28 +37,30 @@ class CommandDesk:
         self._apply = apply
         self._on_event = on_event
 
-    def next(self, loop: asyncio.AbstractEventLoop | None, current: LiveSettings) -> str:
-        """The next command for this tick's state machine ('' if none).
+    def next(
+        self, loop: asyncio.AbstractEventLoop | None, current: LiveSettings
+    ) -> CommandKind | None:
+        """The next command for this tick's state machine (None if none).
 
         Selections are started here (and built off the loop); an arm waits for a selection being
         built; a kind the service does not know is refused. The rest goes to the state machine.
         """
         if not self.queue:
-            return ""
+            return None
         cmd = self.queue.popleft()
         kind = cmd.kind
-        if kind != "stop":
+        if kind != CommandKind.STOP:
             self.last_result = ""
         if kind in SELECT_KINDS:
             self._start_selection(loop, current, cmd)
-            return ""
-        if kind != "stop" and kind not in COMMAND_KINDS:
+            return None
+        if kind != CommandKind.STOP and kind not in COMMAND_KINDS:
             self.refuse(kind, f"unknown command (allowed: {', '.join(COMMAND_KINDS)})")
-            return ""
+            return None
         building = self.selections.building
-        if kind == "arm" and building is not None:
+        if kind == CommandKind.ARM and building is not None:
             self.refuse(kind, f"{building.what} is being built: try again when it is accepted")
-            return ""
+            return None
         return kind
 
     def refuse(self, kind: str, reason: str) -> None:

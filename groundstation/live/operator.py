@@ -14,7 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from groundstation.core.flight_fsm import GROUND_STATES, FlightState
-from groundstation.core.live_view import LiveSnapshot, OperatorCommand
+from groundstation.core.live_view import CommandKind, LiveSnapshot, OperatorCommand
 from groundstation.live.events import Event
 from groundstation.live.preflight import PreflightCondition, PreflightRefusal
 
@@ -42,8 +42,8 @@ class TakeoffSequence:
         the arm command to send."""
         self._result_at_start = last_result
         self._since_s = now_s
-        self.pending = OperatorCommand("takeoff", client_id=client_id)
-        return OperatorCommand("arm", client_id=client_id)
+        self.pending = OperatorCommand(CommandKind.TAKEOFF, client_id=client_id)
+        return OperatorCommand(CommandKind.ARM, client_id=client_id)
 
     def cancel(self) -> None:
         """Drop the pending take-off."""
@@ -153,10 +153,10 @@ class OneClickStart:
 
     def submit(self, cmd: OperatorCommand) -> None:
         """An operator command from the dashboard."""
-        if cmd.kind == "start_trial" and self._state in GROUND_STATES:
+        if cmd.kind == CommandKind.START_TRIAL and self._state in GROUND_STATES:
             self._submit(self._sequence.start(self._clock(), self._last_result, cmd.client_id))
             return
-        if cmd.kind in ("abort", "land", "arm", "disarm"):
+        if cmd.kind in (CommandKind.ABORT, CommandKind.LAND, CommandKind.ARM):
             self._sequence.cancel()
         self._submit(cmd)
 

@@ -34,6 +34,7 @@ from typing import Any
 from groundstation.core.estimator import PoseEstimator
 from groundstation.core.flight_fsm import FlightState, reconfigure_refusal
 from groundstation.core.live_view import (
+    CommandKind,
     LiveSnapshot,
     MissionView,
     OperatorCommand,
@@ -273,7 +274,7 @@ class LiveService:
             self._done.set()
             return
         self._stop = StopRequest(self._clock(), signum)
-        self._commands.append(OperatorCommand("stop"))
+        self._commands.append(OperatorCommand(CommandKind.STOP))
         name = signal.Signals(signum).name if signum is not None else "stop"
         self._event(Event("stop_requested", f"{name}: landing before exit"))
 

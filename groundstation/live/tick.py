@@ -33,6 +33,7 @@ from groundstation.core.flight_fsm import (
     Px4Request,
     Stream,
 )
+from groundstation.core.live_view import CommandKind
 from groundstation.core.maneuvers import ReferenceSource, landing_move, takeoff_move
 from groundstation.core.missions import Reference
 from groundstation.core.mocap_gate import MocapSample
@@ -80,8 +81,8 @@ class TickInputs:
     """The newest accepted pose (None before the first)."""
     px4: Px4State
     """PX4's state."""
-    command: str = ""
-    """The operator's (or the automatic operator's) command this tick, '' if none."""
+    command: CommandKind | None = None
+    """The operator's (or the automatic operator's) command this tick (None: none)."""
     arm_result: str = ""
     """Result of this preflight's arm request: '', 'accepted', 'rejected:<reason>'."""
     preflight_refusal: str = ""
@@ -251,7 +252,7 @@ class ControlTick:
         if action.refusal:
             result = action.refusal
             events.append(Event("refused", action.refusal, 3))
-        elif i.command and i.command != "stop":
+        elif i.command is not None and i.command != CommandKind.STOP:
             result = f"{i.command}: accepted"
         if action.start_trial:
             self.trial_t0_s = now

@@ -48,6 +48,7 @@ from groundstation.core.live_view import (
     LiveSnapshot,
     MissionView,
     OperatorCommand,
+    command_kind,
 )
 from groundstation.edges.dashboard.history import PlotHistory, Ring, Trail
 from groundstation.edges.dashboard.panel import ClientControls, StatusPanel
@@ -540,7 +541,8 @@ class Dashboard:
             holder = self._holder
             controls = self._controls.get(client_id)
         reason = ""
-        if kind not in COMMAND_KINDS:
+        command = command_kind(kind)
+        if command is None:
             reason = f"unknown command (allowed: {', '.join(COMMAND_KINDS)})"
         elif holder < 0:
             reason = "nobody holds control: press Take control first"
@@ -551,7 +553,7 @@ class Dashboard:
             reason = f"mission {arg!r} is not offered here"
         elif kind == "select_controller" and arg not in self._controllers:
             reason = f"controller {arg!r} is not offered here"
-        if reason:
+        if reason or command is None:
             with self._lock:
                 self._refusals += 1
             if controls is not None:
@@ -565,7 +567,7 @@ class Dashboard:
                             )
             return False
         try:
-            self._submit(OperatorCommand(kind=kind, arg=arg, client_id=client_id))
+            self._submit(OperatorCommand(kind=command, arg=arg, client_id=client_id))
         except RuntimeError as exc:
             # The service's loop is closed (shutting down): say so instead of pretending.
             if controls is not None:

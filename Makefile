@@ -28,16 +28,23 @@ lint: $(STAMP)
 # older CPU (its last bits may differ; the tests must not depend on them).
 WIDE_SIMD := X86_V3 X86_V4 AVX512_ICL AVX512_SPR
 
+# Socket-free tests (unit, property, CLI, fast-sim runs) on every core, a test file to a worker
+# (module-scoped runs are flown once); the end-to-end flights (real time, real sockets, SCHED_FIFO)
+# one at a time, so none waits for a CPU behind another's physics.
+PARALLEL := -n auto --dist loadfile
+DURATIONS := --durations=15
+
 # The browser tests run in their own pytest process: Playwright's sync API keeps an event loop
 # running in the main thread, which asyncio.run() in the other tests must not meet.
-# The second pass runs the socket-free tests again with numpy's wide SIMD kernels off.
+# The third pass runs the socket-free tests again with numpy's wide SIMD kernels off.
 test: lint browser
-	$(VENV)/bin/python -m pytest -q --ignore=tests/browser
+	$(VENV)/bin/python -m pytest -q $(PARALLEL) $(DURATIONS) --ignore=tests/browser --ignore=tests/e2e
+	$(VENV)/bin/python -m pytest -q $(DURATIONS) tests/e2e
 	NPY_DISABLE_CPU_FEATURES="$(WIDE_SIMD)" $(VENV)/bin/python -m pytest -q -p no:cacheprovider \
-		--ignore=tests/browser --ignore=tests/e2e
-	$(VENV)/bin/python -m pytest -q tests/browser
+		$(PARALLEL) --ignore=tests/browser --ignore=tests/e2e
+	$(VENV)/bin/python -m pytest -q $(DURATIONS) tests/browser
 
-# Only the second pass (socket-free tests with wide SIMD off).
+# Only the narrow-SIMD pass (socket-free tests with wide SIMD off).
 test-narrow-simd: $(STAMP)
 	NPY_DISABLE_CPU_FEATURES="$(WIDE_SIMD)" $(VENV)/bin/python -m pytest -q -p no:cacheprovider \
-		--ignore=tests/browser --ignore=tests/e2e
+		$(PARALLEL) --ignore=tests/browser --ignore=tests/e2e

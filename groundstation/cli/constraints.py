@@ -24,7 +24,15 @@ from groundstation.sim.constraint_campaign import (
     write_report,
 )
 
-ALLOWED_CONTROLLERS = ("tube-mpc", "mpc", "lqr", "pid", "px4")
+ALLOWED_CONTROLLERS = (
+    "tube-mpc",
+    "tube-mpc-dob",
+    "tube-mpc-adaptive",
+    "mpc",
+    "lqr",
+    "pid",
+    "px4",
+)
 
 
 def _names(value: str, allowed: tuple[str, ...], flag: str, empty_ok: bool = False) -> list[str]:

@@ -52,7 +52,7 @@ CASES = ("sigma", "sigma+fan", "sigma+fan-x4")
 STRONG_FAN_FACTOR = 4.0
 """Fan force multiplier of the ``sigma+fan-x4`` case."""
 
-DEFAULT_CONTROLLERS = ("tube-mpc", "mpc", "lqr", "pid")
+DEFAULT_CONTROLLERS = ("tube-mpc", "tube-mpc-dob", "tube-mpc-adaptive", "mpc", "lqr", "pid")
 DEFAULT_VARIANTS = ("offset-free",)
 """MPC and Tube-MPC also fly in these variants (``sim/campaign.py``'s ``VARIANTS``)."""
 
@@ -155,7 +155,7 @@ def run_one(spec: ConstraintRunSpec) -> dict[str, Any]:
     v = np.array([s["v_world_mps"] for s in states]).reshape(-1, 3)
     lo, hi = mission.state_bounds_m()
     v_max = (
-        controllers.tube_mpc.mpc if spec.controller == "tube-mpc" else controllers.mpc
+        controllers.tube_mpc.mpc if spec.controller.startswith("tube-mpc") else controllers.mpc
     ).v_max_mps
     viol = count_violations(t, p, v, lo, hi, v_max)
     # The input applied from each tick: /control/setpoint at the same stamps as the states.

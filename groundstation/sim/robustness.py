@@ -53,6 +53,8 @@ AIRBORNE_HEIGHT_M = 0.2
 
 DEFAULT_ROWS = (
     "tube-mpc",
+    "tube-mpc-dob",
+    "tube-mpc-adaptive",
     "mpc",
     "tube-mpc+offset-free",
     "mpc+offset-free",

@@ -21,7 +21,6 @@ import os
 import statistics
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import DEFAULT_AIRFRAME
 from groundstation.edges.mcap_log import read_log
 from groundstation.sim.fast_sim import SimSetup, run_sim
+from groundstation.sim.pool import run_in_processes
 
 TRIALS = ("takeoff", "point_to_point", "circle", "fan")
 
@@ -222,20 +222,7 @@ def run_campaign(
     specs: list[RunSpec], jobs: int, progress: Callable[[int, int], None] | None = None
 ) -> list[dict[str, Any]]:
     """Run every spec on ``jobs`` processes; results in the order of ``specs``."""
-    results: list[dict[str, Any] | None] = [None] * len(specs)
-    if jobs <= 1:
-        for i, spec in enumerate(specs):
-            results[i] = _run_one(spec)
-            if progress:
-                progress(i + 1, len(specs))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(_run_one, s): i for i, s in enumerate(specs)}
-            for done, fut in enumerate(as_completed(futures), start=1):
-                results[futures[fut]] = fut.result()
-                if progress:
-                    progress(done, len(specs))
-    return [r for r in results if r is not None]
+    return run_in_processes(_run_one, specs, jobs, progress)
 
 
 def default_jobs() -> int:

@@ -26,7 +26,6 @@ import csv
 import dataclasses
 import statistics
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,6 +44,7 @@ from groundstation.edges.mcap_log import read_log
 from groundstation.errors import UsageError
 from groundstation.sim.campaign import TUBE_CONTROLLERS, variant_config, variant_label
 from groundstation.sim.fast_sim import SimSetup, run_sim
+from groundstation.sim.pool import run_in_processes
 
 CASES = ("sigma", "sigma+fan", "sigma+fan-x4")
 """Disturbance cases, from the mission's own: sigma alone, the mission's, the fan x4."""
@@ -234,20 +234,7 @@ def run_constraint_trial(
     progress: Callable[[int, int], None] | None = None,
 ) -> list[dict[str, Any]]:
     """Run every spec on ``jobs`` processes; results in the order of ``specs``."""
-    results: list[dict[str, Any] | None] = [None] * len(specs)
-    if jobs <= 1:
-        for i, spec in enumerate(specs):
-            results[i] = run_one(spec)
-            if progress:
-                progress(i + 1, len(specs))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_one, s): i for i, s in enumerate(specs)}
-            for done, fut in enumerate(as_completed(futures), start=1):
-                results[futures[fut]] = fut.result()
-                if progress:
-                    progress(done, len(specs))
-    return [r for r in results if r is not None]
+    return run_in_processes(run_one, specs, jobs, progress)
 
 
 def write_csv(results: list[dict[str, Any]], path: Path) -> None:

@@ -25,7 +25,6 @@ import dataclasses
 import math
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,6 +40,7 @@ from groundstation.errors import GroundstationError
 from groundstation.sim.campaign import TUBE_CONTROLLERS, VARIANTS, variant_config, variant_label
 from groundstation.sim.fast_sim import SimSetup, run_sim
 from groundstation.sim.mismatch import FACTORS, Mismatch, draw_mismatches
+from groundstation.sim.pool import run_in_processes
 
 DIVERGED_M = 2.0
 """A run whose 3D error exceeds this (m) has diverged; it is stopped there and counted."""
@@ -283,20 +283,7 @@ def run_all(
     runs: list[RobustRun], jobs: int, progress: Callable[[int, int], None] | None = None
 ) -> list[dict[str, Any]]:
     """Every run on ``jobs`` processes; rows in the order of ``runs``."""
-    results: list[dict[str, Any] | None] = [None] * len(runs)
-    if jobs <= 1:
-        for i, r in enumerate(runs):
-            results[i] = run_one(r)
-            if progress:
-                progress(i + 1, len(runs))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(run_one, r): i for i, r in enumerate(runs)}
-            for done, fut in enumerate(as_completed(futures), start=1):
-                results[futures[fut]] = fut.result()
-                if progress:
-                    progress(done, len(runs))
-    return [r for r in results if r is not None]
+    return run_in_processes(run_one, runs, jobs, progress)
 
 
 CSV_COLUMNS = (

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import statistics
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +20,7 @@ from groundstation.analysis.trial import analyze_log
 from groundstation.config.calibration_dir import Calibration, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.missions import Mission
+from groundstation.sim.pool import run_in_processes
 from groundstation.sim.rotorpy_sim import (
     CRAZYFLIE_AIRFRAME,
     SE3_CONTROLLER,
@@ -112,20 +112,7 @@ def run_rotorpy_campaign(
     specs: list[RotorPyRun], jobs: int, progress: Callable[[int, int], None] | None = None
 ) -> list[dict[str, Any]]:
     """Run every spec on ``jobs`` processes; results in the order of ``specs``."""
-    results: list[dict[str, Any] | None] = [None] * len(specs)
-    if jobs <= 1:
-        for i, spec in enumerate(specs):
-            results[i] = _run_one(spec)
-            if progress:
-                progress(i + 1, len(specs))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            futures = {pool.submit(_run_one, s): i for i, s in enumerate(specs)}
-            for done, fut in enumerate(as_completed(futures), start=1):
-                results[futures[fut]] = fut.result()
-                if progress:
-                    progress(done, len(specs))
-    return [r for r in results if r is not None]
+    return run_in_processes(_run_one, specs, jobs, progress)
 
 
 def rotorpy_header(n_runs: int, jobs: int, wall_s: float) -> str:

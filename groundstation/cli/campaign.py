@@ -10,6 +10,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from groundstation.cli.calibration_options import add_airframe_option
+from groundstation.cli.names import comma_names
 from groundstation.config.calibration_dir import Calibration, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.axis_model import discretize_axis
@@ -35,16 +36,6 @@ from groundstation.sim.campaign import (
 )
 from groundstation.sim.campaign_plots import plot_run
 from groundstation.sim.fast_sim import ATTITUDE_LOOPS
-
-
-def _names(value: str, allowed: tuple[str, ...], flag: str) -> list[str]:
-    names = [v.strip() for v in value.split(",") if v.strip()]
-    for n in names:
-        if n not in allowed:
-            raise UsageError(f"{flag} {n!r}: unknown (allowed: {', '.join(allowed)})")
-    if not names:
-        raise UsageError(f"{flag}: empty (allowed: {', '.join(allowed)})")
-    return names
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -109,8 +100,8 @@ def run(args: argparse.Namespace) -> int:
         from groundstation.cli import rotorpy_campaign
 
         return rotorpy_campaign.run(args, args.jobs or default_jobs())
-    controllers = _names(args.controllers, SIM_CONTROLLERS, "--controllers")
-    trials = _names(args.trials, TRIALS, "--trials")
+    controllers = comma_names(args.controllers, "--controllers", SIM_CONTROLLERS)
+    trials = comma_names(args.trials, "--trials", TRIALS)
     if args.seeds < 1:
         raise UsageError(f"--seeds {args.seeds}: must be >= 1")
     if args.attitude not in ATTITUDE_LOOPS:
@@ -123,7 +114,7 @@ def run(args: argparse.Namespace) -> int:
     elif args.variants == "none":
         variants = []
     else:
-        variants = _names(args.variants, tuple(VARIANTS), "--variants")
+        variants = comma_names(args.variants, "--variants", tuple(VARIANTS))
     if args.offset_free and "offset-free" not in variants:
         variants.append("offset-free")
     load_calibration_for(args.calibration, tuple(variants))

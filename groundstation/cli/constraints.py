@@ -10,6 +10,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from groundstation.cli.names import comma_names
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.errors import UsageError
 from groundstation.sim.campaign import VARIANTS, config_form, default_jobs, variant_config
@@ -33,16 +34,6 @@ ALLOWED_CONTROLLERS = (
     "pid",
     "px4",
 )
-
-
-def _names(value: str, allowed: tuple[str, ...], flag: str, empty_ok: bool = False) -> list[str]:
-    names = [v.strip() for v in value.split(",") if v.strip()]
-    for n in names:
-        if n not in allowed:
-            raise UsageError(f"{flag} {n!r}: unknown (allowed: {', '.join(allowed)})")
-    if not names and not empty_ok:
-        raise UsageError(f"{flag}: empty (allowed: {', '.join(allowed)})")
-    return names
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -85,13 +76,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the trial and write the table."""
-    controllers = _names(args.controllers, ALLOWED_CONTROLLERS, "--controllers")
+    controllers = comma_names(args.controllers, "--controllers", ALLOWED_CONTROLLERS)
     variants = (
         []
         if args.variants == "none"
-        else _names(args.variants, tuple(VARIANTS), "--variants", empty_ok=True)
+        else comma_names(args.variants, "--variants", tuple(VARIANTS), empty_ok=True)
     )
-    cases = _names(args.cases, CASES, "--cases")
+    cases = comma_names(args.cases, "--cases", CASES)
     if args.seeds < 1:
         raise UsageError(f"--seeds {args.seeds}: must be >= 1")
     if args.jobs < 0:

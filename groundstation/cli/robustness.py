@@ -14,6 +14,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from groundstation.cli.names import comma_names
 from groundstation.config.calibration_dir import calibration_argument, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.registry import SIM_CONTROLLERS
@@ -23,13 +24,6 @@ from groundstation.sim.fast_sim import ATTITUDE_LOOPS
 from groundstation.sim.mismatch import MismatchRanges
 from groundstation.sim.robustness import DEFAULT_ROWS, run_all, runs_for, split_row, write_csv
 from groundstation.sim.robustness_report import summarize, write_plots, write_report
-
-
-def _names(value: str, flag: str, allowed: str) -> list[str]:
-    names = [v.strip() for v in value.split(",") if v.strip()]
-    if not names:
-        raise UsageError(f"{flag}: empty (allowed: {allowed})")
-    return names
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -101,19 +95,18 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(
             f"--attitude {args.attitude!r}: unknown (allowed: {', '.join(ATTITUDE_LOOPS)})"
         )
-    rows = _names(args.controllers, "--controllers", ", ".join(SIM_CONTROLLERS))
+    rows = comma_names(args.controllers, "--controllers", None, describe=", ".join(SIM_CONTROLLERS))
     for r in rows:
         try:
             split_row(r, SIM_CONTROLLERS)
         except ValueError as exc:
             raise UsageError(f"--controllers {exc}") from None
-    trials = _names(args.trials, "--trials", ", ".join(TRIALS))
-    for t in trials:
-        if t not in TRIALS:
-            raise UsageError(f"--trials {t!r}: unknown (allowed: {', '.join(TRIALS)})")
+    trials = comma_names(args.trials, "--trials", TRIALS)
     # Every file is read here, once, before any worker starts (a bad one fails in one line).
     airframes = []
-    for name in _names(args.airframes, "--airframes", "default, or a file of airframes/"):
+    for name in comma_names(
+        args.airframes, "--airframes", None, describe="default, or a file of airframes/"
+    ):
         cal_arg = calibration_argument(args.calibration, name)
         load_calibration_for(cal_arg, ("offset-free",))
         cal = load_calibration(cal_arg)

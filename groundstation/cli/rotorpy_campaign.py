@@ -11,6 +11,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from groundstation.api import CONTROLLER_NAMES
+from groundstation.cli.names import comma_names
 from groundstation.errors import UsageError
 from groundstation.sim.campaign import TRIALS, write_csv, write_report
 from groundstation.sim.campaign_plots import plot_run
@@ -23,11 +24,13 @@ from groundstation.sim.rotorpy_campaign import (
 
 
 def _names(value: str, allowed: tuple[str, ...], flag: str) -> list[str]:
-    names = [v.strip() for v in value.split(",") if v.strip()]
-    bad = [n for n in names if n not in allowed]
-    if bad or not names:
-        raise UsageError(f"{flag} {value!r}: unknown or empty (allowed: {', '.join(allowed)})")
-    return names
+    # This command's error line quotes the whole list, whichever name in it is wrong.
+    try:
+        return comma_names(value, flag, allowed)
+    except UsageError:
+        raise UsageError(
+            f"{flag} {value!r}: unknown or empty (allowed: {', '.join(allowed)})"
+        ) from None
 
 
 def run(args: argparse.Namespace, jobs: int) -> int:

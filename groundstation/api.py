@@ -38,11 +38,7 @@ import numpy as np
 from groundstation.config.calibration_dir import Calibration, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.base import ControlDiagnostics
-from groundstation.core.controllers.px4_position import (
-    Px4PositionControl,
-    default_gains,
-    px4_tick_result,
-)
+from groundstation.core.controllers.px4_position import Px4OnEstimate
 from groundstation.core.controllers.registry import PX4_CONTROLLER, SIM_CONTROLLERS, make_controller
 from groundstation.core.estimator import PoseEstimator
 from groundstation.core.missions import Mission, Reference
@@ -109,11 +105,9 @@ class Pipeline:
         self.period_s = 1.0 / mission.rate_hz
         """Control period, s (the mission's rate; the controllers are designed for it)."""
         self._core: ControlPipeline | None = None
-        self._px4: Px4PositionControl | None = None
-        self._px4_last_t_s: float | None = None
-        self._px4_gains = default_gains(self.params.hover_throttle)
+        self._px4: Px4OnEstimate | None = None
         if controller == PX4_CONTROLLER:
-            self._px4 = Px4PositionControl()
+            self._px4 = Px4OnEstimate(self.params, self.reference, self.period_s)
         else:
             ctrl = make_controller(controller, calibration.controllers, self.params, mission)
             self._core = ControlPipeline(self.reference, ctrl, self.estimator, self.params)
@@ -130,7 +124,6 @@ class Pipeline:
             self._core.controller.reset()
         if self._px4 is not None:
             self._px4.reset()
-            self._px4_last_t_s = None
 
     def pose(
         self,
@@ -177,22 +170,7 @@ class Pipeline:
         est = self.estimator.estimate(t_s)
         if est is None:
             return None
-        preview = self.reference.preview(mission_t_s, self.period_s, 0)
-        r = preview.now
-        last = self._px4_last_t_s
-        dt = self.period_s if last is None else max(0.0, t_s - last)
-        self._px4_last_t_s = t_s
-        command = self._px4.update(
-            dt,
-            _vec3(est.p_world_m),
-            _vec3(est.v_world_mps),
-            _vec3(r.p_world_m),
-            _vec3(r.v_world_mps),
-            _vec3(r.a_world_mps2),
-            r.yaw_rad,
-            self._px4_gains,
-        )
-        return px4_tick_result(t_s, est, preview, self._px4, command, self.params)
+        return self._px4.tick(t_s, est, mission_t_s)
 
 
 def build_pipeline(
@@ -220,7 +198,3 @@ def build_pipeline(
         else load_calibration(None if calibration is None else str(calibration))
     )
     return Pipeline(m, controller, cal, trial_start_s)
-
-
-def _vec3(a: FloatArray) -> tuple[float, float, float]:
-    return (float(a[0]), float(a[1]), float(a[2]))

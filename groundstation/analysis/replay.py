@@ -46,11 +46,7 @@ from groundstation.analysis.segment import first_trial_span, mission_of_log, par
 from groundstation.config.controllers_loader import parse_controllers
 from groundstation.core.attitude_mapping import map_acceleration
 from groundstation.core.controllers.base import ControlOutput, PositionController
-from groundstation.core.controllers.px4_position import (
-    Px4PositionControl,
-    default_gains,
-    px4_tick_result,
-)
+from groundstation.core.controllers.px4_position import Px4OnEstimate
 from groundstation.core.controllers.registry import PX4_CONTROLLER, make_controller
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.live_view import LiveSnapshot, MissionView
@@ -568,36 +564,17 @@ class _Px4Stepper:
     name = PX4_CONTROLLER
 
     def __init__(self, params: VehicleParams, reference: Reference, period_s: float) -> None:
-        self._params = params
-        self._reference = reference
-        self._period_s = period_s
-        self._gains = default_gains(params.hover_throttle)
-        self._cascade = Px4PositionControl()
-        self._last_t_s: float | None = None
+        self._px4 = Px4OnEstimate(params, reference, period_s)
 
     def config(self, cfg: ControllersConfig) -> object:
         """PX4's gains (log metadata)."""
-        return self._gains
+        return self._px4.gains
 
     def step(
         self, t_s: float, est: Estimate, mission_t_s: float
     ) -> tuple[ControlOutput, AttitudeSetpoint]:
         """PX4's acceleration setpoint and attitude/thrust at ``t_s``."""
-        preview = self._reference.preview(mission_t_s, self._period_s, 0)
-        r = preview.now
-        dt = self._period_s if self._last_t_s is None else max(0.0, t_s - self._last_t_s)
-        self._last_t_s = t_s
-        command = self._cascade.update(
-            dt,
-            _vec3(est.p_world_m),
-            _vec3(est.v_world_mps),
-            _vec3(r.p_world_m),
-            _vec3(r.v_world_mps),
-            _vec3(r.a_world_mps2),
-            r.yaw_rad,
-            self._gains,
-        )
-        res = px4_tick_result(t_s, est, preview, self._cascade, command, self._params)
+        res = self._px4.tick(t_s, est, mission_t_s)
         return res.output, res.setpoint
 
     def is_fallback(self, res: ControlOutput) -> bool:

@@ -24,10 +24,11 @@ from types import MappingProxyType
 import numpy as np
 
 from groundstation.core.controllers.base import ControlDiagnostics, ControlOutput
+from groundstation.core.missions import Reference
 from groundstation.core.params import GRAVITY_MPS2, VehicleParams
 from groundstation.core.pipeline import TickResult
 from groundstation.core.rotations import Quat, Vec3, rows_to_quat
-from groundstation.core.signals import AttitudeSetpoint, Estimate, Preview
+from groundstation.core.signals import AttitudeSetpoint, Estimate, FloatArray, Preview
 from groundstation.core.vehicle import VehicleCommand
 
 PX4_POSITION_RATE_HZ = 50.0
@@ -253,3 +254,45 @@ def px4_tick_result(
         params.normalized_to_thrust_n(command.thrust_normalized),
     )
     return TickResult(estimate=estimate, preview=preview, output=output, setpoint=setpoint)
+
+
+class Px4OnEstimate:
+    """PX4's cascade (the ``px4`` baseline) stepped on the ground station's estimate, not
+    EKF2's: the reference at the step as its position target (with the reference's velocity,
+    acceleration and yaw), over the time since the last step (one period at the first),
+    integrators carried from step to step. The library pipeline and replay both fly it so."""
+
+    def __init__(self, params: VehicleParams, reference: Reference, period_s: float) -> None:
+        self.params = params
+        self.gains = default_gains(params.hover_throttle)
+        self.cascade = Px4PositionControl()
+        self._reference = reference
+        self._period_s = period_s
+        self._last_t_s: float | None = None
+
+    def reset(self) -> None:
+        """Zero the integrators; the next step is over one period."""
+        self.cascade.reset()
+        self._last_t_s = None
+
+    def tick(self, t_s: float, estimate: Estimate, mission_t_s: float) -> TickResult:
+        """The tick at ``t_s`` on the reference at ``mission_t_s`` (``px4_tick_result``)."""
+        preview = self._reference.preview(mission_t_s, self._period_s, 0)
+        r = preview.now
+        dt = self._period_s if self._last_t_s is None else max(0.0, t_s - self._last_t_s)
+        self._last_t_s = t_s
+        command = self.cascade.update(
+            dt,
+            _vec3(estimate.p_world_m),
+            _vec3(estimate.v_world_mps),
+            _vec3(r.p_world_m),
+            _vec3(r.v_world_mps),
+            _vec3(r.a_world_mps2),
+            r.yaw_rad,
+            self.gains,
+        )
+        return px4_tick_result(t_s, estimate, preview, self.cascade, command, self.params)
+
+
+def _vec3(a: FloatArray) -> Vec3:
+    return (float(a[0]), float(a[1]), float(a[2]))

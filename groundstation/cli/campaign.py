@@ -7,10 +7,9 @@ import json
 import time
 from pathlib import Path
 
-from tqdm import tqdm
-
 from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.cli.names import comma_names
+from groundstation.cli.progress import run_progress
 from groundstation.config.calibration_dir import Calibration, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.axis_model import discretize_axis
@@ -131,14 +130,8 @@ def run(args: argparse.Namespace) -> int:
     )
     jobs = args.jobs or default_jobs()
     t0 = time.perf_counter()
-    bar = tqdm(total=len(specs), desc="campaign", unit="run", disable=args.json)
-
-    def progress(done: int, total: int) -> None:
-        bar.n = done
-        bar.refresh()
-
-    results = run_campaign(specs, jobs, progress)
-    bar.close()
+    with run_progress(len(specs), "campaign", args.json) as progress:
+        results = run_campaign(specs, jobs, progress)
     wall = time.perf_counter() - t0
     write_csv(results, out / "metrics.csv")
     plots: dict[str, list[str]] = {}

@@ -8,9 +8,8 @@ import json
 import time
 from pathlib import Path
 
-from tqdm import tqdm
-
 from groundstation.cli.names import comma_names
+from groundstation.cli.progress import run_progress
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.errors import UsageError
 from groundstation.sim.campaign import VARIANTS, config_form, default_jobs, variant_config
@@ -95,15 +94,9 @@ def run(args: argparse.Namespace) -> int:
         Path(args.mission), controllers, variants, cases, args.seeds, args.calibration, out
     )
     jobs = args.jobs or default_jobs()
-    bar = tqdm(total=len(specs), desc="constraints", unit="run", disable=args.json)
-
-    def progress(done: int, total: int) -> None:
-        bar.n = done
-        bar.refresh()
-
     t0 = time.perf_counter()
-    results = run_constraint_trial(specs, jobs, progress)
-    bar.close()
+    with run_progress(len(specs), "constraints", args.json) as progress:
+        results = run_constraint_trial(specs, jobs, progress)
     wall = time.perf_counter() - t0
     write_csv(results, out / "constraints.csv")
     header = (

@@ -12,9 +12,8 @@ import json
 import time
 from pathlib import Path
 
-from tqdm import tqdm
-
 from groundstation.cli.names import comma_names
+from groundstation.cli.progress import run_progress
 from groundstation.config.calibration_dir import calibration_argument, load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.registry import SIM_CONTROLLERS
@@ -124,16 +123,10 @@ def run(args: argparse.Namespace) -> int:
     )
     out = Path(args.out)
     jobs = args.jobs or default_jobs()
-    bar = tqdm(total=len(runs), desc="robustness", unit="run", disable=args.json)
-
-    def progress(done: int, total: int) -> None:
-        bar.n = done
-        bar.refresh()
-
     t0 = time.perf_counter()
-    results = run_all(runs, jobs, progress)
+    with run_progress(len(runs), "robustness", args.json) as progress:
+        results = run_all(runs, jobs, progress)
     wall = time.perf_counter() - t0
-    bar.close()
     csv_path = out / "robustness.csv"
     write_csv(results, csv_path)
     summary = summarize(results)

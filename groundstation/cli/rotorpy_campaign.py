@@ -8,10 +8,9 @@ import json
 import time
 from pathlib import Path
 
-from tqdm import tqdm
-
 from groundstation.api import CONTROLLER_NAMES
 from groundstation.cli.names import comma_names
+from groundstation.cli.progress import run_progress
 from groundstation.errors import UsageError
 from groundstation.sim.campaign import TRIALS, write_csv, write_report
 from groundstation.sim.campaign_plots import plot_run
@@ -45,14 +44,8 @@ def run(args: argparse.Namespace, jobs: int) -> int:
     out = Path(args.out)
     specs = rotorpy_runs(Path(args.missions), trials, controllers, args.calibration, out)
     t0 = time.perf_counter()
-    bar = tqdm(total=len(specs), desc="campaign (rotorpy)", unit="run", disable=args.json)
-
-    def progress(done: int, total: int) -> None:
-        bar.n = done
-        bar.refresh()
-
-    results = run_rotorpy_campaign(specs, jobs, progress)
-    bar.close()
+    with run_progress(len(specs), "campaign (rotorpy)", args.json) as progress:
+        results = run_rotorpy_campaign(specs, jobs, progress)
     wall = time.perf_counter() - t0
     write_csv(results, out / "metrics.csv")
     plots: dict[str, list[str]] = {}

@@ -9,13 +9,13 @@ import pytest
 
 from groundstation.config.controllers_loader import parse_controllers
 from groundstation.core.adaptive_tube import zonotope_contains
+from groundstation.core.controllers.mpc_config import TubeMpcConfig
 from groundstation.core.controllers.suite import PAPER_DISTURBANCE
 from groundstation.core.controllers.tube_mpc_dob import (
     TubeMpcDobConfig,
     TubeMpcDobController,
     design_dob_tube,
 )
-from groundstation.core.controllers.mpc_config import TubeMpcConfig
 from groundstation.core.signals import Estimate, Preview
 from groundstation.errors import ControllerConfigError
 

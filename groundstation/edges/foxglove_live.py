@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import ipaddress
 import logging
+import socket
 import threading
+import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -117,12 +119,15 @@ class LiveView:
 
         The SDK's ``stop`` waits for each client's connection to close gracefully, which
         never happens for a client that stopped reading (its socket buffer is full): measured,
-        it blocks for good. So it runs on a daemon thread; the listening socket is closed at
-        once either way, and a connection still open when the process ends goes with it.
+        it blocks for good. So it runs on a daemon thread, and a connection still open when the
+        process ends goes with it. The listening socket is dropped by the SDK's runtime thread,
+        which on a loaded machine can be after ``stop`` has returned: the port is waited for
+        too (same bound), so that it is free when this returns.
         """
         server, self._server = self._server, None
         if server is None:
             return
+        deadline_s = time.monotonic() + self.config.stop_timeout_s
         stopper = threading.Thread(target=server.stop, name="foxglove-stop", daemon=True)
         stopper.start()
         stopper.join(self.config.stop_timeout_s)
@@ -130,3 +135,20 @@ class LiveView:
             _log.warning(
                 "Foxglove live view: a client is not reading; its connection closes at exit"
             )
+        while _port_taken(self.config.host, self.port) and time.monotonic() < deadline_s:
+            time.sleep(0.005)
+        if _port_taken(self.config.host, self.port):
+            _log.warning("Foxglove live view: port %d still listening after stop", self.port)
+
+
+def _port_taken(host: str, port: int) -> bool:
+    """Whether a socket still listens on ``host:port`` (a bind with SO_REUSEADDR, which only a
+    listener refuses, not connections left in TIME_WAIT; nothing connects to the server)."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as probe:
+        probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            probe.bind((host, port))
+        except OSError:
+            return True
+    return False

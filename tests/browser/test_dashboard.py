@@ -479,7 +479,9 @@ def test_requests_without_control_are_refused_before_submit() -> None:
     try:
         assert dash.handle_request(7, "arm") is False
         assert dash.handle_request(-1, "land") is False
-        assert sent == [] and dash.refusals == 2
+        assert dash.handle_request(7, "bogus") is False  # names no command: refused, not raised
+        assert dash.handle_request(7, "stop") is False  # the service's own, never a view's
+        assert sent == [] and dash.refusals == 4
     finally:
         dash.stop()
 
@@ -522,8 +524,10 @@ def test_fake_flight_walks_the_states_and_refuses_what_does_not_fit() -> None:
     assert send("land") == "land: accepted"
     assert send("select_mission", MISSIONS[1]) == "select_mission: accepted"
     assert f.status().mission_name == "fan" and f.status().controller == "pid"
-    assert send("bogus").startswith("bogus: refused: unknown command")
-    assert len(f.commands) == 11
+    # A kind that names none cannot become a command (the dashboard's edge refuses it first).
+    with pytest.raises(ValueError, match="bogus"):
+        OperatorCommand("bogus")  # type: ignore[arg-type]
+    assert len(f.commands) == 10
 
 
 def test_log_track_synthesizes_a_tube_for_logs_without_one(circle_track: LogTrack) -> None:

@@ -307,9 +307,39 @@ def test_link_goes_down_without_heartbeats() -> None:
             assert link.link_up()
             clock.t_s += 0.2
             assert not link.link_up()
-            assert link.heartbeat_age_s() == pytest.approx(1.1)
+            assert link.vehicle_message_age_s() == pytest.approx(1.1)
 
     run(body())
+
+
+def test_any_valid_vehicle_message_keeps_the_link_up_but_not_a_stranger() -> None:
+    """On a lossy link the 1 Hz HEARTBEAT can miss three times in a row while telemetry flows:
+    the link is up while the vehicle's autopilot sends anything valid, and only that."""
+    clock = FakeClock()
+
+    async def body() -> None:
+        async with connected(fast_config(link_timeout_s=1.0), clock=clock) as (link, fake):
+            stranger = await open_fake(link.local_address, sysid=7)
+            for boot_ms in (1000, 2000, 3000):
+                clock.t_s += 0.9
+                fake.mav.send(fake.mav.attitude_quaternion_encode(boot_ms, 1.0, 0, 0, 0, 0, 0, 0))
+                await until(lambda ms=boot_ms: _attitude_boot_ms(link) == ms)  # type: ignore[misc]
+                assert link.link_up()
+            clock.t_s += 0.9
+            n = link.counters().foreign_address
+            stranger.heartbeat()
+            await until(lambda: link.counters().foreign_address == n + 1)
+            clock.t_s += 0.2
+            assert not link.link_up()
+            assert stranger.transport is not None
+            stranger.transport.close()
+
+    run(body())
+
+
+def _attitude_boot_ms(link: Px4Link) -> int | None:
+    q = link.telemetry().attitude
+    return None if q is None else round(q.time_boot_s * 1000.0)
 
 
 def test_gcs_heartbeat_rate_and_fields() -> None:

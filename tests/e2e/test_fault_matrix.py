@@ -311,8 +311,9 @@ def test_link_loss_each_way_and_latency(
 ) -> None:
     """Ground -> vehicle lost for 3 s: PX4 hears no setpoints, its offboard-loss failsafe
     (COM_OF_LOSS_T 1 s, COM_OBL_RC_ACT land) lands; the ground station, which still hears PX4,
-    sees it leave OFFBOARD and stops commanding. Vehicle -> ground lost for 3 s: the ground
-    station's link times out, it aborts (stops streaming), PX4's failsafe lands. 50 ms extra
+    sees it leave OFFBOARD and stops commanding. Vehicle -> ground lost for 4 s: the ground
+    station's link times out (nothing from PX4 for link_timeout_s = 3 s), it aborts (stops
+    streaming), PX4's failsafe lands. 50 ms extra
     latency each way for the whole flight: flown normally."""
     names = ["to_vehicle", "to_ground", "latency_50ms"]
     rows = start_rows(
@@ -325,7 +326,7 @@ def test_link_loss_each_way_and_latency(
     )
     wait_trials(rows)
     rows["to_vehicle"].lab.faults({"link-loss-to-vehicle": True}, for_s=3.0)
-    rows["to_ground"].lab.faults({"link-loss-to-ground": True}, for_s=3.0)
+    rows["to_ground"].lab.faults({"link-loss-to-ground": True}, for_s=4.0)
     codes = {name: row.flight.wait(90.0) for name, row in rows.items()}
     logs = {name: check_pass(r.lab, r.flight, r.rec, r.mission) for name, r in rows.items()}
     landed_events = {

@@ -110,7 +110,7 @@ class Px4LinkConfig:
     heartbeat_rate_hz: float = 1.0
     """Our HEARTBEAT rate, Hz."""
     link_timeout_s: float = 3.0
-    """The link is down when no vehicle HEARTBEAT arrived for this long, s."""
+    """The link is down when no valid message from the vehicle arrived for this long, s."""
     timesync_rate_hz: float = 1.0
     """Our TIMESYNC requests per second (0 = never ask; PX4's requests are answered anyway)."""
     timesync_max_rtt_s: float = 0.05

@@ -153,7 +153,7 @@ class Px4Link:
             link_up=self.link_up,
             on_discovered=self._on_discovered,
         )
-        self._last_vehicle_heartbeat_t: float | None = None
+        self._last_vehicle_message_t: float | None = None
         self._commands = CommandTracker(clock)
         self._param_waiters: dict[str, list[asyncio.Future[ParamValue]]] = {}
         self._timesync = TimesyncTracker(cfg.timesync_max_rtt_s)
@@ -227,13 +227,17 @@ class Px4Link:
         return self._filter.vehicle
 
     def link_up(self) -> bool:
-        """A vehicle HEARTBEAT arrived within ``link_timeout_s``."""
-        t = self._last_vehicle_heartbeat_t
+        """A valid message from the vehicle's autopilot arrived within ``link_timeout_s``.
+
+        Any message counts, not only HEARTBEAT: PX4 sends HEARTBEAT at 1 Hz, so on a link
+        losing 30 % of datagrams three heartbeats in a row go missing about once a minute
+        (0.3^3 per second), while the 30-50 Hz telemetry never leaves a 3 s gap."""
+        t = self._last_vehicle_message_t
         return t is not None and self._clock() - t <= self.config.link_timeout_s
 
-    def heartbeat_age_s(self) -> float:
-        """Time since the vehicle's last HEARTBEAT, s (inf before the first)."""
-        t = self._last_vehicle_heartbeat_t
+    def vehicle_message_age_s(self) -> float:
+        """Time since the last valid message from the vehicle's autopilot, s (inf before one)."""
+        t = self._last_vehicle_message_t
         return math.inf if t is None else self._clock() - t
 
     def telemetry(self) -> TelemetrySnapshot:
@@ -640,11 +644,10 @@ class Px4Link:
             self._counts.bad_data += 1
             self._log_bad(f"invalid:{kind}", "MAVLink %s from the vehicle dropped: %s", kind, exc)
             return
+        self._last_vehicle_message_t = t_s
         if sample is None:
             return
-        if kind == "HEARTBEAT":
-            self._last_vehicle_heartbeat_t = t_s
-        elif isinstance(sample, ParamValue):
+        if isinstance(sample, ParamValue):
             for fut in self._param_waiters.pop(sample.name, []):
                 if not fut.done():
                     fut.set_result(sample)

@@ -268,11 +268,20 @@ class TickLog:
     previous record was inside a trial (``/scene/reference`` goes out on entering one).
     """
 
-    def __init__(self, mission: Mission, body: str, views_rate_hz: float = VIEWS_RATE_HZ) -> None:
+    def __init__(
+        self,
+        mission: Mission,
+        body: str,
+        views_rate_hz: float = VIEWS_RATE_HZ,
+        frame_prefix: str = "",
+    ) -> None:
         self.mission = mission
         """The mission whose reference path ``/scene/reference`` shows."""
         self.body = body
-        """Rigid-body name, the child frame of ``/tf``."""
+        """Rigid-body name, the child frame of ``/tf`` (after ``frame_prefix``)."""
+        self.frame_prefix = frame_prefix
+        """Prefix of the frame ids of ``/tf`` other than the shared world frame ("quad2/" in a
+        fleet log, so each vehicle's frames are its own; "" for one vehicle)."""
         self._views = Decimator.for_rates(mission.rate_hz, views_rate_hz)
         self._in_trial = False
 
@@ -331,7 +340,11 @@ class TickLog:
             yield "/vehicle/true_state", t, true_state_message(t, rec.true_state)
         if not self._views.due():
             return
-        yield "/tf", t, frame_transforms(t, e.p_world_m, e.q_world_body, self.body)
+        yield (
+            "/tf",
+            t,
+            frame_transforms(t, e.p_world_m, e.q_world_body, self.frame_prefix + self.body),
+        )
         if nominal is not None:
             yield (
                 "/scene",

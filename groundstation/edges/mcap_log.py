@@ -235,6 +235,15 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "e_norm_m": _NUM,
         },
     },
+    "groundstation.Separation": {
+        "type": "object",
+        "properties": {
+            "t_s": _NUM,
+            "min_m": _NUM,
+            "a": {"type": "string"},
+            "b": {"type": "string"},
+        },
+    },
 }
 
 CHANNEL_SCHEMAS: dict[str, str] = {
@@ -251,20 +260,29 @@ CHANNEL_SCHEMAS: dict[str, str] = {
     "/scene": "foxglove.SceneUpdate",
     "/scene/reference": "foxglove.SceneUpdate",
     "/control/error": "groundstation.TrackingError",
+    "/formation/separation": "groundstation.Separation",
 }
-"""Fixed channels; ``/mocap/<body>/pose`` channels use foxglove.PoseInFrame."""
+"""Fixed channels; ``/mocap/<body>/pose`` channels use foxglove.PoseInFrame. A fleet log has each
+vehicle's channels under ``/<vehicle>`` (``/quad2/estimate``), with the same schemas."""
+
+
+def _unprefixed_schema(topic: str) -> str | None:
+    if topic.startswith("/mocap/") and topic.endswith("/pose"):
+        return "foxglove.PoseInFrame"
+    return CHANNEL_SCHEMAS.get(topic)
 
 
 def schema_for_topic(topic: str) -> str:
-    """The schema name a topic uses."""
-    if topic.startswith("/mocap/") and topic.endswith("/pose"):
-        return "foxglove.PoseInFrame"
-    try:
-        return CHANNEL_SCHEMAS[topic]
-    except KeyError:
+    """The schema name a topic uses (a vehicle's ``/<name>/...`` as its un-prefixed channel)."""
+    schema = _unprefixed_schema(topic)
+    if schema is None and topic.count("/") >= 2:
+        schema = _unprefixed_schema(topic[topic.index("/", 1) :])
+    if schema is None:
         raise LogError(
-            f"topic {topic!r}: unknown channel (allowed: {', '.join(CHANNEL_SCHEMAS)}, /mocap/<body>/pose)"
-        ) from None
+            f"topic {topic!r}: unknown channel (allowed: {', '.join(CHANNEL_SCHEMAS)}, "
+            "/mocap/<body>/pose, each also under /<vehicle>)"
+        )
+    return schema
 
 
 class LogWriter:
@@ -395,10 +413,12 @@ class LogWriter:
         for log, data, ns in pending:
             log(data, ns)
 
-    def event(self, t_s: float, kind: str, message: str, level: int = 2) -> None:
-        """An event on ``/events`` (foxglove.Log layout; level 2 = INFO, 3 = WARNING, 4 = ERROR)."""
+    def event(
+        self, t_s: float, kind: str, message: str, level: int = 2, topic: str = "/events"
+    ) -> None:
+        """An event on ``topic`` (foxglove.Log layout; level 2 = INFO, 3 = WARNING, 4 = ERROR)."""
         self.write(
-            "/events",
+            topic,
             t_s,
             {
                 "timestamp": stamp(t_s),

@@ -1,16 +1,78 @@
-"""The log records of the live side: each tick's (through ``core/tick_record``) and each pose's."""
+"""The log records of the live side: each tick's (through ``core/tick_record``) and each pose's,
+and where they go: a :class:`LogSink` (a whole :class:`LogWriter`, or one vehicle's
+:class:`NamespacedLog` of a fleet's writer)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 from groundstation.core.missions import Mission
 from groundstation.core.mocap_gate import MocapSample
 from groundstation.core.tick_record import TickLog, TickRecord, reference_message, setpoint_message
-from groundstation.edges.mcap_log import stamp
+from groundstation.edges.mcap_log import LogWriter, stamp
+from groundstation.edges.run_metadata import build_metadata
+from groundstation.live.selection import controller_config
+from groundstation.live.settings import LiveSettings
 from groundstation.live.tick import Sent
+
+
+def live_metadata(
+    s: LiveSettings, extra: Mapping[str, str] | None = None
+) -> dict[str, dict[str, str]]:
+    """The metadata records of a live log of ``s`` (``extra``: more fields of the run record)."""
+    return build_metadata(
+        driver="live",
+        mission=s.mission,
+        params=s.calibration.params,
+        controller=s.controller,
+        controller_config=controller_config(s),
+        controllers_text=s.calibration.controllers.text,
+        seed=None,
+        attitude="px4",
+        extra={
+            "vehicle_url": s.link.url,
+            "mavlink_signing": (
+                "off" if s.link.signing_key is None else f"on (key id {s.link.signing_key.key_id})"
+            ),
+            "tick_source": str(s.tick_source),
+            "control_rate_hz": repr(s.mission.rate_hz),
+            **(extra or {}),
+        },
+    )
+
+
+class LogSink(Protocol):
+    """What the live service writes its records and events to."""
+
+    def write(self, topic: str, t_s: float, message: Mapping[str, Any]) -> None: ...
+
+    def event(self, t_s: float, kind: str, message: str, level: int = 2) -> None: ...
+
+
+class NamespacedLog:
+    """One vehicle's view of a fleet's :class:`LogWriter`: every topic under ``/<name>``
+    (``/quad2/estimate``, ``/quad2/mocap/quad2/pose``), events on ``/<name>/events``. The writer
+    is the fleet's: this view neither creates nor closes it."""
+
+    def __init__(self, writer: LogWriter, name: str) -> None:
+        if not name or "/" in name:
+            raise ValueError(f"vehicle name {name!r}: must be non-empty, without '/'")
+        self.writer = writer
+        self.name = name
+        self.prefix = "/" + name
+        """Topic prefix."""
+        self.frame_prefix = name + "/"
+        """Prefix of the vehicle's frame ids in ``/tf`` (the world frame is shared)."""
+
+    def write(self, topic: str, t_s: float, message: Mapping[str, Any]) -> None:
+        """``message`` on ``/<name><topic>``."""
+        self.writer.write(self.prefix + topic, t_s, message)
+
+    def event(self, t_s: float, kind: str, message: str, level: int = 2) -> None:
+        """An event on ``/<name>/events``."""
+        self.writer.event(t_s, kind, message, level, topic=self.prefix + "/events")
 
 
 @dataclass(frozen=True)
@@ -42,8 +104,8 @@ class LiveTickLog:
     """The log records of the live ticks of one mission, through the tick record every driver
     shares (so a live log has the sim's channels, Foxglove views included)."""
 
-    def __init__(self, mission: Mission, body: str) -> None:
-        self._log = TickLog(mission, body)
+    def __init__(self, mission: Mission, body: str, frame_prefix: str = "") -> None:
+        self._log = TickLog(mission, body, frame_prefix=frame_prefix)
 
     def messages(
         self, now: float, sent: Sent, timing: TickTiming

@@ -29,7 +29,7 @@ import signal
 import time
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from groundstation.core.estimator import PoseEstimator
 from groundstation.core.flight_fsm import FlightState, reconfigure_refusal
@@ -47,21 +47,26 @@ from groundstation.edges.mavlink.px4_modes import is_pilot_mode
 from groundstation.edges.mavlink.wire import LandedState
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.mocap_zenoh import MocapSubscriber, post_to_loop
-from groundstation.edges.run_metadata import build_metadata
 from groundstation.errors import LogError, UsageError
 from groundstation.live.commands import CommandDesk
 from groundstation.live.ending import StopRequest, run_end, with_log_failure
 from groundstation.live.events import Event
 from groundstation.live.operator import AutoOperator
 from groundstation.live.preflight import PreflightRefusal, preflight_check
-from groundstation.live.records import LiveTickLog, TickTiming, pose_message
+from groundstation.live.records import (
+    LiveTickLog,
+    LogSink,
+    NamespacedLog,
+    TickTiming,
+    live_metadata,
+    pose_message,
+)
 from groundstation.live.requests import Px4Requests
 from groundstation.live.scheduler import TickScheduler, TickTrigger
 from groundstation.live.selection import (
     Selection,
     build_selection,
     build_setup,
-    controller_config,
 )
 from groundstation.live.settings import (
     LIVE_CONTROLLERS,
@@ -82,11 +87,22 @@ from groundstation.live.tick import (
 from groundstation.live.views import live_snapshot
 from groundstation.live.vision import send_vision, vision_link_config
 
+if TYPE_CHECKING:
+    import zenoh
+
 _log = logging.getLogger(__name__)
 
 
 class LiveService:
-    """The flight-day service. ``await run()`` once; ``submit`` is safe from any thread."""
+    """The flight-day service. ``await run()`` once; ``submit`` is safe from any thread.
+
+    Alone (``fly``) it owns everything it uses. A fleet (:mod:`.fleet`) runs one per vehicle in
+    one loop and injects what they share: ``log`` (the vehicle's namespaced view of the fleet's
+    writer: the service then neither creates nor closes a log), ``zenoh_session`` (its mocap
+    subscriber's, not closed by it), ``handle_signals=False`` (the fleet has the one handler)
+    and ``auto_operator=False`` (the fleet plays the operator; with ``settings.auto`` the run
+    still ends by itself once the vehicle is down after its flight, as an auto run does).
+    """
 
     def __init__(
         self,
@@ -95,8 +111,16 @@ class LiveService:
         views: list[Callable[[LiveSnapshot], None]] | None = None,
         mission_view: Callable[[MissionView], None] | None = None,
         clock: Callable[[], float] = time.monotonic,
+        log: NamespacedLog | None = None,
+        zenoh_session: zenoh.Session | None = None,
+        handle_signals: bool = True,
+        auto_operator: bool = True,
     ) -> None:
         self.s = settings
+        self._sink = log
+        self._frame_prefix = "" if log is None else log.frame_prefix
+        self._zenoh_session = zenoh_session
+        self._handle_signals = handle_signals
         self._clock = clock
         self._views = views or []
         self._mission_view = mission_view
@@ -114,11 +138,13 @@ class LiveService:
             mocap_rate_hz=settings.mocap.gate.expected_rate_hz,
         )
         self.stats.period_s = self.scheduler.period_s
-        self._tick_log = LiveTickLog(settings.mission, settings.mocap.bodies[0])
+        self._tick_log = LiveTickLog(settings.mission, settings.mocap.bodies[0], self._frame_prefix)
         self._desk = CommandDesk(
             refusal=self._selection_refusal, apply=self._apply_selection, on_event=self._event
         )
-        self._auto = AutoOperator(settings.auto_arm_timeout_s) if settings.auto else None
+        self._auto = (
+            AutoOperator(settings.auto_arm_timeout_s) if settings.auto and auto_operator else None
+        )
         self._loop: asyncio.AbstractEventLoop | None = None
         self._commands = self._desk.queue
         self._done = asyncio.Event()
@@ -130,7 +156,8 @@ class LiveService:
         self._ev_sent: deque[float] = deque()
         self._link_msgs: deque[float] = deque()
         self._operator = -1
-        self._log: LogWriter | None = None
+        self._preflight: PreflightRefusal | None = None
+        self._log: LogSink | None = None
         self._log_failed = False
         self._link: Px4Link | None = None
         self._mocap: MocapSubscriber | None = None
@@ -156,40 +183,50 @@ class LiveService:
         with contextlib.suppress(RuntimeError):
             loop.call_soon_threadsafe(self._commands.append, cmd)
 
+    def command(self, cmd: OperatorCommand) -> None:
+        """Queue ``cmd`` for the next tick, on the service's loop (the fleet's operator)."""
+        self._commands.append(cmd)
+
+    # ---- what a fleet's operator reads (on the loop) ---------------------------------------------
+
+    @property
+    def exit_code(self) -> int:
+        """The run's exit code so far (final once :meth:`run` returned)."""
+        return with_log_failure(self._exit_code, self._log_failed)
+
+    @property
+    def last_pose(self) -> MocapSample | None:
+        """The newest accepted pose (None before the first)."""
+        return self._last_pose
+
+    @property
+    def px4(self) -> Px4State:
+        """PX4 as its newest HEARTBEAT shows it."""
+        return self._px4_state()
+
+    @property
+    def preflight_refusal(self) -> PreflightRefusal | None:
+        """Why arming must wait, as the newest tick on the ground found (None: it need not)."""
+        return self._preflight
+
+    @property
+    def last_result(self) -> str:
+        """The newest command result."""
+        return self._desk.last_result
+
     # ---- life ------------------------------------------------------------------------------------
 
     async def run(self) -> int:
         """Fly (auto) or serve an operator until stopped; returns the exit code."""
         self._loop = asyncio.get_running_loop()
         s = self.s
-        self._log = LogWriter(
-            s.log_path,
-            build_metadata(
-                driver="live",
-                mission=s.mission,
-                params=s.calibration.params,
-                controller=s.controller,
-                controller_config=controller_config(s),
-                controllers_text=s.calibration.controllers.text,
-                seed=None,
-                attitude="px4",
-                extra={
-                    "vehicle_url": s.link.url,
-                    "mavlink_signing": (
-                        "off"
-                        if s.link.signing_key is None
-                        else f"on (key id {s.link.signing_key.key_id})"
-                    ),
-                    "tick_source": str(s.tick_source),
-                    "control_rate_hz": repr(s.mission.rate_hz),
-                },
-            ),
-            live=s.foxglove,
-            on_error=self._on_log_error,
-        )
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            with contextlib.suppress(NotImplementedError, RuntimeError):
-                self._loop.add_signal_handler(sig, self.request_stop, int(sig))
+        writer = self._open_log() if self._sink is None else None
+        log = self._log = writer if writer is not None else self._sink
+        assert log is not None
+        if self._handle_signals:
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                with contextlib.suppress(NotImplementedError, RuntimeError):
+                    self._loop.add_signal_handler(sig, self.request_stop, int(sig))
         tasks: list[asyncio.Task[Any]] = []
         try:
             link = self._link = Px4Link(
@@ -211,11 +248,14 @@ class LiveService:
                 on_event=self._event,
             )
             self._mocap = MocapSubscriber(
-                s.mocap, on_sample=post_to_loop(self._loop, self._on_mocap), clock=self._clock
+                s.mocap,
+                on_sample=post_to_loop(self._loop, self._on_mocap),
+                clock=self._clock,
+                session=self._zenoh_session,
             )
             self._mocap.start()
             self._supervisor = Supervisor(
-                s, link, self._mocap, self._log, clock=self._clock, on_event=self._event
+                s, link, self._mocap, log, clock=self._clock, on_event=self._event
             )
             self._event(
                 Event(
@@ -224,8 +264,8 @@ class LiveService:
                     f"{s.mission.rate_hz:g} Hz ticks on the {s.tick_source}",
                 )
             )
-            if self._log.live is not None:
-                self._event(Event("foxglove_live", f"Foxglove live view at {self._log.live.url}"))
+            if writer is not None and writer.live is not None:
+                self._event(Event("foxglove_live", f"Foxglove live view at {writer.live.url}"))
             self._show_mission()
             tasks = [
                 asyncio.create_task(
@@ -251,11 +291,17 @@ class LiveService:
             self._event(Event("timing", timing_text(self.stats)))
             if self._link is not None:
                 await self._link.close()
-            self._log.close()
-            for sig in (signal.SIGINT, signal.SIGTERM):
-                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                    self._loop.remove_signal_handler(sig)
-        return with_log_failure(self._exit_code, self._log_failed)
+            if writer is not None:
+                writer.close()
+            if self._handle_signals:
+                for sig in (signal.SIGINT, signal.SIGTERM):
+                    with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                        self._loop.remove_signal_handler(sig)
+        return self.exit_code
+
+    def _open_log(self) -> LogWriter:
+        s = self.s
+        return LogWriter(s.log_path, live_metadata(s), live=s.foxglove, on_error=self._on_log_error)
 
     def _on_log_error(self, exc: LogError) -> None:
         """The log stopped (a full disk): the flight goes on as it was, without it. Not a tick
@@ -365,7 +411,7 @@ class LiveService:
         self.s = setup.settings
         self.tick.install(setup)
         self._view = setup.view
-        self._tick_log = LiveTickLog(self.s.mission, self.s.mocap.bodies[0])
+        self._tick_log = LiveTickLog(self.s.mission, self.s.mocap.bodies[0], self._frame_prefix)
         self.scheduler.set_rate(
             1.0 / self.s.mission.rate_hz, self.s.mocap.gate.expected_rate_hz, self._clock()
         )
@@ -413,6 +459,7 @@ class LiveService:
         tick = self.tick
         state = tick.state
         refusal = self._preflight_check(now) if state in PREFLIGHT_STATES else None
+        self._preflight = refusal
         self._auto_command(now, state, refusal)
         assert self._requests is not None
         inputs = TickInputs(

@@ -13,10 +13,10 @@ from groundstation.core.mocap_gate import MocapSample
 from groundstation.edges.mavlink.px4_link import Px4Link
 from groundstation.edges.mavlink.telemetry import GlobalOrigin
 from groundstation.edges.mavlink.wire import DIALECT_NAME
-from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.mocap_zenoh import MocapSubscriber
 from groundstation.live.events import Event
 from groundstation.live.preflight import PX4_PARAMS, PreflightFacts, px4_param_findings
+from groundstation.live.records import LogSink
 from groundstation.live.settings import LiveSettings
 from groundstation.live.stats import BAD_LINK_COUNTERS, BAD_MOCAP_COUNTERS, GrowthWatch
 
@@ -35,7 +35,7 @@ class Supervisor:
         settings: LiveSettings,
         link: Px4Link,
         mocap: MocapSubscriber,
-        log: LogWriter,
+        log: LogSink,
         *,
         clock: Callable[[], float],
         on_event: Callable[[Event], None],

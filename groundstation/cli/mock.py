@@ -8,10 +8,17 @@ Examples::
     groundstation mock --skip-preflight                 # arm without origin and vision (tests)
     groundstation mock --ekf2-fusion-delay 3 --land-trigger-time 0.5   # shortened (CI, demo)
     groundstation mock --param EKF2_EVP_NOISE=0.01      # any PX4 parameter the mock holds
+    groundstation mock --vehicles 3 --spacing 1,0,0     # quad1..quad3 on instance ports 0..2
+    groundstation mock --formation missions/formation_circle.toml   # the formation's vehicles
 
 PX4 v1.15's time constants are the defaults: EKF2 fuses no vision until 30 s after boot (PX4 SIH
 with vision only: 28-40 s) and arms once vision has been fused for 2 s more; the land detector
 takes LNDMC_TRIG_TIME (1 s) to say landed and PX4 disarms COM_DISARM_LAND (2 s) later.
+
+Several vehicles (``--vehicles N`` or ``--formation FILE``) follow PX4 SITL's instance convention
+(groundstation/mock/fleet.py): vehicle i (0-based) binds BIND+i, sends to TARGET+i, has MAVLink
+system id i+1, its control channel on CONTROL+i and rigid body quad{i+1} (or the formation's
+name); all bodies are published on one zenoh session.
 
 SIGINT/SIGTERM stop it cleanly (sockets and the zenoh session closed).
 """
@@ -26,17 +33,26 @@ import logging
 import math
 import signal
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mocap_config import MocapConfig, load_mocap_config
+from groundstation.core.rotations import Vec3
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
 from groundstation.edges.mavlink.signing import load_signing_key
 from groundstation.edges.mavlink.wire import ParamType
 from groundstation.edges.realtime import DEFAULT_PRIORITY, enable_realtime
 from groundstation.errors import UsageError
+from groundstation.mock.fleet import (
+    DEFAULT_SPACING_M,
+    MockFleet,
+    default_names,
+    fleet_configs,
+    spaced_starts,
+)
 from groundstation.mock.px4 import MockPx4Config
 from groundstation.mock.px4_config import DEFAULT_PARAMS
 from groundstation.mock.service import (
@@ -45,7 +61,6 @@ from groundstation.mock.service import (
     MockConfig,
     MockFaults,
     MockMocapConfig,
-    MockVehicleService,
     apply_fault_changes,
     parse_fault_spec,
 )
@@ -59,14 +74,47 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         description="Run the mock vehicle on the wall clock: PX4-like HEARTBEAT, modes, "
         "COMMAND_ACKs, arming checks (global origin + fused vision), offboard, failsafes, "
         "parameters and telemetry on MAVLink UDP (PX4 SITL's ports), and 120 Hz mocap poses "
-        "over zenoh, with faults by option or at run time on the control port.",
+        "over zenoh, with faults by option or at run time on the control port. "
+        "With --vehicles N (or --formation) vehicle i (0-based) follows PX4 SITL's instance "
+        "convention: MAVLink BIND+i -> TARGET+i (14580+i -> 14540+i by default), system id i+1, "
+        "control port CONTROL+i (14590+i), rigid body quad{i+1}; every body on one zenoh "
+        "session; at most 10 vehicles with the default ports.",
+    )
+    p.add_argument(
+        "--vehicles",
+        type=int,
+        default=1,
+        metavar="N",
+        help="run N vehicles (default 1), vehicle i on instance ports BIND+i/TARGET+i/CONTROL+i, "
+        "system id i+1, rigid body quad{i+1}, at --start + i * --spacing",
+    )
+    p.add_argument(
+        "--spacing",
+        default=None,
+        metavar="DX,DY,DZ",
+        help="offset between consecutive vehicles' start positions, world ENU, m (default "
+        f"{','.join(f'{c:g}' for c in DEFAULT_SPACING_M)})",
+    )
+    p.add_argument(
+        "--formation",
+        default=None,
+        metavar="FILE",
+        help="a formation mission: its vehicles (count and names, in its order), each on the "
+        "floor below where its trial starts (replaces --vehicles, --start, --spacing)",
+    )
+    p.add_argument(
+        "--fault-vehicle",
+        default=None,
+        metavar="NAME",
+        help="the --fault options apply to this vehicle only (default: to every vehicle)",
     )
     p.add_argument(
         "--ports",
         default="14580:14540",
         metavar="BIND:TARGET",
         help="local MAVLink port and the port it sends to (default 14580:14540, PX4 SITL's "
-        "offboard-API link; 14550 stays free for a GCS)",
+        "offboard-API link; 14550 stays free for a GCS); with several vehicles the base ports "
+        "of instance 0",
     )
     p.add_argument(
         "--target-host", default="127.0.0.1", help="host it sends to (default 127.0.0.1)"
@@ -75,7 +123,8 @@ def register(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg,
         "--control-port",
         type=int,
         default=14590,
-        help="JSON-over-UDP control channel on 127.0.0.1 (default 14590; -1 = none)",
+        help="JSON-over-UDP control channel on 127.0.0.1 (default 14590; -1 = none); with "
+        "several vehicles vehicle i's is this + i",
     )
     p.add_argument(
         "--calibration",
@@ -208,11 +257,18 @@ def _ports(text: str) -> tuple[int, int]:
     return b, t
 
 
-def _start(text: str) -> tuple[float, float, float]:
+def _vec3(flag: str, text: str, form: str) -> tuple[float, float, float]:
     try:
         x, y, z = (float(c) for c in text.split(","))
     except ValueError:
-        raise UsageError(f"--start {text!r}: must be three numbers X,Y,Z") from None
+        raise UsageError(f"{flag} {text!r}: must be three numbers {form}") from None
+    if not all(math.isfinite(c) for c in (x, y, z)):
+        raise UsageError(f"{flag} {text!r}: must be finite")
+    return (x, y, z)
+
+
+def _start(text: str) -> tuple[float, float, float]:
+    x, y, z = _vec3("--start", text, "X,Y,Z")
     if z < 0.0:
         raise UsageError(f"--start {text!r}: z must be >= 0 (the ground is z = 0)")
     return (x, y, z)
@@ -316,6 +372,72 @@ def build_config(args: argparse.Namespace) -> tuple[MockConfig, list[tuple[dict[
     return config, timed
 
 
+MAX_VEHICLES_ASKED = 100
+"""--vehicles beyond this is a typo, whatever the ports allow."""
+
+
+def _fleet_layout(args: argparse.Namespace) -> tuple[tuple[str, ...], tuple[Vec3, ...]] | None:
+    """(names, start positions) of the vehicles, or None for the single vehicle of today."""
+    if args.formation is not None:
+        for flag, given in (
+            ("--vehicles", args.vehicles != 1),
+            ("--spacing", args.spacing is not None),
+            ("--start", args.start != "0,0,0"),
+        ):
+            if given:
+                raise UsageError(
+                    f"{flag} with --formation: the formation file gives the vehicles and "
+                    "where they start"
+                )
+        return _formation_layout(Path(args.formation))
+    if not 1 <= args.vehicles <= MAX_VEHICLES_ASKED:
+        raise UsageError(f"--vehicles {args.vehicles}: must be in 1..{MAX_VEHICLES_ASKED}")
+    spacing = (
+        DEFAULT_SPACING_M
+        if args.spacing is None
+        else _vec3("--spacing", args.spacing, "DX,DY,DZ (m, e.g. 1.0,0,0)")
+    )
+    if args.vehicles == 1:
+        return None
+    names = default_names(args.vehicles)
+    return names, spaced_starts(_start(args.start), spacing, args.vehicles)
+
+
+def _formation_layout(path: Path) -> tuple[tuple[str, ...], tuple[Vec3, ...]]:
+    raise UsageError(f"--formation {path}: not available yet")
+
+
+def build_fleet(
+    args: argparse.Namespace,
+) -> tuple[tuple[MockConfig, ...], tuple[tuple[dict[str, Any], float], ...], int | None]:
+    """The vehicles' configurations, the timed faults, and the index of the only vehicle the
+    faults apply to (None: every vehicle)."""
+    base, timed = build_config(args)
+    layout = _fleet_layout(args)
+    if layout is None:
+        configs: tuple[MockConfig, ...] = (base,)
+        names: tuple[str, ...] = (base.mocap.body or _first_body(base),)
+    else:
+        names, starts = layout
+        configs = fleet_configs(base, names, starts)
+    target: int | None = None
+    if args.fault_vehicle is not None:
+        if args.fault_vehicle not in names:
+            raise UsageError(
+                f"--fault-vehicle {args.fault_vehicle!r}: no such vehicle "
+                f"(allowed: {', '.join(names)})"
+            )
+        target = names.index(args.fault_vehicle)
+        configs = tuple(
+            c if i == target else replace(c, faults=MockFaults()) for i, c in enumerate(configs)
+        )
+    return configs, tuple(timed), target
+
+
+def _first_body(config: MockConfig) -> str:
+    return config.mocap_config.bodies[0] if config.mocap_config is not None else "quad"
+
+
 def _signing_text(key_id: str | None) -> str:
     return "off" if key_id is None else f"on (key id {key_id})"
 
@@ -332,35 +454,76 @@ def _status_line(status: dict[str, Any]) -> str:
     )
 
 
+def _start_line(fleet: MockFleet, configs: tuple[MockConfig, ...]) -> list[str]:
+    mocap = configs[0].mocap_config
+    if len(configs) == 1:
+        v, c = fleet.vehicles[0], configs[0]
+        return [
+            f"groundstation mock: MAVLink {v.link.local_address[1]} -> "
+            f"{c.link.target_host}:{c.link.target_port}, control port "
+            f"{v.control_port}, mocap {'on' if mocap else 'off'}, "
+            f"signing {_signing_text(v.link.signing_key_id)}"
+        ]
+    lines = [
+        f"groundstation mock: {len(configs)} vehicles, mocap "
+        f"{'on one zenoh session' if mocap else 'off'}, "
+        f"signing {_signing_text(fleet.vehicles[0].link.signing_key_id)}"
+    ]
+    for name, v, c in zip(fleet.names, fleet.vehicles, configs, strict=True):
+        key = mocap.key_for(name) if mocap is not None else "off"
+        lines.append(
+            f"  {name}: system id {c.px4.system_id}, MAVLink {v.link.local_address[1]} -> "
+            f"{c.link.target_host}:{c.link.target_port}, control port {v.control_port}, "
+            f"mocap {key}"
+        )
+    return lines
+
+
+def _status_lines(fleet: MockFleet) -> list[str]:
+    if len(fleet.vehicles) == 1:
+        return [_status_line(fleet.vehicles[0].status())]
+    width = max(len(n) for n in fleet.names)
+    return [f"{name:<{width}} {_status_line(status)}" for name, status in fleet.status().items()]
+
+
+def _ports_text(first: int | None, count: int) -> str:
+    if first is None or count == 1 or first == 0:
+        return str(first)
+    return f"{first}..{first + count - 1}"
+
+
 async def _main(
-    config: MockConfig, timed: list[tuple[dict[str, Any], float]], args: Any
-) -> dict[str, Any]:
+    configs: tuple[MockConfig, ...],
+    timed: tuple[tuple[dict[str, Any], float], ...],
+    fault_target: int | None,
+    args: Any,
+) -> tuple[MockFleet, list[str], dict[str, Any]]:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, stop.set)
-    service = MockVehicleService(config)
+    fleet = MockFleet(configs)
+    base = configs[0]
     try:
-        await service.start()
+        await fleet.start()
     except OSError as exc:
+        n = len(configs)
         raise UsageError(
-            f"cannot bind MAVLink port {config.link.bind_port} or control port "
-            f"{config.control_port}: {exc.strerror or exc}"
+            f"cannot bind MAVLink port{'s' if n > 1 else ''} "
+            f"{_ports_text(base.link.bind_port, n)} or control port{'s' if n > 1 else ''} "
+            f"{_ports_text(base.control_port, n)}: {exc.strerror or exc}"
         ) from None
     try:
         if args.realtime is not None:
             # After start(): numba compiling the physics must not run at RT priority.
             enable_realtime(args.realtime)
-        for changes, duration in timed:
-            service.apply_faults(changes, duration)
-        print(
-            f"groundstation mock: MAVLink {service.link.local_address[1]} -> "
-            f"{config.link.target_host}:{config.link.target_port}, control port "
-            f"{service.control_port}, mocap {'on' if config.mocap_config else 'off'}, "
-            f"signing {_signing_text(service.link.signing_key_id)}",
-            file=sys.stderr,
-        )
+        for i, vehicle in enumerate(fleet.vehicles):
+            if fault_target is None or fault_target == i:
+                for changes, duration in timed:
+                    vehicle.apply_faults(changes, duration)
+        for line in _start_line(fleet, configs):
+            print(line, file=sys.stderr)
         deadline = None if args.duration is None else loop.time() + args.duration
         interval = args.status_interval if args.status_interval > 0 else None
         while not stop.is_set():
@@ -373,19 +536,22 @@ async def _main(
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), timeout=timeout)
             if interval is not None and not stop.is_set():
-                print(_status_line(service.status()), file=sys.stderr)
-        return service.status()
+                for line in _status_lines(fleet):
+                    print(line, file=sys.stderr)
+        final = _status_lines(fleet)
+        status = fleet.vehicles[0].status() if len(configs) == 1 else {"vehicles": fleet.status()}
+        return fleet, final, status
     finally:
-        await service.stop()
+        await fleet.stop()
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the mock until interrupted (or ``--duration``); print the final status."""
-    config, timed = build_config(args)
+    configs, timed, fault_target = build_fleet(args)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    status = asyncio.run(_main(config, timed, args))
+    _, final, status = asyncio.run(_main(configs, timed, fault_target, args))
     if args.json:
         print(json.dumps(status, default=str))
     else:
-        print(_status_line(status))
+        print("\n".join(final))
     return 0

@@ -301,6 +301,11 @@ class MockVehicleService:
         return self._faults
 
     @property
+    def body(self) -> str:
+        """The rigid body whose poses it publishes."""
+        return self._body
+
+    @property
     def control_port(self) -> int | None:
         """Bound port of the control channel, or None."""
         return None if self._control is None else self._control.port

@@ -687,3 +687,387 @@ def test_a_command_that_names_none_raises() -> None:
     with pytest.raises(ValueError, match="disarm"):
         replace(GOOD, command="disarm")
     assert replace(GOOD, command="arm").command is CommandKind.ARM
+
+
+ON_CMD = replace(CFG, start_on_command=True)
+READY = dict(ready_since_s=5.0, at_start=True)
+AT_START = replace(AIR, near_start=True, near_start_wide=True)
+
+
+@pytest.mark.parametrize(
+    ("cfg", "memory", "inputs", "state", "stream", "px4_request", "refusal_part", "event_part"),
+    [
+        # hold in each airborne state -> loiter, the controller on the hold's reference
+        (CFG, at("takeoff"), replace(AIR, command="hold"), "loiter", "loiter", "", "", "take-off"),
+        (CFG, at("trial"), replace(AIR, command="hold"), "loiter", "loiter", "", "", "ended by"),
+        (CFG, at("landing"), replace(AIR, command="hold"), "loiter", "loiter", "", "", "landing"),
+        # ... but not once the landing is on the ground, nor where nothing of ours flies
+        (
+            CFG,
+            at("landing"),
+            replace(AIR, command="hold", on_ground=True),
+            "landing",
+            "landing",
+            "",
+            "on the ground",
+            "",
+        ),
+        (CFG, at("idle"), replace(GOOD, command="hold"), "idle", "none", "", "idle", ""),
+        (
+            CFG,
+            at("armed"),
+            replace(GOOD, armed=True, offboard=True, command="hold"),
+            "armed",
+            "ground",
+            "",
+            "armed",
+            "",
+        ),
+        (CFG, at("px4_land"), replace(AIR, command="hold"), "px4_land", "landing", "", "px4_", ""),
+        # from loiter: land, abort/stop, and every air fault as in the other airborne states
+        (CFG, at("loiter"), replace(AIR, command="land"), "landing", "landing", "", "", "land"),
+        (CFG, at("loiter"), replace(AIR, command="hold"), "loiter", "loiter", "", "", ""),
+        (CFG, at("loiter"), AIR, "loiter", "loiter", "", "", ""),
+        (
+            CFG,
+            at("loiter"),
+            replace(AIR, command="abort"),
+            "px4_land",
+            "loiter",
+            "px4_land",
+            "",
+            "abort",
+        ),
+        (
+            CFG,
+            at("loiter"),
+            replace(AIR, command="stop"),
+            "px4_land",
+            "loiter",
+            "px4_land",
+            "",
+            "stop",
+        ),
+        (
+            CFG,
+            at("loiter"),
+            replace(AIR, command="start_trial"),
+            "loiter",
+            "loiter",
+            "",
+            "land",
+            "",
+        ),
+        (CFG, at("loiter"), replace(AIR, command="takeoff"), "loiter", "loiter", "", "land", ""),
+        (CFG, at("loiter"), replace(AIR, mocap_fresh=False), "hold", "hold", "", "", "mocap"),
+        (
+            CFG,
+            at("loiter"),
+            replace(AIR, geofence_ok=False),
+            "px4_land",
+            "loiter",
+            "px4_land",
+            "",
+            "geofence",
+        ),
+        (
+            CFG,
+            at("loiter"),
+            replace(AIR, solver_fallbacks_in_row=CFG.max_solver_fallbacks),
+            "px4_land",
+            "loiter",
+            "px4_land",
+            "",
+            "controller failing",
+        ),
+        (CFG, at("loiter"), replace(AIR, offboard=False), "abort", "none", "", "", "left OFFBOARD"),
+        (CFG, at("loiter"), replace(AIR, armed=False), "landed", "none", "", "", "disarmed"),
+        (CFG, at("loiter"), replace(AIR, link_up=False), "abort", "none", "", "", "link lost"),
+        # a mocap hold resumes into loiter; a hold asked during a mocap hold resumes into loiter
+        (
+            CFG,
+            at("hold", mocap_lost_s=1.0, resume_state="loiter"),
+            replace(AIR, now_s=1.2),
+            "loiter",
+            "loiter",
+            "",
+            "",
+            "resuming",
+        ),
+        (
+            CFG,
+            at("hold", mocap_lost_s=1.0, resume_state="trial"),
+            replace(AIR, now_s=1.2, command="hold"),
+            "loiter",
+            "loiter",
+            "",
+            "",
+            "resuming",
+        ),
+        (
+            CFG,
+            at("hold", mocap_lost_s=1.0, resume_state="loiter"),
+            replace(AIR, now_s=1.0 + CFG.mocap_hold_s, mocap_fresh=False),
+            "px4_land",
+            "hold",
+            "px4_land",
+            "",
+            "mocap lost",
+        ),
+        # start on command: arriving makes the take-off ready instead of starting the trial
+        (
+            ON_CMD,
+            at("takeoff", near_since_s=5.0),
+            replace(AT_START, now_s=6.1),
+            "takeoff",
+            "takeoff",
+            "",
+            "",
+            "ready",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", near_since_s=5.0),
+            replace(AT_START, now_s=6.1, command="start_trial"),
+            "trial",
+            "trial",
+            "",
+            "",
+            "trial start",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", since_s=0.0, takeoff_late=True),
+            replace(AIR, now_s=25.0, near_start_wide=True),
+            "takeoff",
+            "takeoff",
+            "",
+            "",
+            "ready",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", near_since_s=None),
+            replace(AIR, now_s=3.0, command="start_trial"),
+            "takeoff",
+            "takeoff",
+            "",
+            "not at the start point yet",
+            "",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", **READY),
+            replace(AT_START, now_s=9.0),
+            "takeoff",
+            "takeoff",
+            "",
+            "",
+            "",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", **READY),
+            replace(AT_START, now_s=9.0, command="start_trial"),
+            "trial",
+            "trial",
+            "",
+            "",
+            "on command",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", **READY),
+            replace(AIR, now_s=9.0, command="start_trial"),
+            "takeoff",
+            "takeoff",
+            "",
+            "from the start point",
+            "drifted",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", ready_since_s=5.0, at_start=False),
+            replace(AT_START, now_s=9.0),
+            "takeoff",
+            "takeoff",
+            "",
+            "",
+            "back at the start",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", **READY),
+            replace(AT_START, command="land"),
+            "landing",
+            "landing",
+            "",
+            "",
+            "land",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", **READY),
+            replace(AT_START, command="hold"),
+            "loiter",
+            "loiter",
+            "",
+            "",
+            "hold",
+        ),
+        (
+            ON_CMD,
+            at("takeoff", **READY),
+            replace(AT_START, command="abort"),
+            "px4_land",
+            "takeoff",
+            "px4_land",
+            "",
+            "abort",
+        ),
+        # waiting outlives the take-off's own timeouts: only start_wait_timeout_s applies
+        (
+            ON_CMD,
+            at("takeoff", since_s=0.0, takeoff_late=True, ready_since_s=30.0, at_start=False),
+            replace(AIR, now_s=50.0),
+            "takeoff",
+            "takeoff",
+            "",
+            "",
+            "",
+        ),
+        # on the ground at a take-off trial's start: take-off makes it ready, start_trial starts
+        (
+            ON_CMD,
+            at("armed", since_s=0.0),
+            replace(GOOD, now_s=1.0, armed=True, offboard=True, near_start=True, command="takeoff"),
+            "armed",
+            "ground",
+            "",
+            "",
+            "ready on the ground",
+        ),
+        (
+            ON_CMD,
+            at("armed", since_s=0.0, **READY),
+            replace(GOOD, now_s=6.0, armed=True, offboard=True, near_start=True),
+            "armed",
+            "ground",
+            "",
+            "",
+            "",
+        ),
+        (
+            ON_CMD,
+            at("armed", since_s=0.0, **READY),
+            replace(
+                GOOD, now_s=6.0, armed=True, offboard=True, near_start=True, command="start_trial"
+            ),
+            "trial",
+            "trial",
+            "",
+            "",
+            "trial start",
+        ),
+        # ... and without start_on_command a take-off there starts the trial, as it always did
+        (
+            CFG,
+            at("armed", since_s=0.0),
+            replace(GOOD, now_s=1.0, armed=True, offboard=True, near_start=True, command="takeoff"),
+            "trial",
+            "trial",
+            "",
+            "",
+            "trial start",
+        ),
+    ],
+)
+def test_hold_and_start_on_command_transitions(
+    cfg: FsmConfig,
+    memory: FsmState,
+    inputs: FsmInputs,
+    state: str,
+    stream: str,
+    px4_request: str,
+    refusal_part: str,
+    event_part: str,
+) -> None:
+    m, action = step(cfg, memory, inputs)
+    assert (m.state, action.stream, action.request or "") == (state, stream, px4_request)
+    if refusal_part:
+        assert refusal_part in action.refusal
+    else:
+        assert action.refusal == ""
+    assert event_part in action.event
+    if not event_part:
+        assert action.event == ""
+
+
+@pytest.mark.parametrize(
+    ("cfg", "memory", "inputs", "limit_s", "event_part"),
+    [
+        (CFG, at("loiter", since_s=0.0, loiter_since_s=0.0), AIR, CFG.loiter_timeout_s, "held"),
+        # a mocap hold inside the loiter does not restart its timeout
+        (CFG, at("loiter", since_s=20.0, loiter_since_s=0.0), AIR, CFG.loiter_timeout_s, "held"),
+        (
+            ON_CMD,
+            at("takeoff", since_s=0.0, ready_since_s=0.0, at_start=True),
+            AT_START,
+            ON_CMD.start_wait_timeout_s,
+            "no start_trial",
+        ),
+        # the wait's timeout runs even while drifted off the start point
+        (
+            ON_CMD,
+            at("takeoff", since_s=0.0, ready_since_s=0.0, at_start=False),
+            AIR,
+            ON_CMD.start_wait_timeout_s,
+            "no start_trial",
+        ),
+    ],
+)
+def test_loiter_and_start_wait_timeouts_land(
+    cfg: FsmConfig, memory: FsmState, inputs: FsmInputs, limit_s: float, event_part: str
+) -> None:
+    before, a0 = step(cfg, memory, replace(inputs, now_s=limit_s - 0.05))
+    assert before.state == memory.state and a0.stream != "landing"
+    m, a = step(cfg, memory, replace(inputs, now_s=limit_s))
+    assert (m.state, a.stream, a.request) == ("landing", "landing", None)
+    assert event_part in a.event
+
+
+def test_ready_for_trial_only_while_waiting_at_the_start() -> None:
+    fsm = FlightStateMachine(ON_CMD)
+    fsm.memory = at("takeoff", since_s=0.0)
+    t, seen = 0.0, []
+    while t < 4.0:
+        fsm.update(replace(AT_START, now_s=t))
+        seen.append((round(t, 3), fsm.memory.ready_for_trial))
+        t += 0.25
+    ready_at = [tt for tt, r in seen if r]
+    assert ready_at and ready_at[0] == pytest.approx(CFG.takeoff_hold_s, abs=1e-9)
+    assert fsm.state == "takeoff"
+    fsm.update(replace(AIR, now_s=4.0))  # drifted past the wide band: not ready
+    assert not fsm.memory.ready_for_trial
+    fsm.update(replace(AT_START, now_s=4.1))
+    assert fsm.memory.ready_for_trial
+    fsm.update(replace(AT_START, now_s=4.2, command="start_trial"))
+    assert fsm.state == "trial" and not fsm.memory.ready_for_trial
+    # a new flight's arm forgets the last one's readiness
+    m = at("preflight", streaming_since_s=0.0, offboard_requested=True, arm_requested_s=1.0)
+    m = replace(m, ready_since_s=2.0, at_start=True)
+    m2, _ = step(
+        ON_CMD, m, replace(GOOD, now_s=3.0, armed=True, offboard=True, arm_result="accepted")
+    )
+    assert m2.state == "armed" and not m2.ready_for_trial
+
+
+def test_start_on_command_off_keeps_todays_take_off() -> None:
+    """The default starts the trial on arrival: a start_trial during the take-off is accepted
+    and changes nothing, as before."""
+    _, a = step(
+        CFG, at("takeoff", near_since_s=None), replace(AIR, now_s=1.0, command="start_trial")
+    )
+    assert a.refusal == "" and a.stream == "takeoff"
+    m, a = step(CFG, at("takeoff", near_since_s=0.0), replace(AT_START, now_s=CFG.takeoff_hold_s))
+    assert m.state == "trial" and a.start_trial

@@ -17,7 +17,7 @@ from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.core.estimator import PoseEstimator
-from groundstation.core.flight_fsm import FlightState, FsmState, Px4Request, Stream
+from groundstation.core.flight_fsm import FlightState, FsmConfig, FsmState, Px4Request, Stream
 from groundstation.core.mocap_gate import MocapSample
 from groundstation.core.rotations import yaw_of_quat
 from groundstation.core.signals import Estimate
@@ -25,6 +25,7 @@ from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.live.selection import build_setup
 from groundstation.live.settings import LiveSettings
 from groundstation.live.tick import ControlTick, Output, Px4State, TickInputs
+from groundstation.live.views import live_snapshot
 
 REPO = Path(__file__).resolve().parents[1]
 CAL = load_calibration(str(REPO / "calibration"))
@@ -398,3 +399,129 @@ def test_a_level_tick_logs_its_setpoint_only() -> None:
     sp = msgs[0][2]
     assert sp["phase"] == "ground" and list(sp["a_world_mps2"]) == [0.0, 0.0, 0.0]
     assert sp["thrust_normalized"] == settings().idle_thrust_normalized
+
+
+CIRCLE = load_mission(REPO / "missions" / "circle.toml")
+
+
+def tick_for(mission: Any, **fsm: Any) -> ControlTick:
+    s = replace(settings(), mission=mission, fsm=replace(FsmConfig(), **fsm))
+    return ControlTick(s, build_setup(s), NoPrediction(CAL.controllers.estimator))
+
+
+def at_p(t: float, p: Any, px4: Px4State = FLYING, **kw: Any) -> TickInputs:
+    e = Estimate(
+        t_s=t, p_world_m=np.asarray(p, float), v_world_mps=np.zeros(3), q_world_body=LEVEL_Q
+    )
+    m = MocapSample(
+        body="quad1",
+        seq=1,
+        t_source_s=t,
+        t_arrival_s=t,
+        latency_s=0.0,
+        p_world_m=np.asarray(p, float),
+        q_world_body=LEVEL_Q,
+    )
+    return TickInputs(now_s=t, estimate=e, pose=m, px4=px4, **kw)
+
+
+def test_a_hold_mid_trial_ends_it_and_holds_the_entry_position() -> None:
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    tick.trial_t0_s = 0.0
+    tick.step(inputs(1.0, 0.8, FLYING))
+    entry = np.array([0.3, -0.2, 0.9])
+    out = tick.step(at_p(2.0, entry, command="hold"))
+    assert out.state == FlightState.LOITER and out.sent.phase == "loiter"
+    assert out.sent.control is not None and out.result == "hold: accepted"
+    ends = [e.message for e in out.events if e.kind == "trial_end"]
+    assert len(ends) == 1 and "ended by hold" in ends[0]
+    assert tick.trial_t0_s is None and not tick.trial_completed and tick.ended_by
+    # The reference stays at the entry point, at rest, with the mission's yaw, wherever the
+    # vehicle drifts to.
+    for t, p in ((2.5, [0.5, 0.0, 1.1]), (4.0, [0.0, 0.4, 0.7])):
+        out = tick.step(at_p(t, p))
+        res = out.sent.control
+        assert out.state == FlightState.LOITER and res is not None
+        np.testing.assert_allclose(res.preview.p_world_m, np.tile(entry, (len(res.preview.t_s), 1)))
+        np.testing.assert_allclose(res.preview.v_world_mps, 0.0, atol=0.0)
+        assert res.preview.yaw_rad[0] == pytest.approx(TAKEOFF.yaw_rad, abs=1e-12)
+
+
+def test_a_mocap_hold_inside_a_loiter_resumes_at_the_same_point_on_a_reset_controller(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    entry = np.array([0.3, -0.2, 0.9])
+    tick.step(at_p(1.0, entry, command="hold"))
+    resets: list[float] = []
+    monkeypatch.setattr(tick.controller, "reset", lambda: resets.append(1.0))
+    stale = replace(at_p(1.5, [0.4, -0.2, 0.9]), pose=at_p(1.0, entry).pose)
+    assert tick.step(stale).state == FlightState.HOLD
+    out = tick.step(at_p(1.6, [0.4, -0.1, 0.9]))
+    assert out.state == FlightState.LOITER and resets == [1.0]
+    assert out.sent.control is not None
+    np.testing.assert_allclose(out.sent.control.preview.p_world_m[0], entry)
+
+
+def test_a_loiter_lands_after_its_timeout() -> None:
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    p = [0.0, 0.0, 1.0]
+    tick.step(at_p(1.0, p, command="hold"))
+    limit = 1.0 + tick.s.fsm.loiter_timeout_s
+    t = 1.0
+    while t < limit - 0.05:
+        t += 1.0 / 30.0
+        assert tick.step(at_p(min(t, limit - 0.05), p)).state == FlightState.LOITER
+    out = tick.step(at_p(limit, p))
+    assert out.state == FlightState.LANDING and out.sent.phase == "landing"
+    assert any("without a land command" in e.message for e in out.events)
+
+
+def test_start_on_command_waits_ready_at_the_start_and_starts_on_the_command() -> None:
+    tick = tick_for(CIRCLE, start_on_command=True)
+    start = tick.reference.start_position()
+    tick.fsm.memory = FsmState(state=FlightState.TAKEOFF)
+    assert not tick.ready_for_trial
+    t = 0.0
+    while t < 5.0:
+        out = tick.step(at_p(t, start))
+        assert out.state == FlightState.TAKEOFF and tick.trial_t0_s is None
+        assert out.sent.phase == "takeoff" and out.sent.control is not None
+        t += 1.0 / 30.0
+    assert tick.ready_for_trial
+    snap = live_snapshot(
+        t,
+        tick.s,
+        tick,
+        pose=None,
+        px4=FLYING,
+        battery=None,
+        link_rate_hz=0.0,
+        mocap_rate_hz=0.0,
+        ev_rate_hz=0.0,
+        operator_client_id=-1,
+        last_command_result="",
+    )
+    assert snap.ready_for_trial and snap.flight_state == "takeoff"
+    out = tick.step(at_p(t, start, command="start_trial"))
+    assert out.state == FlightState.TRIAL and tick.trial_t0_s == t
+    assert out.sent.mission_t_s == 0.0 and out.result == "start_trial: accepted"
+    assert not tick.ready_for_trial
+    # Without it the same take-off starts the trial after takeoff_hold_s.
+    tick = tick_for(CIRCLE)
+    tick.fsm.memory = FsmState(state=FlightState.TAKEOFF)
+    states = [tick.step(at_p(k / 30.0, start)).state for k in range(60)]
+    assert FlightState.TRIAL in states and not tick.ready_for_trial
+
+
+def test_start_on_command_on_the_ground_at_the_start_waits_armed() -> None:
+    tick = tick_for(TAKEOFF, start_on_command=True)
+    tick.fsm.memory = FsmState(state=FlightState.ARMED, since_s=0.0)
+    out = tick.step(inputs(1.0, 0.0, FLYING, command="takeoff"))
+    assert out.state == FlightState.ARMED and out.sent.phase == "ground"
+    assert tick.ready_for_trial and tick.trial_t0_s is None
+    out = tick.step(inputs(2.0, 0.0, FLYING, command="start_trial"))
+    assert out.state == FlightState.TRIAL and tick.trial_t0_s == 2.0

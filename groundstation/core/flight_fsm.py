@@ -7,6 +7,19 @@ States and transitions (table-tested in tests/test_flight_fsm.py)::
     armed --takeoff, on the ground at the start point (a take-off trial)--> trial
     landing --touchdown--> landed (disarm once PX4 reports landed)   any --abort--> abort
     preflight --checks fail for preflight_grace_s / arm refused past deadline--> idle (reason shown)
+    takeoff, trial, landing --hold--> loiter --land / loiter_timeout_s--> landing
+    loiter --mocap stale--> hold --mocap back within mocap_hold_s--> loiter
+
+Start on command (``FsmConfig.start_on_command``): a take-off arriving at the start point does
+not start the trial; it hovers there, ready (``FsmState.ready_for_trial``)::
+
+    takeoff --at start point for hold time--> takeoff (ready) --start_trial--> trial
+    takeoff (ready) --start_wait_timeout_s--> landing
+    armed --takeoff, on the ground at the start point--> armed (ready) --start_trial--> trial
+
+On the ground at a take-off trial's start there is nowhere to hover: it waits armed at idle
+thrust, within ``armed_timeout_s`` of the arm (PX4 disarms by itself after COM_DISARM_PRFLT).
+A ``hold`` ends a trial without completing it; where nothing of ours flies it is refused.
 
 Every state that waits for something has a timeout and a response (:data:`STATE_TIMEOUTS`, the
 table in the README is made from it).
@@ -43,194 +56,39 @@ not leave the vehicle with us for ever). A disarm that PX4 did not carry out is 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from enum import StrEnum
 
+from groundstation.core.flight_states import (
+    AIRBORNE,
+    STATES,
+    Action,
+    FlightState,
+    FsmConfig,
+    FsmInputs,
+    FsmState,
+    Px4Request,
+    Stream,
+)
 from groundstation.core.live_view import CommandKind
 
-
-class FlightState(StrEnum):
-    """The machine's states (see the module docstring for the transitions)."""
-
-    IDLE = "idle"
-    PREFLIGHT = "preflight"
-    ARMED = "armed"
-    TAKEOFF = "takeoff"
-    TRIAL = "trial"
-    LANDING = "landing"
-    LANDED = "landed"
-    HOLD = "hold"
-    PX4_LAND = "px4_land"
-    ABORT = "abort"
-
-
-class Stream(StrEnum):
-    """What the service streams to PX4 in a state (``Action.stream``)."""
-
-    NONE = "none"
-    GROUND = "ground"
-    HOLD = "hold"
-    TAKEOFF = "takeoff"
-    TRIAL = "trial"
-    LANDING = "landing"
-
-
-class Px4Request(StrEnum):
-    """A request the service sends PX4 (``Action.request``)."""
-
-    OFFBOARD = "offboard"
-    ARM = "arm"
-    DISARM = "disarm"
-    PX4_LAND = "px4_land"
-
-
-STATES = tuple(FlightState)
-"""Every state."""
-
-
-@dataclass(frozen=True)
-class FsmConfig:
-    """Timings and thresholds of the state machine."""
-
-    stream_before_offboard_s: float = 1.2
-    """Setpoints must stream this long before the OFFBOARD request (PX4 needs > 1 s)."""
-    arm_deadline_s: float = 15.0
-    """How long arming may be TEMPORARILY_REJECTED (EKF aligning) before giving up."""
-    preflight_grace_s: float = 0.5
-    """Once preflight streams, a failing check must persist this long to cancel it (a mocap
-    blip must not disarm a vehicle that is arming), s."""
-    takeoff_hold_s: float = 1.0
-    """Time within ``arrive_tolerance_m`` of the start point before the trial starts."""
-    arrive_tolerance_m: float = 0.10
-    """Distance to the start point that counts as arrived, m."""
-    mocap_hold_s: float = 0.5
-    """Open-loop hold after mocap is lost before handing to PX4 land, s."""
-    max_solver_fallbacks: int = 15
-    """Consecutive controller fallbacks (0.5 s at 30 Hz) before landing."""
-    touchdown_hold_s: float = 0.5
-    """Time on the ground (low, slow) before disarming."""
-    handover_retry_s: float = 2.0
-    """A PX4 land (or disarm) request not reflected in the HEARTBEAT is repeated this often, s."""
-    preflight_timeout_s: float = 25.0
-    """Preflight (streaming, OFFBOARD, arm) must end armed in OFFBOARD within this, s (covers
-    ``stream_before_offboard_s`` + ``arm_deadline_s`` and the ACKs)."""
-    armed_timeout_s: float = 8.0
-    """Armed on the ground without a take-off this long: disarm (PX4 itself disarms after
-    COM_DISARM_PRFLT, 10 s by default), s."""
-    takeoff_timeout_s: float = 20.0
-    """Take-off not converged within ``arrive_tolerance_m`` after this long: a warning, and the
-    trial starts at the first tick within ``takeoff_wide_tolerance_m`` (no hold time), s."""
-    takeoff_wide_tolerance_m: float = 0.30
-    """The wider band a late take-off's trial starts in, m."""
-    takeoff_land_timeout_s: float = 40.0
-    """Take-off not even within the wider band after this long: land, s."""
-    landing_timeout_s: float = 30.0
-    """A landing not on the ground after this long is handed to PX4 land, s."""
-    disarm_timeout_s: float = 10.0
-    """On the ground, PX4 still armed this long after our disarm was due (its land detector
-    never reported landed, or it refused): hand to PX4 land, whose land detector disarms, s."""
-    px4_land_timeout_s: float = 60.0
-    """PX4 land still armed after this long: stop asking (abort; PX4 keeps the vehicle), s."""
-
-
-@dataclass(frozen=True)
-class FsmInputs:
-    """What the service knows at one instant."""
-
-    now_s: float
-    """Service clock, s."""
-    link_up: bool
-    """PX4 heartbeat fresh."""
-    mocap_fresh: bool
-    """A pose newer than the staleness limit."""
-    preflight_ok: bool
-    """Every preflight check passes (mocap rate, EV fused, battery, parameters)."""
-    preflight_reason: str
-    """Why not, when ``preflight_ok`` is False."""
-    armed: bool
-    """PX4 armed (HEARTBEAT)."""
-    offboard: bool
-    """PX4 in OFFBOARD (HEARTBEAT)."""
-    px4_landing: bool
-    """PX4 in AUTO.LAND (HEARTBEAT)."""
-    near_start: bool
-    """Within the arrive tolerance of the trial's start point."""
-    trial_done: bool
-    """Mission time past the trial's duration."""
-    on_ground: bool
-    """Touchdown detector: low and slow."""
-    geofence_ok: bool
-    """Inside the mission's geofence box."""
-    solver_fallbacks_in_row: int
-    """Consecutive controller fallbacks."""
-    command: CommandKind | None = None
-    """Operator/auto request this instant (None: none)."""
-    arm_result: str = ""
-    """Result of the last arm attempt: '', 'accepted', 'rejected:<reason>'."""
-    px4_landed: bool = False
-    """PX4's land detector reports landed (EXTENDED_SYS_STATE landed_state ON_GROUND)."""
-    near_start_wide: bool = False
-    """Within ``takeoff_wide_tolerance_m`` of the trial's start point."""
-    pilot_mode: bool = False
-    """PX4 is in a mode a pilot flies (MANUAL, STABILIZED, ACRO, ALTCTL, POSCTL): an RC switch."""
-
-    def __post_init__(self) -> None:
-        # A command given as text (a test's table) must name one: a typo raises here.
-        if self.command is not None and not isinstance(self.command, CommandKind):
-            object.__setattr__(self, "command", CommandKind(self.command))
-
-
-@dataclass(frozen=True)
-class Action:
-    """What the service must do now."""
-
-    stream: Stream
-    """What to stream to PX4 now."""
-    request: Px4Request | None = None
-    """PX4 request to issue now (None: none)."""
-    start_trial: bool = False
-    """Start the mission clock now."""
-    event: str = ""
-    """A state change or fault to log ("" if none)."""
-    refusal: str = ""
-    """Why the operator's command was refused ("" if it was not)."""
-
-
-@dataclass(frozen=True)
-class FsmState:
-    """The machine's memory."""
-
-    state: FlightState = FlightState.IDLE
-    """The current state."""
-    since_s: float = 0.0
-    """When the state was entered, s."""
-    streaming_since_s: float | None = None
-    """When ground setpoints started streaming (preflight), s."""
-    offboard_requested: bool = False
-    """OFFBOARD asked for in this preflight."""
-    arm_requested_s: float | None = None
-    """When arming was first asked for in this preflight, s."""
-    preflight_bad_s: float | None = None
-    """Since when the preflight checks have been failing (None: they pass), s."""
-    near_since_s: float | None = None
-    """When the vehicle came near the start point, s."""
-    mocap_lost_s: float | None = None
-    """When mocap went stale in the air, s."""
-    ground_since_s: float | None = None
-    """When the touchdown detector first said on ground, s."""
-    resume_state: FlightState = FlightState.TAKEOFF
-    """Where a mocap hold returns to (set on entering ``hold``)."""
-    request_s: float | None = None
-    """When the pending PX4 request (land hand-over, disarm) was last issued, s."""
-    disarm_wanted: bool = False
-    """We want PX4 disarmed (asked, or waiting for its land detector) and it still reports
-    armed."""
-    takeoff_late: bool = False
-    """The take-off passed ``takeoff_timeout_s``: the trial starts in the wider band."""
-    pilot_took: bool = False
-    """A pilot's mode was seen after we stopped commanding: hands off until disarmed."""
-
-
-AIRBORNE = (FlightState.TAKEOFF, FlightState.TRIAL, FlightState.LANDING)
+__all__ = [
+    "AIRBORNE",
+    "GROUND_STATES",
+    "RESTING_STATES",
+    "STATES",
+    "STATE_TIMEOUTS",
+    "Action",
+    "FlightState",
+    "FlightStateMachine",
+    "FsmConfig",
+    "FsmInputs",
+    "FsmState",
+    "Px4Request",
+    "StateTimeout",
+    "Stream",
+    "reconfigure_refusal",
+    "step",
+    "timeout_rows",
+]
 
 
 @dataclass(frozen=True)
@@ -256,7 +114,11 @@ STATE_TIMEOUTS = (
         "back to idle, arm refused with the reason (disarm if PX4 armed)",
     ),
     StateTimeout(
-        (FlightState.ARMED,), "a take-off command", "armed_timeout_s", "disarm, back to idle"
+        (FlightState.ARMED,),
+        "a take-off command (`start_on_command`, on the ground at a take-off trial's start: "
+        "`start_trial`)",
+        "armed_timeout_s",
+        "disarm, back to idle",
     ),
     StateTimeout(
         (FlightState.TAKEOFF,),
@@ -270,12 +132,24 @@ STATE_TIMEOUTS = (
         "takeoff_land_timeout_s",
         "land (our landing, no trial)",
     ),
+    StateTimeout(
+        (FlightState.TAKEOFF,),
+        "(`start_on_command`, ready at the start point) `start_trial`",
+        "start_wait_timeout_s",
+        "land (our landing, no trial)",
+    ),
     StateTimeout((FlightState.TRIAL,), "the mission's end", "", "land"),
     StateTimeout(
         (FlightState.LANDING,),
         "{touchdown_hold_s:g} s on the ground",
         "landing_timeout_s",
         "hand to PX4 land",
+    ),
+    StateTimeout(
+        (FlightState.LOITER,),
+        "a land (or abort) command",
+        "loiter_timeout_s",
+        "land (our landing, from where it holds)",
     ),
     StateTimeout(
         (FlightState.LANDED, FlightState.IDLE),
@@ -311,6 +185,9 @@ def timeout_rows(c: FsmConfig) -> list[tuple[str, str, str, str]]:
         rows.append((states, t.waits_for.format(**values), limit, t.response.format(**values)))
     return rows
 
+
+HOLDABLE = (*AIRBORNE, FlightState.HOLD)
+"""States a ``hold`` command applies in (elsewhere it is refused: nothing of ours flies)."""
 
 GROUND_STATES = (FlightState.IDLE, FlightState.LANDED)
 """States on the ground with nothing in progress: no preflight, no trial, no hand-over."""
@@ -360,6 +237,12 @@ def _enter(m: FsmState, state: FlightState, now: float, **kw: object) -> FsmStat
 def step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
     """The transition function: (memory, inputs) -> (memory', action)."""
     m2, action = _step(c, m, i)
+    if i.command == CommandKind.HOLD and m.state not in HOLDABLE and not action.refusal:
+        action = replace(
+            action,
+            refusal=f"hold: refused: {m.state}: only a vehicle we fly can hold (take-off, trial, "
+            "landing)",
+        )
     if action.request == Px4Request.DISARM:
         return replace(m2, disarm_wanted=True, request_s=i.now_s), action
     if m2.disarm_wanted and not i.armed:
@@ -402,6 +285,8 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
             return _enter(m, FlightState.ABORT, now), Action(
                 Stream.NONE, event="PX4 left OFFBOARD during a mocap hold: stopped streaming"
             )
+        if cmd == CommandKind.HOLD and m.resume_state != FlightState.LOITER:
+            m = replace(m, resume_state=FlightState.LOITER, loiter_since_s=now)
         if i.mocap_fresh:
             return _enter(m, m.resume_state, now, mocap_lost_s=None), Action(
                 _stream_of(m.resume_state, m), event="mocap back: resuming"
@@ -498,7 +383,7 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                 Stream.NONE, refusal=f"arm: refused: {i.arm_result}"
             )
         if m.arm_requested_s is not None and i.arm_result == "accepted" and i.armed and i.offboard:
-            return _enter(m, FlightState.ARMED, now), Action(
+            return _enter(m, FlightState.ARMED, now, ready_since_s=None, at_start=False), Action(
                 Stream.GROUND, event="armed in OFFBOARD"
             )
         if m.arm_requested_s is not None and now - m.arm_requested_s > c.arm_deadline_s + 2.0:
@@ -525,14 +410,30 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         ):
             # A start point on the ground (a take-off trial): there is nothing to fly to, and a
             # take-off towards it could not arrive (a controller that keeps a margin above the
-            # floor, as Tube-MPC's tightened set does, hovers that margin away from it).
+            # floor, as Tube-MPC's tightened set does, hovers that margin away from it). With
+            # start_on_command a take-off there makes it ready on the ground: it waits, armed at
+            # idle thrust, for start_trial within armed_timeout_s (counted from the arm, as PX4's
+            # COM_DISARM_PRFLT is), never hovering at a start point it could not arrive at.
+            if c.start_on_command and cmd == CommandKind.TAKEOFF:
+                return replace(m, ready_since_s=now, at_start=True), Action(
+                    Stream.GROUND,
+                    event="ready on the ground at the start point: waiting for start_trial",
+                )
             return _enter(m, FlightState.TRIAL, now), Action(
                 Stream.TRIAL, start_trial=True, event="trial start (on the ground at its start)"
             )
         if cmd == CommandKind.TAKEOFF or cmd == CommandKind.START_TRIAL:
-            return _enter(m, FlightState.TAKEOFF, now, near_since_s=None, takeoff_late=False), (
-                Action(Stream.TAKEOFF, event="take-off")
-            )
+            return _enter(
+                m,
+                FlightState.TAKEOFF,
+                now,
+                near_since_s=None,
+                takeoff_late=False,
+                ready_since_s=None,
+                at_start=False,
+            ), Action(Stream.TAKEOFF, event="take-off")
+        if m.ready_since_s is not None:
+            m = replace(m, at_start=i.near_start and i.on_ground)
         if cmd == CommandKind.ARM:
             return m, Action(Stream.GROUND, refusal="arm: refused: already armed")
         if now - m.since_s >= c.armed_timeout_s:
@@ -554,13 +455,17 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
             return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
                 Stream.LANDING, event="land requested"
             )
+        if cmd == CommandKind.HOLD:
+            return _loiter(m, now), Action(
+                Stream.LOITER, event="hold requested: take-off stopped, holding position"
+            )
+        if m.ready_since_s is not None:
+            return _wait_for_start(c, m, i, m.ready_since_s)
         near = m.near_since_s if i.near_start else None
         if i.near_start and near is None:
             near = now
         if near is not None and now - near >= c.takeoff_hold_s:
-            return _enter(m, FlightState.TRIAL, now), Action(
-                Stream.TRIAL, start_trial=True, event="trial start"
-            )
+            return _arrive(c, m, i, "trial start")
         flown = now - m.since_s
         event = ""
         if not m.takeoff_late and flown >= c.takeoff_timeout_s:
@@ -572,10 +477,8 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
             )
         if m.takeoff_late:
             if i.near_start_wide:
-                return _enter(m, FlightState.TRIAL, now), Action(
-                    Stream.TRIAL,
-                    start_trial=True,
-                    event=f"trial start (late, within {c.takeoff_wide_tolerance_m:g} m)",
+                return _arrive(
+                    c, m, i, f"trial start (late, within {c.takeoff_wide_tolerance_m:g} m)"
                 )
             if flown >= c.takeoff_land_timeout_s:
                 return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
@@ -583,11 +486,12 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                     event=f"fault: take-off not within {c.takeoff_wide_tolerance_m:g} m of the "
                     f"start after {c.takeoff_land_timeout_s:g} s: landing",
                 )
+        refusal = ""
         if cmd in (CommandKind.ARM, CommandKind.TAKEOFF):
-            return replace(m, near_since_s=near), Action(
-                Stream.TAKEOFF, event=event, refusal=f"{cmd}: refused: already flying"
-            )
-        return replace(m, near_since_s=near), Action(Stream.TAKEOFF, event=event)
+            refusal = f"{cmd}: refused: already flying"
+        elif cmd == CommandKind.START_TRIAL and c.start_on_command:
+            refusal = "start_trial: refused: not at the start point yet"
+        return replace(m, near_since_s=near), Action(Stream.TAKEOFF, event=event, refusal=refusal)
 
     if s == "trial":
         if cmd == CommandKind.LAND or i.trial_done:
@@ -595,11 +499,21 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                 Stream.LANDING,
                 event="trial end" if i.trial_done else "land requested: trial cut short",
             )
+        if cmd == CommandKind.HOLD:
+            return _loiter(m, now), Action(
+                Stream.LOITER, event="hold requested: trial ended by hold, holding position"
+            )
         if cmd in (CommandKind.ARM, CommandKind.TAKEOFF, CommandKind.START_TRIAL):
             return m, Action(Stream.TRIAL, refusal=f"{cmd}: refused: trial running")
         return m, Action(Stream.TRIAL)
 
     if s == "landing":
+        if cmd == CommandKind.HOLD and not i.on_ground:
+            return _loiter(m, now), Action(
+                Stream.LOITER, event="hold requested: landing stopped, holding position"
+            )
+        if cmd == CommandKind.HOLD:
+            return m, Action(Stream.LANDING, refusal="hold: refused: on the ground, landing")
         g = m.ground_since_s if i.on_ground else None
         if i.on_ground and g is None:
             g = now
@@ -621,6 +535,21 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                 "PX4 land",
             )
         return replace(m, ground_since_s=g), Action(Stream.LANDING)
+
+    if s == "loiter":
+        since = m.loiter_since_s if m.loiter_since_s is not None else m.since_s
+        if cmd == CommandKind.LAND or now - since >= c.loiter_timeout_s:
+            why = (
+                "land requested"
+                if cmd == CommandKind.LAND
+                else f"held {c.loiter_timeout_s:g} s without a land command: landing"
+            )
+            return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
+                Stream.LANDING, event=why
+            )
+        if cmd in (CommandKind.ARM, CommandKind.TAKEOFF, CommandKind.START_TRIAL):
+            return m, Action(Stream.LOITER, refusal=f"{cmd}: refused: holding position (land)")
+        return m, Action(Stream.LOITER)
 
     if s == "px4_land":
         # Stream until PX4 confirms AUTO.LAND, so offboard never starves before the hand-over.
@@ -672,6 +601,57 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         return m, Action(Stream.NONE)
 
     raise ValueError(f"unknown state {s!r}")
+
+
+def _loiter(m: FsmState, now: float) -> FsmState:
+    return _enter(m, FlightState.LOITER, now, loiter_since_s=now)
+
+
+def _arrive(c: FsmConfig, m: FsmState, i: FsmInputs, event: str) -> tuple[FsmState, Action]:
+    """The take-off has arrived at the start point: the trial starts, or (``start_on_command``)
+    the vehicle hovers there, ready, until ``start_trial``."""
+    if not c.start_on_command or i.command == CommandKind.START_TRIAL:
+        return _enter(m, FlightState.TRIAL, i.now_s), Action(
+            Stream.TRIAL, start_trial=True, event=event
+        )
+    return replace(m, ready_since_s=i.now_s, at_start=True, near_since_s=None), Action(
+        Stream.TAKEOFF, event="at the start point: ready, waiting for start_trial"
+    )
+
+
+def _wait_for_start(
+    c: FsmConfig, m: FsmState, i: FsmInputs, ready_since_s: float
+) -> tuple[FsmState, Action]:
+    """Ready at the start point (``start_on_command``): ``start_trial`` starts the trial while
+    within ``takeoff_wide_tolerance_m`` of it; no command within ``start_wait_timeout_s`` of
+    the arrival lands."""
+    now, cmd = i.now_s, i.command
+    at = i.near_start_wide
+    if cmd == CommandKind.START_TRIAL and at:
+        return _enter(m, FlightState.TRIAL, now), Action(
+            Stream.TRIAL, start_trial=True, event="trial start (on command)"
+        )
+    if now - ready_since_s >= c.start_wait_timeout_s:
+        return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
+            Stream.LANDING,
+            event=f"no start_trial {c.start_wait_timeout_s:g} s after reaching the start: landing",
+        )
+    event = ""
+    if at != m.at_start:
+        event = (
+            "back at the start point: ready"
+            if at
+            else f"warning: drifted over {c.takeoff_wide_tolerance_m:g} m from the start point "
+            "while waiting: not ready"
+        )
+    refusal = ""
+    if cmd in (CommandKind.ARM, CommandKind.TAKEOFF):
+        refusal = f"{cmd}: refused: already flying"
+    elif cmd == CommandKind.START_TRIAL:
+        refusal = (
+            f"start_trial: refused: more than {c.takeoff_wide_tolerance_m:g} m from the start point"
+        )
+    return replace(m, at_start=at), Action(Stream.TAKEOFF, event=event, refusal=refusal)
 
 
 def _stream_of(s: FlightState, m: FsmState) -> Stream:

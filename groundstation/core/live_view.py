@@ -32,6 +32,9 @@ class CommandKind(StrEnum):
     START_TRIAL = "start_trial"
     LAND = "land"
     ABORT = "abort"
+    HOLD = "hold"
+    """In the air (take-off, trial, landing): hover where the vehicle is (loiter) until a land,
+    an abort or the loiter timeout; a trial it interrupts has ended, not completed."""
     SELECT_MISSION = "select_mission"
     SELECT_CONTROLLER = "select_controller"
     STOP = "stop"
@@ -124,7 +127,8 @@ class LiveSnapshot:
     t_s: float
     """Service clock, s."""
     flight_state: str
-    """idle, preflight, armed, takeoff, trial, landing, landed, abort."""
+    """A :class:`~groundstation.core.flight_fsm.FlightState`: idle, preflight, armed, takeoff,
+    trial, landing, loiter, landed, hold, px4_land, abort."""
     mission_name: str
     """Selected mission."""
     controller: str
@@ -171,3 +175,5 @@ class LiveSnapshot:
     mission_source: str = ""
     """Path of the selected mission's file, as given to the service ('' if unknown): the
     mission selector's option, where the name alone may be ambiguous."""
+    ready_for_trial: bool = False
+    """Waiting at the start point for ``start_trial`` (``FsmConfig.start_on_command``)."""

@@ -8,10 +8,11 @@ request to issue, the events to log, the command's result, and what the log reco
 The step runs the flight state machine, then streams what its action asks for:
 - ``ground`` / ``hold``: level at the current heading, idle thrust on the ground, hover thrust
   in a hold (the ``px4`` baseline holds its position on the ground instead);
-- ``takeoff`` / ``trial`` / ``landing``: the pipeline (reference -> controller -> attitude
-  mapping) on a take-off move, the mission, or a landing move; below the touchdown height the
+- ``takeoff`` / ``trial`` / ``landing`` / ``loiter``: the pipeline (reference -> controller ->
+  attitude mapping) on a take-off move, the mission, a landing move, or a stationary reference
+  at the position where the hold began (the mission's yaw); below the touchdown height the
   landing is flown by the touchdown loop; the ``px4`` baseline sends the reference as a
-  position target.
+  position target. Each move starts with a controller reset.
 Setpoints only ever come from a fresh tick; the state machine decides when streaming stops.
 """
 
@@ -39,7 +40,13 @@ from groundstation.core.missions import Reference
 from groundstation.core.mocap_gate import MocapSample
 from groundstation.core.pipeline import ControlPipeline, TickResult
 from groundstation.core.rotations import euler_to_quat, yaw_of_quat
-from groundstation.core.signals import AttitudeSetpoint, Estimate, ReferenceSample
+from groundstation.core.signals import (
+    AttitudeSetpoint,
+    Estimate,
+    FloatArray,
+    Preview,
+    ReferenceSample,
+)
 from groundstation.live.events import Event
 from groundstation.live.selection import ControlSetup
 from groundstation.live.settings import LiveSettings
@@ -47,6 +54,31 @@ from groundstation.live.touchdown import TouchdownLaw, on_ground
 
 PREFLIGHT_STATES = (FlightState.IDLE, FlightState.LANDED, FlightState.PREFLIGHT)
 """States where the arming checks decide something (elsewhere they are not evaluated)."""
+
+
+class StationaryReference:
+    """Hovering at ``p_world_m`` (world ENU, m) with heading ``yaw_rad``: the loiter's reference
+    (same interface as the take-off and landing moves of :mod:`groundstation.core.maneuvers`)."""
+
+    def __init__(self, p_world_m: FloatArray, yaw_rad: float) -> None:
+        self.p_world_m = np.asarray(p_world_m, dtype=np.float64).copy()
+        self._yaw = yaw_rad
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """The reference at ``t_s``: the point, at rest."""
+        zero = np.zeros(3)
+        return ReferenceSample(t_s, self.p_world_m.copy(), zero, zero.copy(), self._yaw)
+
+    def preview(self, t_s: float, period_s: float, steps: int) -> Preview:
+        """Rows i = 0..steps: the point at rest."""
+        n = steps + 1
+        return Preview(
+            np.asarray(t_s + period_s * np.arange(n), dtype=np.float64),
+            np.tile(self.p_world_m, (n, 1)),
+            np.zeros((n, 3)),
+            np.zeros((n, 3)),
+            np.full(n, self._yaw),
+        )
 
 
 @dataclass(frozen=True)
@@ -185,7 +217,9 @@ class ControlTick:
         self.flew = False
         """The vehicle has been airborne."""
         self.ended_by = ""
-        """What handed the flight to PX4 or aborted it ('' if nothing)."""
+        """What ended the flight early: a hold, a hand-over to PX4, an abort ('' if nothing)."""
+        self.loiter_p_world_m: FloatArray | None = None
+        """Where the loiter holds (kept through a mocap hold inside it; None: no loiter)."""
         self.abort_t_s: float | None = None
         """When the abort state was entered (None: not in it), s."""
         self.last_control: TickResult | None = None
@@ -224,6 +258,12 @@ class ControlTick:
         """The flight state."""
         return self.fsm.state
 
+    @property
+    def ready_for_trial(self) -> bool:
+        """Waiting at the start point for ``start_trial`` (``FsmConfig.start_on_command``): in
+        take-off hovering there, or armed on the ground at a take-off trial's start."""
+        return self.fsm.memory.ready_for_trial
+
     def on_ground(self, est: Estimate) -> bool:
         """The on-ground detector on ``est``."""
         return on_ground(self.s.touchdown, float(est.p_world_m[2]), float(est.v_world_mps[2]))
@@ -242,7 +282,8 @@ class ControlTick:
                 self.flew = True
             if prev == FlightState.TRIAL and state == FlightState.LANDING and fsm_in.trial_done:
                 self.trial_completed = True
-            if state in (FlightState.PX4_LAND, FlightState.ABORT) and not self.ended_by:
+            early = (FlightState.PX4_LAND, FlightState.ABORT, FlightState.LOITER)
+            if state in early and not self.ended_by:
                 self.ended_by = action.event or state
             self.abort_t_s = now if state == FlightState.ABORT else None
         if action.event:
@@ -262,8 +303,11 @@ class ControlTick:
             events.append(Event("trial_start", f"trial {s.mission.name} starts"))
         if self.trial_t0_s is not None and state not in (FlightState.TRIAL, FlightState.HOLD):
             # A mocap hold pauses nothing: the mission clock runs on, the trial resumes after it.
-            events.append(Event("trial_end", f"trial {s.mission.name} ends ({action.event})"))
+            why = "ended by hold, not completed" if state == FlightState.LOITER else action.event
+            events.append(Event("trial_end", f"trial {s.mission.name} ends ({why})"))
             self.trial_t0_s = None
+        if state not in (FlightState.LOITER, FlightState.HOLD):
+            self.loiter_p_world_m = None
         sent = self._stream(i, action.stream, events)
         return TickOutput(
             now_s=now,
@@ -405,7 +449,11 @@ class ControlTick:
         if kind != self._phase or self._maneuver is None:
             self._maneuver_t0_s = now
             s = self.s
-            if kind == Stream.TAKEOFF:
+            if kind == Stream.LOITER:
+                if self.loiter_p_world_m is None:
+                    self.loiter_p_world_m = np.asarray(p_now, dtype=np.float64).copy()
+                self._maneuver = StationaryReference(self.loiter_p_world_m, s.mission.yaw_rad)
+            elif kind == Stream.TAKEOFF:
                 self._maneuver = takeoff_move(
                     p_now,
                     self.reference.start_position(),

@@ -62,6 +62,7 @@ def live_snapshot(
         operator_client_id=operator_client_id,
         last_command_result=last_command_result,
         mission_source=s.mission.source,
+        ready_for_trial=tick.ready_for_trial,
     )
 
 

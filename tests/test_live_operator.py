@@ -150,3 +150,27 @@ def test_the_readme_timeout_table_is_the_state_machines() -> None:
     text = (REPO / "README.md").read_text()
     table = text.split("<!-- timeout-table -->\n")[1].split("\n<!-- /timeout-table -->")[0]
     assert table == timeout_table(FsmConfig(), LiveSettings.auto_arm_timeout_s)
+
+
+def test_one_click_hold_drops_the_takeoff_and_a_ready_start_goes_through() -> None:
+    from types import SimpleNamespace
+
+    from groundstation.core.live_view import CommandKind, OperatorCommand
+    from groundstation.live.operator import OneClickStart
+
+    sent: list[str] = []
+    click = OneClickStart(lambda c: sent.append(c.kind), clock=lambda: 0.0)
+
+    def update(state: str) -> None:
+        click.update(SimpleNamespace(flight_state=state, last_command_result=""))  # type: ignore[arg-type]
+
+    update("idle")
+    click.submit(OperatorCommand(CommandKind.START_TRIAL))
+    click.submit(OperatorCommand(CommandKind.HOLD))
+    update("armed")
+    assert sent == ["arm", "hold"]
+    # Ready at the start (start_on_command): "Start trial" in the air is the command itself.
+    sent.clear()
+    update("takeoff")
+    click.submit(OperatorCommand(CommandKind.START_TRIAL))
+    assert sent == ["start_trial"]

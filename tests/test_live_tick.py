@@ -22,8 +22,9 @@ from groundstation.core.mocap_gate import MocapSample
 from groundstation.core.rotations import yaw_of_quat
 from groundstation.core.signals import Estimate
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
+from groundstation.live.ending import run_end
 from groundstation.live.selection import build_setup
-from groundstation.live.settings import LiveSettings
+from groundstation.live.settings import ExitCode, LiveSettings
 from groundstation.live.tick import ControlTick, Output, Px4State, TickInputs
 from groundstation.live.views import live_snapshot
 
@@ -525,3 +526,27 @@ def test_start_on_command_on_the_ground_at_the_start_waits_armed() -> None:
     assert tick.ready_for_trial and tick.trial_t0_s is None
     out = tick.step(inputs(2.0, 0.0, FLYING, command="start_trial"))
     assert out.state == FlightState.TRIAL and tick.trial_t0_s == 2.0
+
+
+def test_a_flight_ended_by_hold_exits_ended_early() -> None:
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    tick.trial_t0_s = 0.0
+    tick.flew = True
+    tick.step(at_p(1.0, [0.0, 0.0, 1.0], command="hold"))
+    out = tick.step(at_p(2.0, [0.0, 0.0, 1.0], command="land"))
+    assert out.state == FlightState.LANDING and not tick.trial_completed
+    end = run_end(
+        replace(tick.s, auto=True),
+        3.0,
+        FlightState.LANDED,
+        armed=False,
+        link_up=True,
+        stop=None,
+        flew=tick.flew,
+        trial_completed=tick.trial_completed,
+        ended_by=tick.ended_by,
+        abort_t_s=None,
+    )
+    assert end is not None and end.code == ExitCode.ENDED_EARLY
+    assert end.event is not None and "hold" in end.event.message

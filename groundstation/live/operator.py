@@ -4,7 +4,10 @@ One :class:`TakeoffSequence` serves both who use it: :class:`AutoOperator` (``fl
 operator: arm once preflight passes, take off, give up if preflight never passes) and
 :class:`OneClickStart` (the dashboard's "Start trial" on the ground means the whole flight).
 Every step is still a request the state machine may refuse, with its reason shown. The state
-machine starts the trial at the start point and lands after it.
+machine starts the trial at the start point and lands after it; with
+``FsmConfig.start_on_command`` it waits there, ready, for a ``start_trial`` that neither sequence
+sends (the operator's second "Start trial", or a fleet's operator, which runs its services with
+``auto=False``).
 """
 
 from __future__ import annotations
@@ -134,7 +137,8 @@ class AutoOperator:
 
 class OneClickStart:
     """Makes "Start trial" on the ground mean the whole flight (a :class:`TakeoffSequence`);
-    an arm, disarm, land or abort by hand drops the pending take-off.
+    an arm, land, abort or hold by hand drops the pending take-off. In the air every command
+    (a "Start trial" while ready at the start, a hold) goes to the state machine as it is.
 
     :meth:`submit` is called on the dashboard's threads and only posts commands; :meth:`update`
     is a view on the service's loop.
@@ -156,7 +160,7 @@ class OneClickStart:
         if cmd.kind == CommandKind.START_TRIAL and self._state in GROUND_STATES:
             self._submit(self._sequence.start(self._clock(), self._last_result, cmd.client_id))
             return
-        if cmd.kind in (CommandKind.ABORT, CommandKind.LAND, CommandKind.ARM):
+        if cmd.kind in (CommandKind.ABORT, CommandKind.LAND, CommandKind.ARM, CommandKind.HOLD):
             self._sequence.cancel()
         self._submit(cmd)
 

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.analysis.trial import own_mission
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.live_view import (
     COMMAND_KINDS,
@@ -116,7 +117,10 @@ class LogTrack:
         mission_meta = log.metadata.get("mission", {})
         if "text" not in mission_meta:
             raise LogError(f"{log.path}: no mission text in the metadata: cannot preview it")
-        mission = parse_mission(mission_meta["text"], mission_meta.get("source", str(log.path)))
+        mission = own_mission(
+            parse_mission(mission_meta["text"], mission_meta.get("source", str(log.path))),
+            mission_meta.get("name", ""),
+        )
         controller = log.metadata.get("controller", {}).get("name", "")
         refs = log.topic("/reference")
         if not refs:

@@ -157,11 +157,14 @@ def load_trials(path: str | Path, missions: dict[str, Mission] | None = None) ->
     few missions, and validating one samples its whole reference).
     """
     arrays = load_log(path)
-    text = arrays.metadata.get("mission", {}).get("text")
-    cached = missions.get(text) if missions is not None and text is not None else None
+    record = arrays.metadata.get("mission", {})
+    text = record.get("text")
+    # The name too: a formation's vehicles share the text, each flies its own shifted mission.
+    key = None if text is None else f"{record.get('name', '')}\n{text}"
+    cached = missions.get(key) if missions is not None and key is not None else None
     mission = cached if cached is not None else mission_of_log(arrays)
-    if missions is not None and text is not None:
-        missions[text] = mission
+    if missions is not None and key is not None:
+        missions[key] = mission
     spans = tuple(spans_of_log(arrays, mission, missions))
     segments = segment_log(arrays, spans=spans)
     if not segments:

@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.config.mission_loader import parse_mission
+from groundstation.core.formation import vehicle_mission
 from groundstation.core.metrics import StepMetrics, TrackingMetrics
 from groundstation.core.missions import Mission
 from groundstation.edges.mcap_read import LogDamage
@@ -87,9 +88,21 @@ def mission_of(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> Mission
     if meta is None or "text" not in meta:
         raise LogError(f"{path}: no mission metadata: cannot tell which trial it holds")
     try:
-        return parse_mission(meta["text"], f"{path} (mission metadata)")
+        mission = parse_mission(meta["text"], f"{path} (mission metadata)")
     except MissionError as exc:
         raise LogError(str(exc)) from None
+    return own_mission(mission, meta.get("name", ""))
+
+
+def own_mission(mission: Mission, recorded_name: str) -> Mission:
+    """The mission a log's vehicle flew: ``mission`` parsed from the metadata's text, or, where
+    that is a formation's and the record names ``"<mission>/<vehicle>"`` (a vehicle's view of a
+    fleet log, a sim run of one vehicle), that vehicle's own shifted mission."""
+    if mission.formation is not None:
+        for v in mission.formation.vehicles:
+            if recorded_name == f"{mission.name}/{v.name}":
+                return vehicle_mission(mission, v)
+    return mission
 
 
 def analyze_log(path: str | Path) -> LogMetrics:

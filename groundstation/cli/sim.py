@@ -1,4 +1,8 @@
-"""``groundstation sim MISSION --controller NAME --seed N --log PATH``: one fast-sim run."""
+"""``groundstation sim MISSION --controller NAME --seed N --log PATH``: one fast-sim run.
+
+The fast sim flies one vehicle: a formation mission is flown as one of its vehicles' own missions
+(``--vehicle NAME``, default the first: the shared reference shifted by that vehicle's offset).
+"""
 
 from __future__ import annotations
 
@@ -13,6 +17,8 @@ from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.registry import SIM_CONTROLLERS
+from groundstation.core.formation import vehicle_mission
+from groundstation.core.missions import Mission
 from groundstation.errors import UsageError
 from groundstation.sim.fast_sim import ATTITUDE_LOOPS, SimSetup, run_sim
 
@@ -50,6 +56,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="calibration directory (default ./calibration or embedded defaults)",
     )
+    p.add_argument(
+        "--vehicle",
+        default=None,
+        metavar="NAME",
+        help="formation mission: fly this vehicle's own mission (default the first vehicle; "
+        "the fast sim flies one vehicle)",
+    )
     p.add_argument("--json", action="store_true", help="print the metrics as JSON")
     p.set_defaults(func=run)
     add_airframe_option(p)
@@ -57,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run one simulation and print its metrics."""
-    mission = load_mission(args.mission)
+    mission = _one_vehicle(load_mission(args.mission), getattr(args, "vehicle", None))
     cal = load_calibration(args.calibration)
     if args.controller not in SIM_CONTROLLERS:
         raise UsageError(
@@ -70,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     log = (
         Path(args.log)
         if args.log
-        else Path("logs") / f"{mission.name}-{args.controller}-s{args.seed}.mcap"
+        else Path("logs") / f"{mission.name.replace('/', '-')}-{args.controller}-s{args.seed}.mcap"
     )
     setup = SimSetup(
         mission=mission,
@@ -94,6 +107,31 @@ def run(args: argparse.Namespace) -> int:
         print(f"log: {log}")
     sys.stdout.flush()
     return 0
+
+
+def _one_vehicle(mission: Mission, vehicle: str | None) -> Mission:
+    """The single-vehicle mission to fly: ``mission`` itself, or a formation's vehicle's own."""
+    f = mission.formation
+    if f is None:
+        if vehicle is not None:
+            raise UsageError(
+                f"--vehicle {vehicle!r}: {mission.source} is a single-vehicle mission "
+                "(no [formation]); --vehicle picks one of a formation's vehicles"
+            )
+        return mission
+    name = f.vehicles[0].name if vehicle is None else vehicle
+    if name not in f.names:
+        raise UsageError(
+            f"--vehicle {name!r}: no such vehicle in {mission.source} "
+            f"(vehicles: {', '.join(f.names)})"
+        )
+    if vehicle is None:
+        print(
+            f"{mission.source}: a formation of {len(f.vehicles)} ({', '.join(f.names)}); the fast "
+            f"sim flies one vehicle: {name}'s own mission (--vehicle NAME for another)",
+            file=sys.stderr,
+        )
+    return vehicle_mission(mission, f.vehicle(name))
 
 
 def _fmt(v: object, unit: str) -> str:

@@ -9,6 +9,9 @@ Layout (see missions/*.toml for commented examples)::
                        gust_fraction, gust_time_constant_s, start_s
     [takeoff] | [point_to_point] | [circle] | [fan]   the trial's own table (matching kind)
     [[wall]]       optional keep-out walls: axis = "x"|"y"|"z", max_m = v (p <= v) or min_m = v
+    [formation]    optional, N vehicles on the trial as a shared reference (core/formation.py):
+                   min_separation_m, on_failsafe = "land"|"hold", hold_timeout_s (default 10)
+    [[formation.vehicle]]  name (mocap rigid body, log namespace), offset_m = [x, y, z]
 
 Every number has a documented bound (``core/limits.py``; the error names it). Validation costs
 the same whatever the values: the geofence is checked against the reference's exact extent (its
@@ -21,6 +24,7 @@ import math
 from pathlib import Path
 
 from groundstation.config.fields import Table, parse_table, read_text
+from groundstation.core import formation as fm
 from groundstation.core import limits as lim
 from groundstation.core.disturbance import PAPER_SIGMA, FanConfig, PaperSigmaConfig
 from groundstation.core.missions import (
@@ -80,6 +84,8 @@ def _mission_from_table(t: Table, text: str) -> Mission:
     for other in KINDS:
         if other != kind and t.has(other):
             raise t.error(other, "...", f"a [{other}] table does not belong in a '{kind}' mission")
+    f = t.optional_table("formation")
+    formation = _formation(f) if f is not None else None
     end_s = _trial_end_s(trial)
     if not has_duration:
         duration_s = min(end_s + 2.0, lim.DURATION_S.hi)
@@ -99,9 +105,73 @@ def _mission_from_table(t: Table, text: str) -> Mission:
         source=t.source,
         text=text,
         walls=walls,
+        formation=formation,
     )
-    _check_inside_fence(t, mission)
+    if f is not None and formation is not None:
+        _check_formation(f, mission, formation)
+    else:
+        _check_inside_fence(t, mission)
     return mission
+
+
+def _formation(f: Table) -> fm.Formation:
+    """The ``[formation]`` table and its ``[[formation.vehicle]]`` array."""
+    min_sep = f.number("min_separation_m", bound=fm.SEPARATION_M)
+    rule = fm.FormationRule(f.string("on_failsafe", choices=[r.value for r in fm.FormationRule]))
+    hold_s = f.number("hold_timeout_s", 10.0, bound=fm.HOLD_TIMEOUT_S)
+    tables = f.tables("vehicle")
+    if not fm.MIN_VEHICLES <= len(tables) <= fm.MAX_VEHICLES:
+        raise f.error(
+            "vehicle",
+            f"{len(tables)} [[formation.vehicle]]",
+            f"a formation has {fm.MIN_VEHICLES} to {fm.MAX_VEHICLES} vehicles (vehicle i uses "
+            "ports 14540 + i and 14580 + i, the mock's control port 14590 + i: more would overlap)",
+        )
+    vehicles: list[fm.FormationVehicle] = []
+    for i, v in enumerate(tables):
+        name = v.string("name")
+        if not fm.valid_vehicle_name(name):
+            raise v.error("name", name, f"must be {fm.NAME_RULE} (a mocap rigid-body name)")
+        for other in vehicles:
+            if other.name == name:
+                raise v.error(
+                    "name",
+                    name,
+                    f"already names formation.vehicle[{other.index}]: names are unique",
+                )
+        offset = v.vec3("offset_m", bound=fm.OFFSET_M)
+        v.done()
+        vehicles.append(fm.FormationVehicle(name=name, index=i, offset_m=offset))
+    f.done()
+    return fm.Formation(
+        vehicles=tuple(vehicles), min_separation_m=min_sep, on_failsafe=rule, hold_timeout_s=hold_s
+    )
+
+
+def _check_formation(f: Table, mission: Mission, formation: fm.Formation) -> None:
+    """Separation of every pair over the whole flight, then every vehicle's own mission.
+
+    The shift is a rigid translation: a pair keeps ``|offset_a - offset_b|`` all trial long, and
+    on the floor (take-off, landing, below the start points) its horizontal part, the smaller.
+    Speeds and accelerations do not change with it (checked once, on the shared trial); the
+    geofence, the walls and the heights are checked on each vehicle's shifted reference.
+    """
+    for a, b, flight_m, floor_m in fm.pair_distances_m(formation):
+        worst_m, where = (
+            (floor_m, "on the floor") if floor_m < flight_m else (flight_m, "in flight")
+        )
+        if worst_m < formation.min_separation_m:
+            raise f.error(
+                "min_separation_m",
+                formation.min_separation_m,
+                f"vehicles {a!r} and {b!r} are {worst_m:.3g} m apart {where} (their offset_m "
+                f"differ by {flight_m:.3g} m, {floor_m:.3g} m horizontally): every pair must be "
+                f">= {formation.min_separation_m:g} m apart",
+            )
+    for v in formation.vehicles:
+        shown = [round(c, 3) for c in v.offset_m]
+        who = f" for formation.vehicle[{v.index}] {v.name!r} (offset_m = {shown})"
+        _check_inside_fence(f, fm.vehicle_mission(mission, v), who)
 
 
 def _walls(t: Table, fence: Geofence) -> tuple[Wall, ...]:
@@ -293,46 +363,51 @@ def _trial_end_s(trial: Trial) -> float:
     return 0.0
 
 
-def _check_inside_fence(t: Table, mission: Mission) -> None:
-    """Every point the reference reaches in [0, duration_s] must lie inside the geofence.
+def _reference_points(tr: Trial) -> list[tuple[str, tuple[float, float, float]]]:
+    """The points that bound the reference's extent over [0, duration_s], each with where it is.
 
     Exact and of bounded cost: the reference is piecewise constant at its waypoints (takeoff,
     point-to-point, fan) or runs along an arc of the circle from angle 0 to its end angle, whose
     extent is reached at the arc's ends or at the axis crossings (multiples of 90 deg) on it.
     """
-    tr = mission.trial
-    points: list[tuple[str, tuple[float, float, float]]]
     if isinstance(tr, TakeoffTrial):
-        points = [("the take-off height", (tr.start_m[0], tr.start_m[1], tr.height_m))]
-    elif isinstance(tr, PointToPointTrial):
-        points = [(f"waypoint {i}", w.p_world_m) for i, w in enumerate(tr.waypoints)]
-    elif isinstance(tr, FanTrial):
-        points = [("the hover point", tr.hover_m)]
-    else:
-        end = circle_end_angle_rad(tr)
-        angles = [0.0, end] + [k * 0.5 * math.pi for k in range(1, 5) if k * 0.5 * math.pi < end]
-        points = [
+        return [("the take-off height", (tr.start_m[0], tr.start_m[1], tr.height_m))]
+    if isinstance(tr, PointToPointTrial):
+        return [(f"waypoint {i}", w.p_world_m) for i, w in enumerate(tr.waypoints)]
+    if isinstance(tr, FanTrial):
+        return [("the hover point", tr.hover_m)]
+    end = circle_end_angle_rad(tr)
+    angles = [0.0, end] + [k * 0.5 * math.pi for k in range(1, 5) if k * 0.5 * math.pi < end]
+    return [
+        (
+            f"the circle at {math.degrees(a) % 360.0:.1f} deg",
             (
-                f"the circle at {math.degrees(a) % 360.0:.1f} deg",
-                (
-                    tr.center_m[0] + tr.radius_m * math.cos(a),
-                    tr.center_m[1] + tr.radius_m * math.sin(a),
-                    tr.height_m,
-                ),
-            )
-            for a in angles
-        ]
+                tr.center_m[0] + tr.radius_m * math.cos(a),
+                tr.center_m[1] + tr.radius_m * math.sin(a),
+                tr.height_m,
+            ),
+        )
+        for a in angles
+    ]
+
+
+def _check_inside_fence(t: Table, mission: Mission, who: str = "") -> None:
+    """Every point the reference reaches in [0, duration_s] must lie inside the geofence, on the
+    allowed side of every wall and above the ground (``who``: which vehicle's reference, for the
+    messages of a formation; "" for a single vehicle)."""
     fence = mission.geofence
-    for where, p in points:
+    for where, p in _reference_points(mission.trial):
+        at = f"{where}, p = {[round(float(c), 3) for c in p]} m{who}"
         if not fence.contains(p):
             raise t.fail(
                 f"geofence = {list(fence.min_m)}..{list(fence.max_m)}: the reference leaves it "
-                f"at {where}, p = {[round(float(c), 3) for c in p]} m"
+                f"at {at}"
             )
         for i, wall in enumerate(mission.walls):
             if not wall.allows(p):
                 raise t.fail(
-                    f"wall[{i}] ({wall.describe()}): the reference crosses it at {where}, "
-                    f"p = {[round(float(c), 3) for c in p]} m (a wall must leave the "
-                    "reference on its allowed side)"
+                    f"wall[{i}] ({wall.describe()}): the reference crosses it at {at} (a wall "
+                    "must leave the reference on its allowed side)"
                 )
+        if who and not lim.HEIGHT_M.contains(p[2]):
+            raise t.fail(f"the reference's height at {at}: {lim.HEIGHT_M.allowed}")

@@ -19,11 +19,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from groundstation.core.disturbance import FanConfig, PaperSigmaConfig
 from groundstation.core.signals import FloatArray, Preview, ReferenceSample
+
+if TYPE_CHECKING:
+    # core/formation.py builds on this module (vehicle_mission shifts a Mission's trial).
+    from groundstation.core.formation import Formation
 
 Vec3 = tuple[float, float, float]
 
@@ -170,6 +175,9 @@ class Mission:
     """The file's text (recorded in log metadata)."""
     walls: tuple[Wall, ...] = ()
     """Keep-out walls inside the geofence (none: the state constraint is the geofence)."""
+    formation: Formation | None = None
+    """The vehicles flying this mission's trial as a shared reference, each shifted by its offset
+    (``[formation]``, ``core/formation.py``); None: a single-vehicle mission."""
 
     def state_bounds_m(self) -> tuple[FloatArray, FloatArray]:
         """(lower (3,), upper (3,)) world ENU, m: the position box X of the MPCs, the geofence

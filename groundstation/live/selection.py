@@ -22,6 +22,7 @@ from groundstation.core.live_view import MissionView, OperatorCommand, mission_v
 from groundstation.core.missions import Reference
 from groundstation.edges.realtime import to_normal_priority
 from groundstation.edges.run_metadata import build_metadata
+from groundstation.errors import MissionError
 from groundstation.live.settings import LIVE_CONTROLLERS, LiveSettings
 
 
@@ -84,6 +85,11 @@ def build_selection(current: LiveSettings, mission_path: str | None, controller:
     controller that cannot be built for the mission raises ConfigError/ValueError.
     """
     mission = current.mission if mission_path is None else load_mission(mission_path)
+    if mission.formation is not None:
+        raise MissionError(
+            f"{mission_path}: a formation mission ({len(mission.formation.vehicles)} vehicles) is "
+            "flown by `groundstation fly` on it (the fleet), not selected for one vehicle"
+        )
     settings = replace(current, mission=mission, controller=controller)
     setup = build_setup(settings)
     md = build_metadata(

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Literal
 
 import numpy as np
@@ -36,6 +36,8 @@ BUTTON_LABELS = {
     "abort": "Abort",
 }
 """Flight-command buttons, by OperatorCommand kind."""
+ALL_VEHICLES = "all vehicles"
+"""The fleet's vehicle selector's choice for the whole formation (commands go to the fleet)."""
 CONFIRMED_KINDS = ("arm", "abort")
 """Kinds that ask for a second, explicit confirmation before they are sent."""
 SELECTION_PENDING_S = 5.0
@@ -129,6 +131,8 @@ class ClientControls:
     """One client's control widgets: take/release control, selectors, flight buttons.
 
     Callbacks receive the client id of the click; the dashboard decides whether to honour it.
+    With ``vehicles`` (a fleet) a vehicle selector (one vehicle or ALL_VEHICLES) replaces the
+    mission and controller selectors; the buttons act on :attr:`vehicle_choice`.
     """
 
     def __init__(
@@ -140,6 +144,8 @@ class ClientControls:
         on_release: Callable[[int], None],
         on_request: Callable[[int, str, str], bool],
         is_operator: Callable[[int], bool],
+        vehicles: Sequence[str] = (),
+        buttons: Mapping[str, str] = BUTTON_LABELS,
     ) -> None:
         self.client = client
         self._is_operator = is_operator
@@ -150,12 +156,21 @@ class ClientControls:
             self._who = gui.add_markdown(control_markdown(-1, self.client_id))
             self._take = gui.add_button("Take control", color="blue")
             self._release = gui.add_button("Release control", visible=False)
-            self._mission = gui.add_dropdown("Mission", list(missions) or ["-"], disabled=True)
-            self._controller = gui.add_dropdown(
-                "Controller", list(controllers) or ["-"], disabled=True
+            fleet = bool(vehicles)
+            self._vehicle: viser.GuiDropdownHandle[str] | None = None
+            if fleet:
+                self._vehicle = gui.add_dropdown(
+                    "Vehicle", [ALL_VEHICLES, *vehicles], initial_value=ALL_VEHICLES, disabled=True
+                )
+            self._mission = gui.add_dropdown(
+                "Mission", list(missions) or ["-"], disabled=True, visible=not fleet
             )
+            self._controller = gui.add_dropdown(
+                "Controller", list(controllers) or ["-"], disabled=True, visible=not fleet
+            )
+            self._labels = dict(buttons)
             self._buttons: dict[str, viser.GuiButtonHandle] = {}
-            for kind, label in BUTTON_LABELS.items():
+            for kind, label in self._labels.items():
                 color = _BUTTON_COLOURS.get(kind)
                 self._buttons[kind] = gui.add_button(label, color=color, disabled=True)
             self._result = gui.add_markdown("Your last request: -")
@@ -176,6 +191,11 @@ class ClientControls:
             button.on_click(self._make_click(kind))
         self._mission.on_update(self._make_select("select_mission", self._mission))
         self._controller.on_update(self._make_select("select_controller", self._controller))
+
+    @property
+    def vehicle_choice(self) -> str:
+        """The vehicle selector's choice (a vehicle name or ALL_VEHICLES; '' without one)."""
+        return "" if self._vehicle is None else self._vehicle.value
 
     def _event_client(self, ev: viser.GuiEvent) -> int:
         # A client's own widgets only get that client's events; -1 marks a server-side write.
@@ -212,12 +232,10 @@ class ClientControls:
 
     def _confirm(self, kind: str) -> None:
         """Ask for confirmation in a modal; only the modal's confirm button sends the request."""
-        label = BUTTON_LABELS[kind]
+        label = self._labels[kind]
         gui = self.client.gui
         with gui.add_modal(f"{label}?") as modal:
-            gui.add_markdown(
-                "The vehicle's motors will spin." if kind == "arm" else "The vehicle will land now."
-            )
+            gui.add_markdown(_confirm_text(kind, self.vehicle_choice))
             confirm = gui.add_button(f"Confirm {label.lower()}", color="red")
             cancel = gui.add_button("Cancel")
 
@@ -243,6 +261,8 @@ class ClientControls:
         self._release.visible = mine
         for button in self._buttons.values():
             button.disabled = not mine
+        if self._vehicle is not None:
+            self._vehicle.disabled = not mine
         self._mission.disabled = not (mine and self._has_missions)
         self._controller.disabled = not (mine and self._has_controllers)
 
@@ -287,3 +307,11 @@ class ClientControls:
         if value is not None and value in dropdown.options and dropdown.value != value:
             # mypy reads viser's asymmetric `value` property as read-only; it is assignable.
             dropdown.value = value  # type: ignore[misc]
+
+
+def _confirm_text(kind: str, vehicle: str) -> str:
+    """What a confirmed command will do, to whom ('' = the single vehicle)."""
+    if not vehicle:
+        return "The vehicle's motors will spin." if kind == "arm" else "The vehicle will land now."
+    who = "Every vehicle" if vehicle == ALL_VEHICLES else vehicle
+    return f"{who}: the motors will spin." if kind == "arm" else f"{who}: lands now."

@@ -14,6 +14,11 @@ scheduling priority:
 
 A dashboard that fails to start (a busy port) raises its one-line :class:`DashboardError` here.
 If the child dies, the flight goes on without a dashboard (logged once).
+
+:class:`FleetDashboardProcess` does the same for a fleet's
+:class:`~groundstation.edges.dashboard.fleet.FleetDashboard`: ``{vehicle: snapshot}`` and
+``{vehicle: view}`` go to the child, ``(vehicle or None, command)`` come back to the fleet's
+``submit``.
 """
 
 from __future__ import annotations
@@ -25,12 +30,16 @@ import os
 import queue
 import signal
 import threading
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from multiprocessing.queues import Queue
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand
 from groundstation.edges.dashboard.server import DashboardConfig, DashboardError
+
+if TYPE_CHECKING:
+    from groundstation.edges.dashboard.fleet import FleetSource, FleetSubmit
 
 _log = logging.getLogger(__name__)
 
@@ -41,9 +50,17 @@ _INBOX_SIZE = 8
 """Snapshots in flight to the child at most (about half a second at the view rate)."""
 
 
+@dataclass(frozen=True)
+class _FleetSpec:
+    """What the child needs to build a fleet's dashboard (picklable)."""
+
+    vehicles: tuple[str, ...]
+    min_separation_m: float | None
+
+
 def _child_main(
     config: DashboardConfig,
-    missions: list[str],
+    missions: list[str] | _FleetSpec,
     controllers: list[str],
     inbox: Queue[tuple[str, Any]],
     outbox: Queue[tuple[str, Any]],
@@ -59,7 +76,24 @@ def _child_main(
     to_normal_priority()
     # Ctrl-C reaches the whole process group: the parent lands and then stops this child.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    dash = Dashboard(config, lambda cmd: outbox.put(("command", cmd)), missions, controllers)
+    dash: Dashboard
+    if isinstance(missions, _FleetSpec):
+        from groundstation.edges.dashboard.fleet import FleetDashboard
+
+        fleet = FleetDashboard(
+            config,
+            missions.vehicles,
+            lambda vehicle, cmd: outbox.put(("fleet_command", (vehicle, cmd))),
+            min_separation_m=missions.min_separation_m,
+        )
+        dash = fleet
+        handlers: dict[str, Callable[[Any], None]] = {
+            "update": fleet.update_fleet,
+            "mission": fleet.show_missions,
+        }
+    else:
+        dash = Dashboard(config, lambda cmd: outbox.put(("command", cmd)), missions, controllers)
+        handlers = {"update": dash.update, "mission": dash.show_mission}
     try:
         dash.start()
     except (DashboardError, OSError, ValueError) as exc:
@@ -74,10 +108,9 @@ def _child_main(
                 break
             if kind == "stop":
                 break
-            if kind == "update":
-                dash.update(payload)
-            elif kind == "mission":
-                dash.show_mission(payload)
+            handler = handlers.get(kind)
+            if handler is not None:
+                handler(payload)
     finally:
         dash.stop()
 
@@ -92,10 +125,19 @@ class DashboardProcess:
         missions: Sequence[str],
         controllers: Sequence[str],
     ) -> None:
+        self._init(config, submit, list(missions), list(controllers))
+
+    def _init(
+        self,
+        config: DashboardConfig,
+        submit: Callable[[Any], None],
+        missions: list[str] | _FleetSpec,
+        controllers: list[str],
+    ) -> None:
         self.config = config
         self._submit = submit
-        self._missions = list(missions)
-        self._controllers = list(controllers)
+        self._missions = missions
+        self._controllers = controllers
         ctx = multiprocessing.get_context("spawn")
         self._inbox: Queue[tuple[str, Any]] = ctx.Queue(maxsize=_INBOX_SIZE)
         self._outbox: Queue[tuple[str, Any]] = ctx.Queue()
@@ -157,7 +199,7 @@ class DashboardProcess:
                 return
             if kind == "closed":
                 return
-            if kind == "command":
+            if kind in ("command", "fleet_command"):
                 self._submit(payload)
 
     def update(self, snapshot: LiveSnapshot) -> None:
@@ -205,3 +247,51 @@ class DashboardProcess:
         if self._proc.is_alive():
             self._proc.kill()
             self._proc.join(timeout=5.0)
+
+
+class FleetDashboardProcess(DashboardProcess):
+    """A fleet's :class:`~groundstation.edges.dashboard.fleet.FleetDashboard` in a child
+    process: ``update_fleet``/``show_missions`` as on the dashboard itself (never blocking; a
+    fleet snapshot dropped when the child is behind), clicks back to ``submit(vehicle, cmd)``.
+    A vehicle list the dashboard cannot show is its one-line UsageError here, before the child
+    starts."""
+
+    def __init__(
+        self,
+        config: DashboardConfig,
+        vehicles: Sequence[str],
+        submit: FleetSubmit,
+        *,
+        min_separation_m: float | None = None,
+    ) -> None:
+        from groundstation.edges.dashboard.fleet_status import check_vehicle_names
+
+        names = check_vehicle_names(vehicles)
+
+        def submit_pair(payload: tuple[str | None, OperatorCommand]) -> None:
+            submit(*payload)
+
+        self._init(config, submit_pair, _FleetSpec(names, min_separation_m), [])
+
+    @classmethod
+    def for_fleet(
+        cls, config: DashboardConfig, fleet: FleetSource, *, min_separation_m: float | None = None
+    ) -> FleetDashboardProcess:
+        """The dashboard of ``fleet`` (its vehicles; clicks to its ``submit``)."""
+        return cls(config, fleet.vehicles, fleet.submit, min_separation_m=min_separation_m)
+
+    def update_fleet(self, snapshots: Mapping[str, LiveSnapshot]) -> None:
+        """Hand over every vehicle's newest snapshot (never blocks)."""
+        self._send("update", dict(snapshots))
+
+    def show_missions(self, views: Mapping[str, MissionView]) -> None:
+        """Hand over every vehicle's trial (never blocks)."""
+        self._send("mission", dict(views))
+
+    def update(self, snapshot: LiveSnapshot) -> None:
+        """A fleet's dashboard takes :meth:`update_fleet`."""
+        raise TypeError("a fleet's dashboard takes update_fleet({vehicle: snapshot})")
+
+    def show_mission(self, view: MissionView) -> None:
+        """A fleet's dashboard takes :meth:`show_missions`."""
+        raise TypeError("a fleet's dashboard takes show_missions({vehicle: view})")

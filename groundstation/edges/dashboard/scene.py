@@ -7,6 +7,8 @@ change, so a push sends only what moved.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import viser
 
@@ -28,97 +30,80 @@ GEOFENCE_RGB = (120, 120, 120)
 FAN_RGB = (0, 160, 170)
 
 
-class SceneView:
-    """Owns the scene nodes of one viser server."""
+def setup_world(scene: viser.SceneApi) -> None:
+    """The scene's fixed part: up direction, lights, floor grid, world axes."""
+    scene.set_up_direction("+z")
+    # viser's default image-based lighting (an HDRI environment map) and cascaded shadows
+    # cost most of each frame and tell an operator nothing: without them a laptop's
+    # integrated GPU, or software WebGL (headless CI), keeps up with the update rate.
+    # Measured in headless Chromium: GPU-process CPU per 5 s of trial 12 s -> 5 s.
+    scene.configure_environment_map(hdri=None)
+    scene.configure_default_lights(enabled=True, cast_shadow=False)
+    # In place of the environment map: an even ambient light keeps the translucent tube
+    # boxes their own colour from every side.
+    scene.add_light_ambient("/lights/ambient", intensity=2.2)
+    scene.add_grid(
+        "/grid",
+        width=6.0,
+        height=6.0,
+        plane="xy",
+        cell_size=0.5,
+        section_size=1.0,
+        shadow_opacity=0.0,
+    )
+    scene.add_frame("/world_axes", axes_length=0.4, axes_radius=0.012)
 
-    def __init__(self, server: viser.ViserServer, trail_points: int) -> None:
+
+@dataclass(frozen=True)
+class VehicleColours:
+    """The colours of one vehicle's nodes."""
+
+    frame: tuple[int, int, int] = VEHICLE_RGB
+    trail: Vec3 = TRAIL_RGB
+    nominal: tuple[int, int, int] = NOMINAL_RGB
+    tube: tuple[int, int, int] = TUBE_RGB
+
+
+class VehicleNodes:
+    """One vehicle's moving nodes under ``prefix`` ("" for the single vehicle's ``/vehicle``,
+    ``/trail``, ``/nominal``, ``/tube``; "/quad2" for a fleet's ``/quad2/vehicle``, ...)."""
+
+    def __init__(
+        self,
+        server: viser.ViserServer,
+        trail_points: int,
+        prefix: str = "",
+        colours: VehicleColours = VehicleColours(),
+    ) -> None:
         self._server = server
+        self._prefix = prefix
+        self._colours = colours
         scene = server.scene
-        scene.set_up_direction("+z")
-        # viser's default image-based lighting (an HDRI environment map) and cascaded shadows
-        # cost most of each frame and tell an operator nothing: without them a laptop's
-        # integrated GPU, or software WebGL (headless CI), keeps up with the update rate.
-        # Measured in headless Chromium: GPU-process CPU per 5 s of trial 12 s -> 5 s.
-        scene.configure_environment_map(hdri=None)
-        scene.configure_default_lights(enabled=True, cast_shadow=False)
-        # In place of the environment map: an even ambient light keeps the translucent tube
-        # boxes their own colour from every side.
-        scene.add_light_ambient("/lights/ambient", intensity=2.2)
-        scene.add_grid(
-            "/grid",
-            width=6.0,
-            height=6.0,
-            plane="xy",
-            cell_size=0.5,
-            section_size=1.0,
-            shadow_opacity=0.0,
-        )
-        scene.add_frame("/world_axes", axes_length=0.4, axes_radius=0.012)
-        self._vehicle = scene.add_frame("/vehicle", show_axes=False, visible=False)
+        self._vehicle = scene.add_frame(f"{prefix}/vehicle", show_axes=False, visible=False)
         scene.add_line_segments(
-            "/vehicle/frame", geometry.quad_frame_segments(), VEHICLE_RGB, thickness=0.012
+            f"{prefix}/vehicle/frame",
+            geometry.quad_frame_segments(),
+            colours.frame,
+            thickness=0.012,
         )
         scene.add_line_segments(
-            "/vehicle/heading", geometry.heading_segment(), HEADING_RGB, thickness=0.015
+            f"{prefix}/vehicle/heading", geometry.heading_segment(), HEADING_RGB, thickness=0.015
         )
         self._trail_points = trail_points
         self._trail = scene.add_line_segments(
-            "/trail",
+            f"{prefix}/trail",
             np.zeros((trail_points - 1, 2, 3)),
-            geometry.trail_colors(trail_points - 1, TRAIL_RGB, BACKGROUND_RGB),
+            geometry.trail_colors(trail_points - 1, colours.trail, BACKGROUND_RGB),
             thickness=0.015,
             visible=False,
         )
         self._nominal = scene.add_line_segments(
-            "/nominal", np.zeros((1, 2, 3)), NOMINAL_RGB, thickness=0.02, visible=False
+            f"{prefix}/nominal", np.zeros((1, 2, 3)), colours.nominal, thickness=0.02, visible=False
         )
         self._cube_v, self._cube_f = geometry.unit_cube_mesh()
         self._tube: viser.BatchedMeshHandle | None = None
         self._tube_n = 0
         self._tube_violation = False
-        self._mission_nodes: list[viser.SceneNodeHandle] = []
-
-    def set_mission(self, view: MissionView) -> None:
-        """Draw the static part of a trial (replacing the previous one)."""
-        for node in self._mission_nodes:
-            node.remove()
-        scene = self._server.scene
-        nodes: list[viser.SceneNodeHandle] = [
-            scene.add_line_segments(
-                "/mission/geofence",
-                geometry.box_edges(view.geofence_min_m, view.geofence_max_m),
-                GEOFENCE_RGB,
-                thickness=0.008,
-            )
-        ]
-        segments = geometry.polyline_segments(view.reference_path_world_m)
-        if segments.shape[0] > 0:
-            nodes.append(
-                scene.add_line_segments(
-                    "/mission/reference", segments, REFERENCE_RGB, thickness=0.01
-                )
-            )
-        if view.fan_position_world_m is not None and view.fan_direction_world is not None:
-            nodes.append(
-                scene.add_box(
-                    "/mission/fan_body",
-                    color=FAN_RGB,
-                    dimensions=(0.08, 0.3, 0.3),
-                    wxyz=geometry.quat_x_to(view.fan_direction_world),
-                    position=view.fan_position_world_m,
-                )
-            )
-            nodes.append(
-                scene.add_arrows(
-                    "/mission/fan_direction",
-                    geometry.arrow_from(view.fan_position_world_m, view.fan_direction_world, 0.6),
-                    FAN_RGB,
-                    shaft_radius=0.015,
-                    head_radius=0.04,
-                    head_length=0.1,
-                )
-            )
-        self._mission_nodes = nodes
 
     def push(self, s: LiveSnapshot, trail_m: np.ndarray) -> None:
         """Move everything that changes to snapshot ``s``; ``trail_m`` is (trail_points, 3)."""
@@ -155,7 +140,7 @@ class SceneView:
         )
         if s.tube_violation != self._tube_violation:
             self._tube.batched_colors = np.array(
-                TUBE_VIOLATION_RGB if s.tube_violation else TUBE_RGB, dtype=np.uint8
+                TUBE_VIOLATION_RGB if s.tube_violation else self._colours.tube, dtype=np.uint8
             )
             self._tube_violation = s.tube_violation
         self._tube.visible = True
@@ -168,14 +153,14 @@ class SceneView:
         # against: it is drawn strongest, the boxes further along the horizon fainter.
         opacities = np.linspace(1.0, 0.35, n) if n > 1 else np.ones(1)
         self._tube = self._server.scene.add_batched_meshes_simple(
-            "/tube",
+            f"{self._prefix}/tube",
             self._cube_v,
             self._cube_f,
             batched_wxyzs=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)),
             batched_positions=np.zeros((n, 3)),
             batched_scales=np.full((n, 3), 1e-3),
             batched_colors=np.array(
-                TUBE_VIOLATION_RGB if self._tube_violation else TUBE_RGB, dtype=np.uint8
+                TUBE_VIOLATION_RGB if self._tube_violation else self._colours.tube, dtype=np.uint8
             ),
             batched_opacities=opacities,
             opacity=TUBE_OPACITY,
@@ -186,3 +171,71 @@ class SceneView:
             visible=False,
         )
         self._tube_n = n
+
+
+class SceneView:
+    """Owns the scene nodes of one viser server (one vehicle)."""
+
+    def __init__(self, server: viser.ViserServer, trail_points: int) -> None:
+        self._server = server
+        setup_world(server.scene)
+        self._vehicle = VehicleNodes(server, trail_points)
+        self._mission_nodes: list[viser.SceneNodeHandle] = []
+
+    def set_mission(self, view: MissionView) -> None:
+        """Draw the static part of a trial (replacing the previous one)."""
+        for node in self._mission_nodes:
+            node.remove()
+        self._mission_nodes = mission_nodes(self._server.scene, view)
+
+    def push(self, s: LiveSnapshot, trail_m: np.ndarray) -> None:
+        """Move everything that changes to snapshot ``s``; ``trail_m`` is (trail_points, 3)."""
+        self._vehicle.push(s, trail_m)
+
+
+def mission_nodes(
+    scene: viser.SceneApi,
+    view: MissionView,
+    *,
+    reference_name: str = "/mission/reference",
+    reference_rgb: tuple[int, int, int] = REFERENCE_RGB,
+    shared: bool = True,
+) -> list[viser.SceneNodeHandle]:
+    """Draw a trial's reference path at ``reference_name``; with ``shared`` also its geofence
+    and fan (``/mission/...``: a formation's vehicles share them)."""
+    nodes: list[viser.SceneNodeHandle] = []
+    if shared:
+        nodes.append(
+            scene.add_line_segments(
+                "/mission/geofence",
+                geometry.box_edges(view.geofence_min_m, view.geofence_max_m),
+                GEOFENCE_RGB,
+                thickness=0.008,
+            )
+        )
+    segments = geometry.polyline_segments(view.reference_path_world_m)
+    if segments.shape[0] > 0:
+        nodes.append(
+            scene.add_line_segments(reference_name, segments, reference_rgb, thickness=0.01)
+        )
+    if shared and view.fan_position_world_m is not None and view.fan_direction_world is not None:
+        nodes.append(
+            scene.add_box(
+                "/mission/fan_body",
+                color=FAN_RGB,
+                dimensions=(0.08, 0.3, 0.3),
+                wxyz=geometry.quat_x_to(view.fan_direction_world),
+                position=view.fan_position_world_m,
+            )
+        )
+        nodes.append(
+            scene.add_arrows(
+                "/mission/fan_direction",
+                geometry.arrow_from(view.fan_position_world_m, view.fan_direction_world, 0.6),
+                FAN_RGB,
+                shaft_radius=0.015,
+                head_radius=0.04,
+                head_length=0.1,
+            )
+        )
+    return nodes

@@ -213,6 +213,12 @@ class Dashboard:
         self._stopped = False
         self._trail = Trail(max(2, round(config.trail_s * config.update_hz)))
         self._history = PlotHistory(config.plot_window_s, config.update_hz)
+        # The push thread's own (only it reads or writes them):
+        self._plot_every = max(1, round(config.update_hz / config.plot_hz))
+        self._frame = 0
+        self._pushed_snapshot: LiveSnapshot | None = None
+        self._shown_mission: MissionView | None = None
+        self._shown_selection: tuple[str, str, str, str] | None = None
 
     # --- life ---------------------------------------------------------------------------
 
@@ -274,10 +280,14 @@ class Dashboard:
         server.initial_camera.position = (2.5, -2.9, 2.1)
         server.initial_camera.look_at = (0.0, 0.0, 0.7)
         server.initial_camera.up = (0.0, 0.0, 1.0)
-        self._scene = SceneView(server, self._trail.points)
-        self._status = StatusPanel(server.gui, self.config.plot_window_s)
+        self._build_views(server)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
+
+    def _build_views(self, server: viser.ViserServer) -> None:
+        """The scene and the shared panel (a fleet's dashboard builds its own)."""
+        self._scene = SceneView(server, self._trail.points)
+        self._status = StatusPanel(server.gui, self.config.plot_window_s)
 
     def stop(self) -> None:
         """Stop the push thread and the server (idempotent)."""
@@ -347,12 +357,7 @@ class Dashboard:
 
     def _run(self) -> None:
         period_s = 1.0 / self.config.update_hz
-        plot_every = max(1, round(self.config.update_hz / self.config.plot_hz))
         next_t = time.monotonic()
-        pushed_snapshot: LiveSnapshot | None = None
-        shown_mission: MissionView | None = None
-        shown_selection: tuple[str, str, str, str] | None = None
-        frame = 0
         while True:
             next_t += period_s
             delay = next_t - time.monotonic()
@@ -362,35 +367,43 @@ class Dashboard:
                 delay = 0.0
             if self._stop_event.wait(delay):
                 return
-            mission = self._pending_mission
-            snapshot = self._latest
-            if mission is shown_mission and (snapshot is None or snapshot is pushed_snapshot):
-                continue
             t0 = time.perf_counter()
             try:
-                if mission is not None and mission is not shown_mission:
-                    self._apply_mission(mission)
-                    shown_mission = mission
-                if snapshot is not None and snapshot is not pushed_snapshot:
-                    frame += 1
-                    slow_frame = frame % plot_every == 0
-                    self._push(snapshot, plot=slow_frame)
-                    pushed_snapshot = snapshot
-                    selection = (
-                        snapshot.mission_source,
-                        snapshot.mission_name,
-                        snapshot.controller,
-                        snapshot.last_command_result,
-                    )
-                    # Also at the slow rate: a refused selection goes back to the service's.
-                    if selection != shown_selection or slow_frame:
-                        self._sync_selection(snapshot)
-                        shown_selection = selection
+                if not self._push_frame():
+                    continue
             except (RuntimeError, ValueError) as exc:
                 self._push_errors += 1
                 if self._push_errors <= 3:
                     print(f"dashboard: push failed ({type(exc).__name__}: {exc})", file=sys.stderr)
             self._push_cost.append([time.perf_counter() - t0])
+
+    def _push_frame(self) -> bool:
+        """Write what is new since the last frame into viser (push thread); False if nothing was."""
+        mission = self._pending_mission
+        snapshot = self._latest
+        if mission is self._shown_mission and (
+            snapshot is None or snapshot is self._pushed_snapshot
+        ):
+            return False
+        if mission is not None and mission is not self._shown_mission:
+            self._apply_mission(mission)
+            self._shown_mission = mission
+        if snapshot is not None and snapshot is not self._pushed_snapshot:
+            self._frame += 1
+            slow_frame = self._frame % self._plot_every == 0
+            self._push(snapshot, plot=slow_frame)
+            self._pushed_snapshot = snapshot
+            selection = (
+                snapshot.mission_source,
+                snapshot.mission_name,
+                snapshot.controller,
+                snapshot.last_command_result,
+            )
+            # Also at the slow rate: a refused selection goes back to the service's.
+            if selection != self._shown_selection or slow_frame:
+                self._sync_selection(snapshot)
+                self._shown_selection = selection
+        return True
 
     def _apply_mission(self, view: MissionView) -> None:
         assert self._scene is not None
@@ -445,15 +458,7 @@ class Dashboard:
     def _on_connect(self, client: viser.ClientHandle) -> None:
         page_token = PageToken(client)
         page_token.ask()
-        controls = ClientControls(
-            client,
-            self._missions,
-            self._controllers,
-            on_take=self._take_control,
-            on_release=self._release_control,
-            on_request=self.handle_request,
-            is_operator=lambda client_id: client_id >= 0 and client_id == self._holder,
-        )
+        controls = self._new_controls(client)
         with self._lock:
             if client.client_id in self._gone:
                 # Disconnected while its widgets were being built (both run on viser's pool).
@@ -468,6 +473,21 @@ class Dashboard:
                 controls.sync_selection(
                     self._mission_option(s), s.controller, s.last_command_result
                 )
+
+    def _new_controls(self, client: viser.ClientHandle) -> ClientControls:
+        """One client's control widgets (a fleet's dashboard adds its vehicle selector)."""
+        return ClientControls(
+            client,
+            self._missions,
+            self._controllers,
+            on_take=self._take_control,
+            on_release=self._release_control,
+            on_request=self.handle_request,
+            is_operator=self._is_operator,
+        )
+
+    def _is_operator(self, client_id: int) -> bool:
+        return client_id >= 0 and client_id == self._holder
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
@@ -537,6 +557,19 @@ class Dashboard:
         """Entry point of every button press and selection: submit it if ``client_id`` holds
         control (and a selection names one of the options offered), else refuse it here.
         Returns True if it was submitted."""
+        return self._request(client_id, kind, arg, self._submit)
+
+    def _request(
+        self,
+        client_id: int,
+        kind: str,
+        arg: str,
+        submit: Callable[[OperatorCommand], None],
+        target_refusal: str = "",
+        target: str = "",
+    ) -> bool:
+        """Check a request and hand it to ``submit``; ``target_refusal`` (a fleet's unknown
+        vehicle) refuses it like the dashboard's own checks, ``target`` names where it went."""
         with self._lock:
             holder = self._holder
             controls = self._controls.get(client_id)
@@ -553,6 +586,8 @@ class Dashboard:
             reason = f"mission {arg!r} is not offered here"
         elif kind == "select_controller" and arg not in self._controllers:
             reason = f"controller {arg!r} is not offered here"
+        elif target_refusal:
+            reason = target_refusal
         if reason or command is None:
             with self._lock:
                 self._refusals += 1
@@ -567,12 +602,12 @@ class Dashboard:
                             )
             return False
         try:
-            self._submit(OperatorCommand(kind=command, arg=arg, client_id=client_id))
+            submit(OperatorCommand(kind=command, arg=arg, client_id=client_id))
         except RuntimeError as exc:
             # The service's loop is closed (shutting down): say so instead of pretending.
             if controls is not None:
                 controls.show_result(f"{kind}: not sent: the service is not running ({exc})")
             return False
         if controls is not None:
-            controls.show_result(f"{kind}: sent (the result shows under Status)")
+            controls.show_result(f"{kind}: sent{target} (the result shows under Status)")
         return True

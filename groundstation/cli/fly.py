@@ -24,7 +24,7 @@ from groundstation.core.live_view import LiveSnapshot
 from groundstation.edges.foxglove_live import FOXGLOVE_PORT, LOOPBACK, LiveViewConfig
 from groundstation.edges.mavlink.link_config import Px4LinkConfig
 from groundstation.edges.mavlink.signing import SigningKey, load_signing_key
-from groundstation.edges.realtime import bound_gil_wait, enable_realtime
+from groundstation.edges.realtime import bound_gil_wait, enable_realtime, freeze_heap
 from groundstation.errors import CalibrationError, UsageError
 from groundstation.live.service import LiveService
 from groundstation.live.settings import LIVE_CONTROLLERS, TICK_SOURCES, LiveSettings, TickSource
@@ -252,6 +252,7 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         bound_gil_wait()  # zenoh's threads share this process's GIL with the loop
+        freeze_heap()
         code = asyncio.run(service.run())
     finally:
         if dashboard is not None:

@@ -15,6 +15,7 @@ put back to normal scheduling with :func:`to_normal_priority`.
 from __future__ import annotations
 
 import contextlib
+import gc
 import os
 import sys
 
@@ -35,6 +36,20 @@ dashboard delay a control tick by milliseconds."""
 def bound_gil_wait() -> None:
     """Set this process's GIL switch interval to :data:`GIL_SWITCH_INTERVAL_S`."""
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+
+
+def freeze_heap() -> None:
+    """Collect the set-up's garbage, then put every object alive out of the garbage collector's
+    reach (``gc.freeze``), right before a service's loop starts.
+
+    Why: ``fly``'s imports alone leave ~73,000 tracked objects, and CPython's full (generation 2)
+    collection walks them all: 66 ms of a stopped control loop (7 missed ticks at 120 Hz) in a
+    ``bench.e2e --trace`` flight. Frozen, a full collection walks only what the flight made
+    since. The frozen objects are freed by reference
+    counting as before; only cycles among them are kept, and ``collect`` first leaves none that
+    are already garbage."""
+    gc.collect()
+    gc.freeze()
 
 
 def realtime_permitted() -> bool:

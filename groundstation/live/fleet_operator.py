@@ -1,0 +1,457 @@
+"""The fleet plays the operator of its vehicles (pure: no sockets, no clock reads).
+
+:class:`FleetOperator.step` is given every vehicle's :class:`VehicleStatus` at one instant and
+returns the commands to queue (each vehicle's state machine may still refuse them, with its
+reason logged) and the fleet's events. Each vehicle's own service runs its state machine with
+``start_on_command`` (a take-off that arrives hovers at its start point, ready, until
+``start_trial``) and without an operator of its own.
+
+The sequence (``fly`` without ``--operator``; with it, a formation command from a view starts
+the same sequence: "start trial" on the ground means arm, take off, start):
+
+- **arm** every vehicle once every one passes its arming checks (or is arming already); a
+  vehicle that drops back to the ground unarmed (an arm refused, the state machine's armed
+  timeout) is asked again while the others wait. Not all armed within ``arm_timeout_s``: the
+  fleet does not fly; :attr:`FleetStep.give_up` ends every vehicle's run (the service's stop
+  disarms those armed on the ground and cancels those arming), exit NOT_ARMED;
+- **take off** every vehicle once all are armed;
+- **start** every trial on the same tick once all are ready at their start points (each vehicle
+  takes the command at its next control tick, within one control period of the others);
+- **land**: each vehicle's state machine lands when its trial ends.
+
+A vehicle **leaves the formation** when, after take-off was commanded: PX4 land (a failsafe, a
+mocap loss the hold did not ride out) or abort; on the way down or on the ground without having
+completed its trial (landed early, disarmed under us); its run ended before it completed its
+trial. Then the others follow the formation's rule: ``land`` (land where they are; armed on the
+ground: disarm) or ``hold`` (hover where they are, ``LOITER``, for ``hold_timeout_s``, then
+land). The vehicle that left is not commanded: its own state machine (or PX4) has it.
+
+A **separation breach** (two airborne vehicles' newest mocap positions closer than the
+formation's minimum) is a fleet event and the formation rule applied to every vehicle: no one
+vehicle is to blame, and stopping every relative motion is the response that does not depend on
+guessing which one strayed. The rule is applied once per flight; later departures are events.
+
+Commands are queued, not sent over a wire, so none is lost; one the state machine has not acted
+on (a vehicle in a mocap hold ignores commands) is queued again every ``resend_s``.
+
+Exit code (:func:`fleet_exit_code`): 0 only if every vehicle completed its trial and landed;
+NOT_ARMED if the fleet gave up arming; otherwise the code of the first vehicle that left the
+formation (the cause), else the first non-zero code in formation order (a stop signal: 130).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+
+import numpy as np
+
+from groundstation.core.flight_fsm import AIRBORNE, GROUND_STATES, FlightState
+from groundstation.core.formation import FormationRule, separation_breaches
+from groundstation.core.live_view import CommandKind
+from groundstation.live.events import Event
+from groundstation.live.settings import ExitCode
+
+Vec3 = tuple[float, float, float]
+
+FLYING = (*AIRBORNE, FlightState.HOLD, FlightState.LOITER)
+"""In the air under our control (the separation is monitored between these)."""
+GONE = (FlightState.PX4_LAND, FlightState.ABORT)
+"""Handed to PX4 or to nobody: out of the formation."""
+HOLDABLE = (*AIRBORNE, FlightState.HOLD, FlightState.LOITER)
+"""Where a hold command holds position (LOITER; from a mocap hold, once mocap is back)."""
+
+
+class FleetPhase(StrEnum):
+    """Where the fleet's sequence is."""
+
+    WAITING = "waiting"
+    """Operator mode: waiting for a formation command."""
+    ARMING = "arming"
+    TAKEOFF = "takeoff"
+    """Taking off; the trials start when every vehicle is ready."""
+    TRIAL = "trial"
+    """Every trial started; each vehicle lands at its trial's end."""
+    RULE = "rule"
+    """The formation's rule applies (a vehicle left, or a separation breach)."""
+    GAVE_UP = "gave_up"
+    """Not all armed in time: the fleet does not fly."""
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """One vehicle as its service shows it at one instant."""
+
+    name: str
+    state: FlightState
+    armed: bool = False
+    """PX4 reports armed."""
+    preflight_ok: bool = False
+    """Its arming checks pass now."""
+    ready_for_trial: bool = False
+    """Hovering at its start point, waiting for ``start_trial``."""
+    flew: bool = False
+    """Has been airborne."""
+    trial_completed: bool = False
+    """Its trial ran to its end."""
+    ended: bool = False
+    """Its run is over (its service stopped)."""
+    p_world_m: Vec3 | None = None
+    """Its newest mocap position, world ENU, m (None before the first)."""
+
+
+@dataclass(frozen=True)
+class FleetConfig:
+    """What the fleet's operator follows."""
+
+    rule: FormationRule
+    """What the others do when one vehicle leaves the formation."""
+    hold_timeout_s: float
+    """``hold``: how long they hover before landing, s."""
+    min_separation_m: float
+    """Airborne vehicles closer than this: a breach, m."""
+    arm_timeout_s: float
+    """All armed within this of the arming's start, or the fleet does not fly, s."""
+    auto: bool = True
+    """Fly the sequence from start-up (``fly`` without ``--operator``)."""
+    resend_s: float = 1.0
+    """A command the vehicle has not acted on is queued again after this, s."""
+
+
+@dataclass(frozen=True)
+class FleetStep:
+    """What the fleet does at one instant."""
+
+    commands: tuple[tuple[str, CommandKind], ...] = ()
+    """(vehicle, command) to queue now, in order."""
+    events: tuple[Event, ...] = ()
+    """Fleet events to log."""
+    give_up: bool = False
+    """End every vehicle's run now (exit NOT_ARMED)."""
+
+
+@dataclass
+class _Wanted:
+    kind: CommandKind
+    sent_s: float
+
+
+@dataclass
+class FleetOperator:
+    """The fleet's operator: one :meth:`step` per control period, :meth:`formation_command` for
+    a view's command to the whole formation (both on the fleet's loop)."""
+
+    config: FleetConfig
+    names: tuple[str, ...]
+    phase: FleetPhase = FleetPhase.WAITING
+    out: list[str] = field(default_factory=list)
+    """Vehicles that left the formation, in order."""
+    rule_since_s: float | None = None
+    """When the rule (or a formation land/abort/hold) began to apply (None: it does not)."""
+    _goal: CommandKind = CommandKind.START_TRIAL
+    """Where the sequence ends: START_TRIAL (the flight), ARM (operator: armed, then wait)."""
+    _arm_t0_s: float | None = None
+    _land_at_s: float | None = None
+    _held: tuple[str, ...] = ()
+    _wanted: dict[str, _Wanted] = field(default_factory=dict)
+    _pending: list[CommandKind] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        if self.config.auto and self.phase == FleetPhase.WAITING:
+            self.phase = FleetPhase.ARMING
+
+    # ---- a view's command to the formation -----------------------------------------------------
+
+    def formation_command(self, kind: CommandKind) -> Event | None:
+        """A view's command for every vehicle, acted on at the next :meth:`step`; the refusal
+        to log (None: accepted)."""
+        if kind in (CommandKind.SELECT_MISSION, CommandKind.SELECT_CONTROLLER):
+            return Event(
+                "refused",
+                f"{kind}: refused for a formation: it flies its formation mission "
+                "(fly another mission file to change it)",
+                3,
+            )
+        self._pending.append(kind)
+        return None
+
+    # ---- one instant ----------------------------------------------------------------------------
+
+    def step(self, now_s: float, vehicles: Sequence[VehicleStatus]) -> FleetStep:
+        """The commands and events at ``now_s``."""
+        by_name = {v.name: v for v in vehicles}
+        cmds: list[tuple[str, CommandKind]] = []
+        events: list[Event] = []
+        for kind in self._pending:
+            self._on_formation_command(now_s, kind, by_name, cmds, events)
+        self._pending.clear()
+        if self.phase in (FleetPhase.TAKEOFF, FleetPhase.TRIAL, FleetPhase.RULE):
+            self._watch(now_s, by_name, cmds, events)
+        give_up = False
+        if self.phase == FleetPhase.ARMING:
+            give_up = self._arming(now_s, by_name, cmds, events)
+        elif self.phase == FleetPhase.TAKEOFF:
+            self._takeoff(now_s, by_name, cmds, events)
+        self._resend(now_s, by_name, cmds)
+        return FleetStep(tuple(cmds), tuple(events), give_up=give_up)
+
+    def _on_formation_command(
+        self,
+        now_s: float,
+        kind: CommandKind,
+        by_name: Mapping[str, VehicleStatus],
+        cmds: list[tuple[str, CommandKind]],
+        events: list[Event],
+    ) -> None:
+        on_ground = all(v.state in GROUND_STATES and not v.armed for v in by_name.values())
+        if kind in (CommandKind.ARM, CommandKind.START_TRIAL) and on_ground:
+            self.phase, self._arm_t0_s, self._goal = FleetPhase.ARMING, None, kind
+            self.rule_since_s, self._land_at_s, self.out = None, None, []
+            what = "arm together" if kind == CommandKind.ARM else "arm, take off, start together"
+            events.append(Event("formation", f"formation {kind}: {what}"))
+            return
+        if kind in (CommandKind.TAKEOFF, CommandKind.START_TRIAL) and self.phase in (
+            FleetPhase.WAITING,
+            FleetPhase.ARMING,
+            FleetPhase.TAKEOFF,
+        ):
+            if kind == CommandKind.START_TRIAL:
+                self._goal = kind
+            if self.phase == FleetPhase.TAKEOFF or not self._all_armed(by_name):
+                if self.phase == FleetPhase.WAITING:
+                    events.append(
+                        Event("refused", f"formation {kind}: refused: not every vehicle armed", 3)
+                    )
+                return
+            self._start_takeoff(now_s, cmds, events)
+            return
+        if kind in (CommandKind.TAKEOFF, CommandKind.START_TRIAL, CommandKind.ARM):
+            events.append(Event("refused", f"formation {kind}: refused in {self.phase}", 3))
+            return
+        # land, abort, hold: to every vehicle at once; the sequence stops there.
+        self.phase = FleetPhase.RULE
+        self.rule_since_s, self._land_at_s = now_s, None
+        self._wanted.clear()
+        for name in self.names:
+            self._send(now_s, name, kind, cmds)
+        events.append(Event("formation", f"formation {kind}: to every vehicle"))
+
+    def _all_armed(self, by_name: Mapping[str, VehicleStatus]) -> bool:
+        return all(v.state == FlightState.ARMED for v in by_name.values())
+
+    def _start_takeoff(
+        self, now_s: float, cmds: list[tuple[str, CommandKind]], events: list[Event]
+    ) -> None:
+        self.phase = FleetPhase.TAKEOFF
+        self._wanted.clear()
+        events.append(Event("formation", "every vehicle armed: take-off"))
+        for name in self.names:
+            self._send(now_s, name, CommandKind.TAKEOFF, cmds)
+
+    def _arming(
+        self,
+        now_s: float,
+        by_name: Mapping[str, VehicleStatus],
+        cmds: list[tuple[str, CommandKind]],
+        events: list[Event],
+    ) -> bool:
+        """True: give up (auto)."""
+        if self._arm_t0_s is None:
+            self._arm_t0_s = now_s
+        if self._all_armed(by_name):
+            if self.config.auto or self._goal == CommandKind.START_TRIAL:
+                self._start_takeoff(now_s, cmds, events)
+            else:
+                self.phase = FleetPhase.WAITING
+                events.append(Event("formation", "every vehicle armed"))
+            return False
+        if now_s - self._arm_t0_s > self.config.arm_timeout_s:
+            waiting = [f"{v.name} ({v.state})" for v in by_name.values() if v.state != "armed"]
+            events.append(
+                Event(
+                    "formation_gave_up",
+                    f"not every vehicle armed within {self.config.arm_timeout_s:g} s "
+                    f"(fly --arm-timeout): {', '.join(waiting)}; the formation does not fly: "
+                    "disarming those armed",
+                    4,
+                )
+            )
+            if self.config.auto:
+                self.phase = FleetPhase.GAVE_UP
+                return True
+            self.phase = FleetPhase.WAITING
+            for v in by_name.values():
+                if v.state in (FlightState.PREFLIGHT, FlightState.ARMED):
+                    self._send(now_s, v.name, CommandKind.LAND, cmds)
+            return False
+        arming = (FlightState.PREFLIGHT, FlightState.ARMED)
+        if all(v.state in arming or v.preflight_ok for v in by_name.values()):
+            for v in by_name.values():
+                w = self._wanted.get(v.name)
+                if v.state in GROUND_STATES and not v.armed and w is None:
+                    self._send(now_s, v.name, CommandKind.ARM, cmds)
+        return False
+
+    def _takeoff(
+        self,
+        now_s: float,
+        by_name: Mapping[str, VehicleStatus],
+        cmds: list[tuple[str, CommandKind]],
+        events: list[Event],
+    ) -> None:
+        started = self.config.auto or self._goal == CommandKind.START_TRIAL
+        if started and all(v.ready_for_trial for v in by_name.values()):
+            self.phase = FleetPhase.TRIAL
+            self._wanted.clear()
+            events.append(Event("formation", "every vehicle ready: the trials start"))
+            for name in self.names:
+                self._send(now_s, name, CommandKind.START_TRIAL, cmds)
+
+    def _watch(
+        self,
+        now_s: float,
+        by_name: Mapping[str, VehicleStatus],
+        cmds: list[tuple[str, CommandKind]],
+        events: list[Event],
+    ) -> None:
+        ruled = self.rule_since_s is not None
+        for v in by_name.values():
+            if v.name in self.out:
+                continue
+            why = _left_because(v, self.phase, following=ruled)
+            if not why:
+                continue
+            self.out.append(v.name)
+            if self.rule_since_s is None:
+                events.append(
+                    Event(
+                        "formation_failsafe",
+                        f"{v.name} left the formation ({why}): the others {self.config.rule}",
+                        4,
+                    )
+                )
+                self._apply_rule(now_s, by_name, (v.name,), cmds)
+            else:
+                events.append(Event("formation", f"{v.name} left the formation ({why})", 3))
+        if self.rule_since_s is None:
+            airborne = {
+                v.name: v.p_world_m
+                for v in by_name.values()
+                if v.state in FLYING and v.p_world_m is not None
+            }
+            breaches = separation_breaches(airborne, self.config.min_separation_m)
+            if breaches:
+                text = ", ".join(f"{a}-{b} {d:.2f} m" for a, b, d in breaches)
+                events.append(
+                    Event(
+                        "separation_breach",
+                        f"{text} < {self.config.min_separation_m:g} m: every vehicle "
+                        f"{self.config.rule}",
+                        4,
+                    )
+                )
+                self._apply_rule(now_s, by_name, (), cmds)
+        if self._land_at_s is not None and now_s >= self._land_at_s:
+            self._land_at_s = None
+            events.append(
+                Event("formation", f"held {self.config.hold_timeout_s:g} s: the others land")
+            )
+            for name in self._held:
+                if name not in self.out:
+                    self._send(now_s, name, CommandKind.LAND, cmds)
+
+    def _apply_rule(
+        self,
+        now_s: float,
+        by_name: Mapping[str, VehicleStatus],
+        exclude: tuple[str, ...],
+        cmds: list[tuple[str, CommandKind]],
+    ) -> None:
+        self.phase, self.rule_since_s = FleetPhase.RULE, now_s
+        hold = self.config.rule == FormationRule.HOLD
+        kind = CommandKind.HOLD if hold else CommandKind.LAND
+        self._wanted.clear()
+        targets = tuple(
+            n
+            for n in self.names
+            if n not in exclude and not by_name[n].trial_completed and not by_name[n].ended
+        )
+        for name in targets:
+            self._send(now_s, name, kind, cmds)
+        if hold:
+            self._held, self._land_at_s = targets, now_s + self.config.hold_timeout_s
+
+    def _send(
+        self, now_s: float, name: str, kind: CommandKind, cmds: list[tuple[str, CommandKind]]
+    ) -> None:
+        """Queue now, and again every ``resend_s`` until the vehicle acts on it."""
+        cmds.append((name, kind))
+        self._wanted[name] = _Wanted(kind, now_s)
+
+    def _resend(
+        self,
+        now_s: float,
+        by_name: Mapping[str, VehicleStatus],
+        cmds: list[tuple[str, CommandKind]],
+    ) -> None:
+        for name, w in list(self._wanted.items()):
+            v = by_name.get(name)
+            if w.kind == CommandKind.HOLD and v is not None and v.state not in HOLDABLE:
+                w.kind = CommandKind.LAND  # nothing to hold on the ground (armed: disarm)
+            if v is None or v.ended or _acted_on(w.kind, v):
+                del self._wanted[name]
+            elif now_s - w.sent_s >= self.config.resend_s:
+                cmds.append((name, w.kind))
+                w.sent_s = now_s
+
+
+def _acted_on(kind: CommandKind, v: VehicleStatus) -> bool:
+    """The vehicle is where ``kind`` takes it (or past it)."""
+    s = v.state
+    if kind == CommandKind.ARM:
+        return s not in GROUND_STATES
+    if kind == CommandKind.TAKEOFF:
+        return s != FlightState.ARMED or v.ready_for_trial
+    if kind == CommandKind.START_TRIAL:
+        return s != FlightState.TAKEOFF and s != FlightState.ARMED
+    if kind == CommandKind.HOLD:
+        return s in (FlightState.LOITER, FlightState.HOLD, *GONE)
+    # land, abort, stop: down or going down, or handed over.
+    return s in (FlightState.LANDING, *GONE) or (s in GROUND_STATES and not v.armed)
+
+
+def _left_because(v: VehicleStatus, phase: FleetPhase, following: bool) -> str:
+    """Why ``v`` is out of the formation now ('' if it is not), once take-off was commanded;
+    ``following``: the rule applies, and landing is what it asks."""
+    if v.state in GONE:
+        return str(v.state)
+    if v.trial_completed or following:
+        return ""
+    if v.ended:
+        return "its run ended"
+    if v.flew and v.state in (FlightState.LANDING, *GROUND_STATES):
+        return "landed early" if v.state != FlightState.LANDING else "landing early"
+    if phase in (FleetPhase.TAKEOFF, FleetPhase.TRIAL) and v.state in GROUND_STATES:
+        return "back on the ground unarmed" if not v.armed else f"on the ground ({v.state})"
+    return ""
+
+
+def fleet_exit_code(
+    codes: Mapping[str, int], names: Sequence[str], out: Sequence[str], gave_up: bool
+) -> int:
+    """The fleet's exit code from each vehicle's (see the module docstring)."""
+    if gave_up:
+        return ExitCode.NOT_ARMED
+    for name in (*out, *names):
+        code = codes.get(name, ExitCode.ENDED_EARLY)
+        if code != ExitCode.OK:
+            return code
+    return ExitCode.OK
+
+
+def closest_pair(p_world_m: Mapping[str, Vec3]) -> tuple[str, str, float] | None:
+    """The two vehicles closest to each other (a < b) and their distance, m (None: fewer than
+    two positions)."""
+    found = separation_breaches(p_world_m, np.inf)
+    return min(found, key=lambda x: x[2]) if found else None

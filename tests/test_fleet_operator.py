@@ -1,0 +1,261 @@
+"""The fleet's operator (groundstation/live/fleet_operator.py) on a fake clock: the commands and
+events it gives for the vehicles' statuses, tick by tick."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from groundstation.core.flight_fsm import FlightState
+from groundstation.core.formation import FormationRule
+from groundstation.core.live_view import CommandKind
+from groundstation.live.fleet_operator import (
+    FleetConfig,
+    FleetOperator,
+    FleetPhase,
+    VehicleStatus,
+    closest_pair,
+    fleet_exit_code,
+)
+from groundstation.live.settings import ExitCode
+
+NAMES = ("quad1", "quad2", "quad3")
+SPOTS = {"quad1": (-1.0, 0.0, 1.0), "quad2": (0.0, 0.0, 1.0), "quad3": (1.0, 0.0, 1.0)}
+S = FlightState
+K = CommandKind
+
+
+def config(**kw: object) -> FleetConfig:
+    base = FleetConfig(
+        rule=FormationRule.LAND, hold_timeout_s=5.0, min_separation_m=0.8, arm_timeout_s=30.0
+    )
+    return replace(base, **kw)  # type: ignore[arg-type]
+
+
+def fleet(states: dict[str, S] | S, **kw: object) -> list[VehicleStatus]:
+    """Every vehicle in ``states`` (one state for all, or by name) with ``kw`` fields."""
+    by = states if isinstance(states, dict) else dict.fromkeys(NAMES, states)
+    return [
+        VehicleStatus(name=n, state=by[n], p_world_m=SPOTS[n], **kw)  # type: ignore[arg-type]
+        for n in NAMES
+    ]
+
+
+def with_(vs: list[VehicleStatus], name: str, **kw: object) -> list[VehicleStatus]:
+    return [replace(v, **kw) if v.name == name else v for v in vs]  # type: ignore[arg-type]
+
+
+def flying(op: FleetOperator) -> FleetOperator:
+    """Drive ``op`` to the trial phase (every vehicle's trial started at t = 3)."""
+    op.step(0.0, fleet(S.IDLE, preflight_ok=True))
+    op.step(1.0, fleet(S.ARMED, armed=True))
+    op.step(2.0, fleet(S.TAKEOFF, armed=True, flew=True, ready_for_trial=True))
+    assert op.phase == FleetPhase.TRIAL
+    return op
+
+
+def trial(**kw: object) -> list[VehicleStatus]:
+    return fleet(S.TRIAL, armed=True, flew=True, **kw)
+
+
+def test_arms_only_once_every_vehicle_passes_its_checks() -> None:
+    op = FleetOperator(config(), NAMES)
+    vs = with_(fleet(S.IDLE, preflight_ok=True), "quad2", preflight_ok=False)
+    assert op.step(0.0, vs).commands == ()
+    step = op.step(0.5, fleet(S.IDLE, preflight_ok=True))
+    assert step.commands == tuple((n, K.ARM) for n in NAMES)
+
+
+def test_a_vehicle_refused_its_arm_is_asked_again_after_resend_while_the_others_wait() -> None:
+    op = FleetOperator(config(resend_s=1.0), NAMES)
+    op.step(0.0, fleet(S.IDLE, preflight_ok=True))
+    vs = with_(fleet(S.ARMED, armed=True), "quad3", state=S.IDLE, armed=False, preflight_ok=True)
+    assert op.step(0.5, vs).commands == ()
+    assert op.step(1.1, vs).commands == (("quad3", K.ARM),)
+
+
+@pytest.mark.parametrize(
+    ("states", "takeoff"),
+    [
+        ({"quad1": S.ARMED, "quad2": S.ARMED, "quad3": S.PREFLIGHT}, False),
+        (dict.fromkeys(NAMES, S.ARMED), True),
+    ],
+)
+def test_takes_off_every_vehicle_once_all_are_armed(states: dict[str, S], takeoff: bool) -> None:
+    op = FleetOperator(config(), NAMES)
+    op.step(0.0, fleet(S.IDLE, preflight_ok=True))
+    cmds = op.step(0.5, fleet(states, armed=True)).commands
+    assert cmds == (tuple((n, K.TAKEOFF) for n in NAMES) if takeoff else ())
+
+
+def test_not_every_vehicle_armed_in_time_gives_up() -> None:
+    op = FleetOperator(config(arm_timeout_s=10.0), NAMES)
+    op.step(0.0, fleet(S.IDLE, preflight_ok=True))
+    vs = with_(fleet(S.ARMED, armed=True), "quad2", state=S.IDLE, preflight_ok=False)
+    assert not op.step(9.0, vs).give_up
+    step = op.step(10.5, vs)
+    assert step.give_up and op.phase == FleetPhase.GAVE_UP
+    (event,) = step.events
+    assert event.kind == "formation_gave_up" and "quad2 (idle)" in event.message
+    assert fleet_exit_code({}, NAMES, op.out, gave_up=True) == ExitCode.NOT_ARMED
+
+
+def test_every_trial_starts_on_the_same_step_once_all_are_ready() -> None:
+    op = FleetOperator(config(), NAMES)
+    op.step(0.0, fleet(S.IDLE, preflight_ok=True))
+    op.step(1.0, fleet(S.ARMED, armed=True))
+    vs = fleet(S.TAKEOFF, armed=True, flew=True, ready_for_trial=True)
+    assert op.step(2.0, with_(vs, "quad1", ready_for_trial=False)).commands == ()
+    assert op.step(2.1, vs).commands == tuple((n, K.START_TRIAL) for n in NAMES)
+    assert op.phase == FleetPhase.TRIAL
+
+
+@pytest.mark.parametrize(
+    ("state", "fields", "why"),
+    [
+        (S.PX4_LAND, {}, "px4_land"),
+        (S.ABORT, {}, "abort"),
+        (S.LANDING, {}, "landing early"),
+        (S.LANDED, {"armed": False}, "landed early"),
+        (S.TRIAL, {"ended": True}, "its run ended"),
+    ],
+)
+def test_a_vehicle_that_leaves_the_formation_lands_the_others(
+    state: S, fields: dict[str, object], why: str
+) -> None:
+    op = flying(FleetOperator(config(rule=FormationRule.LAND), NAMES))
+    step = op.step(5.0, with_(trial(), "quad2", state=state, **fields))
+    assert step.commands == (("quad1", K.LAND), ("quad3", K.LAND))
+    (event,) = step.events
+    assert event.kind == "formation_failsafe" and f"quad2 left the formation ({why})" in (
+        event.message
+    )
+    assert op.out == ["quad2"]
+
+
+def test_a_completed_trial_landing_is_not_a_departure() -> None:
+    op = flying(FleetOperator(config(), NAMES))
+    vs = fleet(S.LANDING, armed=True, flew=True, trial_completed=True)
+    step = op.step(20.0, with_(vs, "quad3", state=S.LANDED, armed=False))
+    assert step.commands == () and step.events == () and op.out == []
+    codes = dict.fromkeys(NAMES, int(ExitCode.OK))
+    assert fleet_exit_code(codes, NAMES, op.out, gave_up=False) == ExitCode.OK
+
+
+def test_a_mocap_hold_the_vehicle_rides_out_is_not_a_departure() -> None:
+    op = flying(FleetOperator(config(), NAMES))
+    assert op.step(5.0, with_(trial(), "quad1", state=S.HOLD)).commands == ()
+    assert op.step(5.3, trial()).commands == () and op.phase == FleetPhase.TRIAL
+
+
+def test_hold_rule_holds_the_others_then_lands_them_after_the_timeout() -> None:
+    op = flying(FleetOperator(config(rule=FormationRule.HOLD, hold_timeout_s=5.0), NAMES))
+    vs = with_(trial(), "quad1", state=S.PX4_LAND)
+    assert op.step(5.0, vs).commands == (("quad2", K.HOLD), ("quad3", K.HOLD))
+    loiter = with_(fleet(S.LOITER, armed=True, flew=True), "quad1", state=S.PX4_LAND)
+    assert op.step(7.0, loiter).commands == ()
+    assert op.step(9.9, loiter).commands == ()
+    step = op.step(10.0, loiter)
+    assert step.commands == (("quad2", K.LAND), ("quad3", K.LAND))
+    assert "held 5 s" in step.events[0].message
+
+
+def test_a_command_the_vehicle_has_not_acted_on_is_queued_again_every_resend() -> None:
+    op = flying(FleetOperator(config(resend_s=1.0), NAMES))
+    vs = with_(trial(), "quad1", state=S.PX4_LAND)
+    op.step(5.0, vs)
+    vs = with_(with_(vs, "quad2", state=S.LANDING), "quad3", state=S.HOLD)  # quad3: mocap hold
+    assert op.step(5.5, vs).commands == ()
+    assert op.step(6.0, vs).commands == (("quad3", K.LAND),)
+    vs = with_(vs, "quad3", state=S.LANDING)
+    assert op.step(7.5, vs).commands == ()
+
+
+def test_a_separation_breach_in_the_air_applies_the_rule_to_every_vehicle() -> None:
+    op = flying(FleetOperator(config(rule=FormationRule.LAND, min_separation_m=0.8), NAMES))
+    vs = with_(trial(), "quad2", p_world_m=(-0.5, 0.0, 1.0))
+    step = op.step(5.0, vs)
+    assert step.commands == tuple((n, K.LAND) for n in NAMES)
+    (event,) = step.events
+    assert event.kind == "separation_breach" and "quad1-quad2 0.50 m < 0.8 m" in event.message
+    # Once per flight: the breach goes on, nothing new.
+    assert op.step(5.1, vs).events == ()
+
+
+def test_vehicles_close_on_the_ground_are_no_breach() -> None:
+    op = FleetOperator(config(min_separation_m=0.8), NAMES)
+    vs = with_(fleet(S.ARMED, armed=True), "quad2", p_world_m=(-0.9, 0.0, 0.0))
+    op.step(0.0, fleet(S.IDLE, preflight_ok=True))
+    step = op.step(1.0, vs)
+    assert all(k == K.TAKEOFF for _, k in step.commands)
+    assert [e.kind for e in step.events] == ["formation"]
+
+
+def test_operator_mode_waits_for_a_formation_command_and_arm_only_arms() -> None:
+    op = FleetOperator(config(auto=False), NAMES)
+    assert op.step(0.0, fleet(S.IDLE, preflight_ok=True)).commands == ()
+    assert op.formation_command(K.ARM) is None
+    assert op.step(0.5, fleet(S.IDLE, preflight_ok=True)).commands == tuple(
+        (n, K.ARM) for n in NAMES
+    )
+    step = op.step(1.0, fleet(S.ARMED, armed=True))
+    assert step.commands == () and op.phase == FleetPhase.WAITING
+    op.formation_command(K.TAKEOFF)
+    assert op.step(1.5, fleet(S.ARMED, armed=True)).commands == tuple((n, K.TAKEOFF) for n in NAMES)
+    # Ready, but the operator has not said start: they hover.
+    ready = fleet(S.TAKEOFF, armed=True, flew=True, ready_for_trial=True)
+    assert op.step(3.0, ready).commands == ()
+    op.formation_command(K.START_TRIAL)
+    assert op.step(3.5, ready).commands == tuple((n, K.START_TRIAL) for n in NAMES)
+
+
+def test_operator_start_trial_on_the_ground_is_the_whole_sequence() -> None:
+    op = FleetOperator(config(auto=False), NAMES)
+    op.formation_command(K.START_TRIAL)
+    assert op.step(0.0, fleet(S.IDLE, preflight_ok=True)).commands == tuple(
+        (n, K.ARM) for n in NAMES
+    )
+    assert op.step(1.0, fleet(S.ARMED, armed=True)).commands == tuple((n, K.TAKEOFF) for n in NAMES)
+    ready = fleet(S.TAKEOFF, armed=True, flew=True, ready_for_trial=True)
+    assert op.step(2.0, ready).commands == tuple((n, K.START_TRIAL) for n in NAMES)
+
+
+@pytest.mark.parametrize("kind", [K.LAND, K.ABORT, K.HOLD])
+def test_a_formation_land_abort_or_hold_goes_to_every_vehicle_and_is_no_failsafe(
+    kind: CommandKind,
+) -> None:
+    op = FleetOperator(config(auto=False), NAMES)
+    op.formation_command(K.START_TRIAL)
+    flying(op)
+    op.formation_command(kind)
+    assert op.step(5.0, trial()).commands == tuple((n, kind) for n in NAMES)
+    step = op.step(5.5, fleet(S.LANDING, armed=True, flew=True))
+    assert not [e for e in step.events if e.kind == "formation_failsafe"]
+
+
+def test_a_formation_selection_is_refused() -> None:
+    op = FleetOperator(config(auto=False), NAMES)
+    refusal = op.formation_command(K.SELECT_MISSION)
+    assert refusal is not None and "refused" in refusal.message
+    assert op.step(0.0, fleet(S.IDLE)).commands == ()
+
+
+@pytest.mark.parametrize(
+    ("codes", "out", "expected"),
+    [
+        ({"quad1": 0, "quad2": 0, "quad3": 0}, [], 0),
+        ({"quad1": 2, "quad2": 5, "quad3": 2}, ["quad2"], 5),
+        ({"quad1": 2, "quad2": 2, "quad3": 4}, [], 2),
+        ({"quad1": 0, "quad2": 0, "quad3": 4}, [], 4),
+        ({"quad1": 130, "quad2": 130, "quad3": 130}, [], 130),
+        ({"quad1": 0, "quad2": 0}, [], ExitCode.ENDED_EARLY),  # quad3 never reported
+    ],
+)
+def test_fleet_exit_code(codes: dict[str, int], out: list[str], expected: int) -> None:
+    assert fleet_exit_code(codes, NAMES, out, gave_up=False) == expected
+
+
+def test_closest_pair() -> None:
+    assert closest_pair(SPOTS) == ("quad1", "quad2", pytest.approx(1.0))
+    assert closest_pair({"quad1": (0.0, 0.0, 0.0)}) is None

@@ -23,9 +23,10 @@ from typing import Any
 import numpy as np
 
 from groundstation.bench.e2e_flight import Progress, RunSpec, fly_specs
+from groundstation.bench.e2e_trace import write_trace
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.edges.ports import free_port
-from groundstation.edges.realtime import realtime_permitted
+from groundstation.edges.realtime import DEFAULT_PRIORITY, realtime_permitted
 from groundstation.errors import BenchError, UsageError
 
 REPO_CALIBRATION = Path(__file__).resolve().parents[2] / "calibration"
@@ -41,6 +42,8 @@ def bench_end_to_end(
     controller: str = "tube-mpc",
     realtime: bool | None = None,
     progress: Progress | None = None,
+    trace: Path | None = None,
+    priority: int = DEFAULT_PRIORITY,
 ) -> dict[str, Any]:
     """Fly the bench flights and return the figures (JSON-able).
 
@@ -49,7 +52,9 @@ def bench_end_to_end(
 
     At the first rate every tick source is flown (latency and jitter at 30 Hz for both);
     the other rates fly the first tick source (the highest rate without missed ticks).
-    ``realtime`` None = SCHED_FIFO when permitted. Takes about ``ticks / rate + 15`` s a flight.
+    ``realtime`` None = SCHED_FIFO (at ``priority``) when permitted. Takes about ``ticks / rate + 15`` s a flight.
+    ``trace``: write every flight's per-tick trace there (JSON, :mod:`.e2e_trace`) and give each
+    run a ``trace_summary`` (what each missed tick lined up with).
     """
     if ticks < 1:
         raise UsageError(f"ticks = {ticks}: must be >= 1")
@@ -65,7 +70,23 @@ def bench_end_to_end(
         cal_dir = make_calibration_dir(
             work / "calibration", zenoh_port=free_port(socket.SOCK_STREAM), source=src
         )
-        runs = asyncio.run(fly_specs(specs, cal_dir, work, controller, use_rt, progress))
+        runs = asyncio.run(
+            fly_specs(
+                specs,
+                cal_dir,
+                work,
+                controller,
+                use_rt,
+                progress,
+                trace=trace is not None,
+                priority=priority,
+            )
+        )
+    if trace is not None:
+        traces = [r.pop("trace") for r in runs]
+        write_trace(trace, traces)
+        for r, t in zip(runs, traces, strict=True):
+            r["trace_summary"] = {k: v for k, v in t.items() if k not in ("ticks", "tick_columns")}
     first = [r for r in runs if r["rate_hz"] == rates_hz[0]]
     sustained = [
         r["rate_hz"]
@@ -77,6 +98,7 @@ def bench_end_to_end(
     return {
         "controller": controller,
         "realtime": use_rt,
+        "priority": priority if use_rt else None,
         "load_average": list(os.getloadavg()),
         "cpu_count": os.cpu_count(),
         "wall_time_s": time.monotonic() - t0,
@@ -223,7 +245,13 @@ def format_end_to_end(result: dict[str, Any]) -> str:
             f"{f(r['period_jitter_p99_ms'])} ms (mock mocap p99 "
             f"{f(r['mock_mocap_period_jitter_p99_ms'])} ms), step p50/p99 "
             f"{f(_step_ms(r, 50))}/{f(_step_ms(r, 99))} ms, missed ticks "
-            f"{r['missed_ticks_in_trial']} of {r['trial_ticks']}"
+            f"{r['missed_ticks_in_trial']} of {r['trial_ticks']} (deadlines missed "
+            f"{r.get('deadlines_missed_in_trial')})"
+            + (
+                f", missed by cause {r['trace_summary']['deadline_miss_causes']}"
+                if "trace_summary" in r
+                else ""
+            )
             + (f", ended early: {r['failsafe_events'][-1]}" if r["exit_code"] != 0 else "")
         )
     lines.append(
@@ -251,7 +279,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     rt = p.add_mutually_exclusive_group()
     rt.add_argument("--realtime", dest="realtime", action="store_true", default=None)
     rt.add_argument("--no-realtime", dest="realtime", action="store_false")
+    p.add_argument(
+        "--priority",
+        type=int,
+        default=DEFAULT_PRIORITY,
+        help=f"SCHED_FIFO priority of the mock and fly (default {DEFAULT_PRIORITY}, as fly "
+        "--realtime; above another flight's on a shared machine, so as not to compete with it)",
+    )
     p.add_argument("--json", action="store_true")
+    p.add_argument(
+        "--trace",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="write each flight's per-tick times (deadline, pose published/arrived/handled, "
+        "tick start, sent) and what each missed tick lined up with (garbage collections, log "
+        "flushes, gaps in the mock's poses, stalls of the machine) to FILE (JSON)",
+    )
     args = p.parse_args(argv)
     result = bench_end_to_end(
         calibration=args.calibration,
@@ -261,6 +305,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         controller=args.controller,
         realtime=args.realtime,
         progress=lambda m: print(m, file=sys.stderr, flush=True),
+        trace=args.trace,
+        priority=args.priority,
     )
     print(json.dumps(result, indent=2) if args.json else format_end_to_end(result))
     return 0

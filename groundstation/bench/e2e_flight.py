@@ -11,10 +11,12 @@ the mock vehicle, which runs in this process so that its hooks see both ends:
 * **stages** (from the flight's log, same clock): publish -> zenoh callback in ``fly`` ->
   the asyncio loop -> tick start -> setpoint sent -> arrival at the mock.
 * **period jitter**: |tick-to-tick period - nominal| of the trial's ticks (log).
-* **missed ticks**: deadlines without a tick in the trial (``fly``'s own count, and gaps in the
-  log longer than 1.5 periods).
+* **missed ticks**: ``fly``'s own count (deadlines its grid skipped), gaps in the log longer
+  than 1.5 periods (``missed_ticks_in_trial``), and each deadline's own account
+  (``deadlines_missed_in_trial``: its setpoint sent after the next deadline, or never).
 
-With ``realtime`` this process and ``fly`` run under SCHED_FIFO, as a lab would run the ground
+With ``realtime`` this process and ``fly`` run under SCHED_FIFO (``priority``, default
+:data:`~groundstation.edges.realtime.DEFAULT_PRIORITY`), as a lab would run the ground
 station; without it, figures on a loaded host measure the OS scheduler as much as the code
 (see groundstation/edges/realtime.py).
 """
@@ -23,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import json
 import os
 import socket
@@ -35,12 +38,18 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.bench.e2e_trace import build_trace, tracing
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.edges.mavlink.px4_vehicle_side import AttitudeTargetIn, VehicleLinkConfig
 from groundstation.edges.mcap_log import read_log
 from groundstation.edges.ports import free_port
-from groundstation.edges.realtime import set_policy_all_threads, to_normal_priority
+from groundstation.edges.realtime import (
+    DEFAULT_PRIORITY,
+    freeze_heap,
+    set_policy_all_threads,
+    to_normal_priority,
+)
 from groundstation.errors import BenchError
 from groundstation.mock.px4_config import MockPx4Config
 from groundstation.mock.service import (
@@ -51,6 +60,9 @@ from groundstation.mock.service import (
 )
 
 Progress = Callable[[str], None]
+
+TRACED_FLY = "groundstation.bench.traced_fly"
+"""The module that runs ``fly`` with its stall trace (``e2e --trace``)."""
 
 
 def bench_mission_text(
@@ -128,13 +140,17 @@ def fly_command(
     controller: str,
     realtime: bool,
     extra: Sequence[str] = (),
+    trace_out: Path | None = None,
+    priority: int = DEFAULT_PRIORITY,
 ) -> list[str]:
     """The ``groundstation fly`` command line of a bench flight against the mock on
-    ``gs_port`` (JSON summary, tagged setpoints, ``extra`` options)."""
+    ``gs_port`` (JSON summary, tagged setpoints, ``extra`` options); with ``trace_out``, under
+    :mod:`groundstation.bench.traced_fly` writing its stall trace there."""
+    run = ["groundstation"] if trace_out is None else [TRACED_FLY, str(trace_out), "--"]
     cmd = [
         sys.executable,
         "-m",
-        "groundstation",
+        *run,
         "fly",
         str(mission),
         "--controller",
@@ -150,7 +166,7 @@ def fly_command(
         *extra,
     ]
     if realtime:
-        cmd.append("--realtime")
+        cmd += ["--realtime"] if priority == DEFAULT_PRIORITY else ["--realtime", str(priority)]
     return cmd
 
 
@@ -173,6 +189,7 @@ async def mock_and_fly(
     hooks: MockHooks,
     realtime: bool,
     mocap: MockMocapConfig | None = None,
+    priority: int = DEFAULT_PRIORITY,
 ) -> AsyncIterator[MockFlight]:
     """Start the mock vehicle for ``cal_dir`` (MAVLink to ``gs_port``) and ``cmd`` against it
     (pipes for its output); on the way out ``fly`` is killed if still running, the mock stopped
@@ -192,11 +209,14 @@ async def mock_and_fly(
     )
     await mock.start()
     flight: MockFlight | None = None
+    # The mock's set-up heap out of the collector's reach, as fly does (its poses are the
+    # ticks' triggers); thawed after the flight so that the next flights' garbage is collected.
+    freeze_heap()
     try:
         if realtime:
             # After the mock's set-up (numba may compile its physics on a fresh machine: seconds
             # of CPU that must not run at RT priority), like fly --realtime.
-            set_policy_all_threads(os.SCHED_FIFO, 10)
+            set_policy_all_threads(os.SCHED_FIFO, priority)
         proc = await asyncio.create_subprocess_exec(
             *cmd,
             stdout=asyncio.subprocess.PIPE,
@@ -216,6 +236,7 @@ async def mock_and_fly(
         if flight is not None:
             flight.mocap_timing = timing
         await mock.stop()
+        gc.unfreeze()
         if realtime:
             set_policy_all_threads(os.SCHED_OTHER, 0)
 
@@ -241,7 +262,11 @@ async def fly_once(
     controller: str,
     realtime: bool,
     timeout_s: float,
+    trace: bool = False,
+    priority: int = DEFAULT_PRIORITY,
 ) -> dict[str, Any]:
+    """Fly ``spec``; its figures (with ``trace``, the per-tick trace under ``"trace"``: see
+    :mod:`groundstation.bench.e2e_trace`)."""
     gs_port = free_port()
     duration = spec.ticks / spec.rate_hz + 1.0
     name = f"bench_{int(spec.rate_hz)}hz_{spec.tick_source}_{spec.dashboard}"
@@ -262,13 +287,37 @@ async def fly_once(
         controller=controller,
         realtime=realtime,
         extra=extra,
+        priority=priority,
     )
     hooks = MockHooks(on_mocap_published=rec.on_mocap, on_attitude_target=rec.on_target)
     browser_connected_t: float | None = None
-    async with mock_and_fly(
-        cmd, cal_dir=cal_dir, gs_port=gs_port, hooks=hooks, realtime=realtime
-    ) as flight:
+    async with contextlib.AsyncExitStack() as stack:
+        session = stack.enter_context(tracing(work, name, realtime, priority)) if trace else None
+        if session is not None:
+            cmd = fly_command(
+                mission,
+                cal_dir=cal_dir,
+                gs_port=gs_port,
+                log_path=log_path,
+                controller=controller,
+                realtime=realtime,
+                extra=extra,
+                trace_out=session.fly_trace_path,
+                priority=priority,
+            )
+        flight = await stack.enter_async_context(
+            mock_and_fly(
+                cmd,
+                cal_dir=cal_dir,
+                gs_port=gs_port,
+                hooks=hooks,
+                realtime=realtime,
+                priority=priority,
+            )
+        )
         proc = flight.proc
+        if session is not None:
+            session.own_pids.add(proc.pid)
         browser: asyncio.subprocess.Process | None = None
         try:
             if spec.dashboard == "browser":
@@ -303,6 +352,18 @@ async def fly_once(
     ]
     # The source's own period jitter (the mock's publisher): what mocap-started ticks inherit.
     result["mock_mocap_period_jitter_p99_ms"] = flight.mocap_timing["jitter_p99_ms"]
+    if session is not None:
+        log = read_log(log_path)
+        body = next(t for t in log.topics if t.startswith("/mocap/")).split("/")[2]
+        result["trace"] = build_trace(
+            rate_hz=spec.rate_hz,
+            log=log,
+            body=body,
+            published=rec.published,
+            t_start=result["window_start_t_s"],
+            t_end=result["window_end_t_s"],
+            session=session,
+        )
     return result
 
 
@@ -334,6 +395,7 @@ def _analyze(
     periods = np.diff(t_tick)
     jitter = np.abs(periods - period)
     gaps_missed = int(np.sum(np.maximum(np.round(periods / period) - 1.0, 0.0)))
+    deadline_figures = _deadline_figures(diags, period)
     arrival_by_seq: dict[int, float] = {}
     for t_arr, tag in rec.arrivals:
         arrival_by_seq.setdefault(tag, t_arr)
@@ -361,6 +423,7 @@ def _analyze(
         "tick_source": spec.tick_source,
         "trial_start_t_s": starts[0],
         "window_start_t_s": t_start,
+        "window_end_t_s": t_end,
         "browser_connected_t_s": t_from,
         "trial_ticks": len(diags),
         "paired_setpoints": len(lat),
@@ -372,10 +435,37 @@ def _analyze(
         "period_jitter_max_ms": _ms(float(jitter.max())) if jitter.size else None,
         "missed_ticks_in_trial": gaps_missed,
         "missed_ticks_whole_run": summary.get("missed_ticks"),
+        **deadline_figures,
         "pose_triggered_fraction": (triggers.count("mocap") / len(triggers)) if triggers else None,
         "stages_p50_ms": {k: _ms(_pct(v, 50)) for k, v in stages.items()},
         "stages_p99_ms": {k: _ms(_pct(v, 99)) for k, v in stages.items()},
         "fly_summary": summary,
+    }
+
+
+def _deadline_figures(diags: Sequence[dict[str, Any]], period_s: float) -> dict[str, Any]:
+    """Each deadline's own account: its setpoint sent after the next deadline (late), or never
+    (the grid skipped it), and how long after its deadline each setpoint left.
+
+    Unlike the gap count (``missed_ticks_in_trial``: two consecutive ticks more than 1.5 periods
+    apart), a tick that ran inside its mocap window (up to half a period either side of its
+    deadline) and sent in time is not counted when its neighbour was in the other end of its own
+    window, nor when it ran on the clock for want of a pose (the window's end: the scheduler's
+    fallback on the predicted estimate)."""
+    rows = [(d["deadline_t_s"], d["sent_t_s"]) for d in diags if d.get("deadline_t_s") is not None]
+    if not rows:
+        return {"deadlines_missed_in_trial": None}
+    deadline, sent = np.array(rows).T
+    after = sent - deadline
+    late = int(np.sum(after > period_s))
+    skipped = int(np.sum(np.maximum(np.round(np.diff(deadline) / period_s) - 1.0, 0.0)))
+    return {
+        "deadlines_missed_in_trial": late + skipped,
+        "deadlines_sent_late": late,
+        "deadlines_skipped": skipped,
+        "sent_after_deadline_p50_ms": _ms(_pct(list(after), 50)),
+        "sent_after_deadline_p99_ms": _ms(_pct(list(after), 99)),
+        "sent_after_deadline_max_ms": _ms(float(after.max())),
     }
 
 
@@ -447,6 +537,8 @@ async def fly_specs(
     progress: Progress | None,
     *,
     keep_going: bool = False,
+    trace: bool = False,
+    priority: int = DEFAULT_PRIORITY,
 ) -> list[dict[str, Any]]:
     """Fly ``specs`` in order; with ``keep_going`` a failed flight is recorded (``error``) and the
     next one flown, else the failure propagates."""
@@ -467,6 +559,8 @@ async def fly_specs(
                     controller=controller,
                     realtime=realtime,
                     timeout_s=timeout,
+                    trace=trace,
+                    priority=priority,
                 )
             )
         except BenchError as exc:

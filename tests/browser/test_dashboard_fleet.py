@@ -12,6 +12,7 @@ import math
 import threading
 import time
 from collections.abc import Iterator
+from typing import Any
 
 import pytest
 from playwright.sync_api import Browser, Page, expect
@@ -28,11 +29,7 @@ from groundstation.errors import UsageError
 VEHICLES = ("quad1", "quad2", "quad3")
 SPACING_M = 1.2
 MIN_SEPARATION_M = 0.8
-STATE_AFTER = {
-    CommandKind.TAKEOFF: "takeoff",
-    CommandKind.LAND: "landing",
-    CommandKind.HOLD: "loiter",
-}
+STATE_AFTER = {CommandKind.TAKEOFF: "takeoff", CommandKind.LAND: "landing"}
 
 
 class FakeFleet:
@@ -138,35 +135,36 @@ def fleet_dashboard() -> Iterator[tuple[FakeFleet, FleetDashboardProcess]]:
         dash.stop()
 
 
-def _open(browser: Browser, url: str) -> Page:
-    page = browser.new_context(viewport={"width": 1500, "height": 1000}).new_page()
+def _open(browser: Browser, url: str, width: int = 1200, height: int = 800) -> Page:
+    # Small windows: every page renders the scene in software WebGL, on the test's cores.
+    page = browser.new_context(viewport={"width": width, "height": height}).new_page()
     page.goto(url)
     page.get_by_text("You are client").wait_for(timeout=30_000)
     return page
 
 
-def _node(page: Page, name: str) -> dict[str, object] | None:
-    """A scene node as the client holds it: its type, label text, colour; None if absent."""
-    result: dict[str, object] | None = page.evaluate(
+def _vehicle_nodes(page: Page, name: str) -> dict[str, Any] | None:
+    """Vehicle ``name``'s nodes as the client holds them (None until its tube arrived): which
+    exist, its label's text, its tube's colour, where its body is drawn (world ENU, m)."""
+    result: dict[str, Any] | None = page.evaluate(
         """(name) => {
-            const node = window.__viserSceneTree.getState()[name];
-            if (!node) return null;
-            const p = node.message.props;
-            return {type: node.message.type, text: p.text ?? null,
-                    colors: p.batched_colors ? Array.from(p.batched_colors) : null};
+            const tree = window.__viserSceneTree.getState();
+            const tube = tree[`/${name}/tube`];
+            if (!tube) return null;
+            const label = tree[`/${name}/vehicle/label`];
+            const body = window.__viserMutable.nodeRefFromName[`/${name}/vehicle`];
+            return {
+                nodes: [`/${name}`, `/${name}/vehicle`, `/${name}/trail`, `/${name}/nominal`,
+                        `/${name}/reference`, `/${name}/mission/reference`]
+                       .filter((n) => tree[n] !== undefined),
+                label: label ? label.message.props.text : null,
+                tube_rgb: Array.from(tube.message.props.batched_colors),
+                drawn_at: body ? [body.position.x, body.position.y, body.position.z] : null,
+            };
         }""",
         name,
     )
     return result
-
-
-def _drawn_at(page: Page, name: str) -> list[float] | None:
-    pos = page.evaluate(
-        """(name) => { const r = window.__viserMutable.nodeRefFromName[name];
-                       return r ? [r.position.x, r.position.y, r.position.z] : null; }""",
-        name,
-    )
-    return None if pos is None else [float(v) for v in pos]
 
 
 def _row(page: Page, name: str) -> str:
@@ -185,20 +183,17 @@ def test_every_vehicle_shows_and_the_buttons_act_on_the_chosen_one(
 ) -> None:
     fleet, dash = fleet_dashboard
     page = _open(browser, dash.url)
-    watcher = _open(browser, dash.url)
+    watcher = _open(browser, dash.url, 800, 600)
     try:
         # Every vehicle: its node, label, tube in its colour, drawn where the fleet says it is.
         for i, name in enumerate(VEHICLES):
-            _wait(lambda n=name: _node(page, f"/{n}/tube") is not None, f"{name}'s tube")
-            assert _node(page, f"/{name}") is not None
-            label = _node(page, f"/{name}/vehicle/label")
-            assert label is not None and label["text"] == name
-            assert _node(page, f"/{name}/tube")["colors"] == list(vehicle_colour(i))  # type: ignore[index]
-            assert _node(page, f"/{name}/mission/reference") is not None
-            drawn = _drawn_at(page, f"/{name}/vehicle")
-            assert drawn is not None
+            _wait(lambda n=name: _vehicle_nodes(page, n) is not None, f"{name}'s tube")
+            got = _vehicle_nodes(page, name)
+            assert got is not None and len(got["nodes"]) == 6, got
+            assert got["label"] == name and got["tube_rgb"] == list(vehicle_colour(i)), got
             # The fake moves 5 cm about its slot: drawn within that of it (no mix-up of slots).
-            assert math.dist(drawn, fleet.position(name, 0.0)) < 0.11, (name, drawn)
+            drawn = got["drawn_at"]
+            assert drawn is not None and math.dist(drawn, fleet.position(name, 0.0)) < 0.11, got
             row = _row(page, name)
             assert "idle" in row and f"{100 + 10 * i} Hz" in row and "5.0 cm" in row, row
         expect(page.get_by_text("Separation: 1.20 m (quad1-quad2)")).to_be_visible()
@@ -214,28 +209,22 @@ def test_every_vehicle_shows_and_the_buttons_act_on_the_chosen_one(
         expect(watcher.get_by_role("button", name="Take control")).to_be_disabled()
         watcher.get_by_role("button", name="Land", exact=True).click(force=True)
 
+        # "all vehicles" (the selector's first choice) + Take off: one command for the formation.
+        expect(page.get_by_role("combobox", name="Vehicle", exact=True)).to_have_value(ALL_VEHICLES)
+        page.get_by_role("button", name="Take off", exact=True).click()
+        _wait(lambda: all("takeoff" in _row(page, n) for n in VEHICLES), "every row at takeoff")
+
         # quad2 + Land: (quad2, land); its row follows, the others' do not.
         page.get_by_role("combobox", name="Vehicle", exact=True).click()
         page.get_by_role("option", name="quad2", exact=True).click()
         page.get_by_role("button", name="Land", exact=True).click()
         expect(page.get_by_text("land: sent to quad2")).to_be_visible()
         _wait(lambda: "landing" in _row(page, "quad2"), "quad2's row to show landing")
-        assert "idle" in _row(page, "quad1") and "idle" in _row(page, "quad3")
-        assert [(v, c.kind, c.client_id) for v, c in fleet.commands] == [("quad2", "land", me)]
-        page.get_by_role("combobox", name="Vehicle", exact=True).click()
-        page.get_by_role("option", name="quad3", exact=True).click()
-        page.get_by_role("button", name="Hold", exact=True).click()
-        _wait(lambda: "loiter" in _row(page, "quad3"), "quad3's row to show loiter")
-
-        # All vehicles + Take off: one command for the formation, every row follows.
-        page.get_by_role("combobox", name="Vehicle", exact=True).click()
-        page.get_by_role("option", name=ALL_VEHICLES, exact=True).click()
-        page.get_by_role("button", name="Take off", exact=True).click()
-        _wait(lambda: all("takeoff" in _row(page, n) for n in VEHICLES), "every row at takeoff")
-        assert [(v, c.kind) for v, c in fleet.commands] == [
-            ("quad2", "land"),
-            ("quad3", "hold"),
-            (None, "takeoff"),
+        assert "takeoff" in _row(page, "quad1") and "takeoff" in _row(page, "quad3")
+        expect(page.get_by_role("button", name="Hold", exact=True)).to_be_enabled()
+        assert [(v, c.kind, c.client_id) for v, c in fleet.commands] == [
+            (None, "takeoff", me),
+            ("quad2", "land", me),
         ]
     finally:
         page.context.close()
@@ -253,8 +242,9 @@ def test_a_vehicle_that_names_none_is_refused_in_one_line() -> None:
     assert not dash.handle_request(4, "land", vehicle="quad1")  # not the operator
     assert not dash.handle_request(3, "bogus", vehicle="quad1")
     assert dash.handle_request(3, "land", vehicle="quad1")
+    assert dash.handle_request(3, "hold", vehicle="quad3")
     assert dash.handle_request(3, "abort")  # the selector's default: the formation
-    assert [(v, c.kind) for v, c in sent] == [("quad1", "land"), (None, "abort")]
+    assert [(v, c.kind) for v, c in sent] == [("quad1", "land"), ("quad3", "hold"), (None, "abort")]
     assert dash.refusals == 3
     with pytest.raises(TypeError, match="update_fleet"):
         dash.update(FakeFleet().snapshot(0.0)["quad1"])

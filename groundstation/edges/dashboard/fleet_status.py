@@ -7,16 +7,13 @@ between two vehicles' mocap positions now, against the formation's minimum when 
 
 from __future__ import annotations
 
-import itertools
 import math
-import re
 from collections.abc import Mapping, Sequence
 
+from groundstation.core.formation import NAME_RULE, separation_breaches, valid_vehicle_name
 from groundstation.core.live_view import LiveSnapshot, Vec3
 from groundstation.errors import UsageError
 
-VEHICLE_NAME = re.compile(r"[A-Za-z][A-Za-z0-9_.\-]{0,31}")
-"""A vehicle name the dashboard can show: a scene node's name (``/<name>/vehicle``)."""
 RESERVED_NAMES = frozenset({"mission", "grid", "lights", "world_axes"})
 """Top-level scene nodes of the dashboard itself: no vehicle may be named like one."""
 
@@ -44,10 +41,11 @@ def check_vehicle_names(vehicles: Sequence[str]) -> tuple[str, ...]:
     if len(names) > len(PALETTE):
         raise UsageError(f"fleet dashboard: {len(names)} vehicles: allowed at most {len(PALETTE)}")
     for name in names:
-        if not VEHICLE_NAME.fullmatch(name) or name in RESERVED_NAMES:
+        # A formation's names (the scene's node names /<name>/...), not the dashboard's own.
+        if not valid_vehicle_name(name) or name in RESERVED_NAMES:
             raise UsageError(
-                f"fleet dashboard: vehicle name {name!r}: allowed 1-32 letters, digits, '_', "
-                f"'.' or '-' starting with a letter, none of {', '.join(sorted(RESERVED_NAMES))}"
+                f"fleet dashboard: vehicle name {name!r}: allowed {NAME_RULE}, none of "
+                f"{', '.join(sorted(RESERVED_NAMES))}"
             )
     if len(set(names)) != len(names):
         raise UsageError(f"fleet dashboard: vehicle names {', '.join(names)}: each once")
@@ -57,15 +55,13 @@ def check_vehicle_names(vehicles: Sequence[str]) -> tuple[str, ...]:
 def min_separation(
     p_world_m: Mapping[str, Vec3 | None],
 ) -> tuple[float, str, str] | None:
-    """The closest pair of vehicles with a position (distance m, a, b; a before b in the
-    mapping's order), or None with fewer than two positions."""
-    known = [(name, p) for name, p in p_world_m.items() if p is not None]
-    best: tuple[float, str, str] | None = None
-    for (a, pa), (b, pb) in itertools.combinations(known, 2):
-        d = math.dist(pa, pb)
-        if best is None or d < best[0]:
-            best = (d, a, b)
-    return best
+    """The closest pair of vehicles with a position (distance m, a, b; a < b), or None with
+    fewer than two positions."""
+    pairs = separation_breaches({n: p for n, p in p_world_m.items() if p is not None}, math.inf)
+    if not pairs:
+        return None
+    a, b, d = min(pairs, key=lambda pair: pair[2])
+    return (d, a, b)
 
 
 def _cell(text: str) -> str:
@@ -80,7 +76,7 @@ def vehicle_row(name: str, s: LiveSnapshot | None, with_ready: bool) -> str:
         return "| " + " | ".join(cells) + " |"
     ready = getattr(s, "ready_for_trial", None)
     mocap = f"{s.mocap_rate_hz:.0f} Hz" if s.mocap_rate_hz > 0.0 else "**DOWN**"
-    link = f"ok {s.link_rate_hz:.0f} Hz" if s.link_up else "**DOWN**"
+    link = f"{s.link_rate_hz:.0f} Hz" if s.link_up else "**DOWN**"
     battery = "?" if s.battery_pct is None else f"{s.battery_pct:.0f} %"
     error = (
         "-" if s.position_error_m is None else f"{100.0 * math.hypot(*s.position_error_m):.1f} cm"

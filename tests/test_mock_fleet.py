@@ -10,6 +10,7 @@ rate from its own start, and a fault on one vehicle's control port reaching only
 from __future__ import annotations
 
 import asyncio
+import json
 import re
 import socket
 import time
@@ -20,8 +21,11 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from groundstation.cli.main import main
+from groundstation.cli.main import build_parser, main
+from groundstation.cli.mock import build_fleet
+from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import MocapConfig, parse_mocap_config
+from groundstation.core.formation import start_points_m
 from groundstation.core.mocap_gate import MocapSample
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
 from groundstation.edges.mocap_zenoh import MocapSubscriber
@@ -197,3 +201,34 @@ def test_cli_refuses_bad_fleet_options_in_one_line(
     err = capsys.readouterr().err.strip()
     assert code == 2, err
     assert len(err.splitlines()) == 1 and re.search(message, err), err
+
+
+def test_cli_formation_places_each_vehicle_on_the_floor_below_its_start(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    path = REPO / "missions" / "formation_circle.toml"
+    mission = load_mission(path)
+    assert mission.formation is not None
+    starts = start_points_m(mission)
+    argv = ["mock", "--formation", str(path), "--no-mocap", "--ports", f"0:{free_port()}"]
+    assert main([*argv, "--control-port", "-1", "--duration", "0", "--json"]) == 0
+    vehicles = json.loads(capsys.readouterr().out)["vehicles"]
+    names = [v.name for v in mission.formation.vehicles]
+    assert list(vehicles) == names
+    for i, name in enumerate(names):
+        assert vehicles[name]["system_id"] == i + 1
+        expected = (starts[name][0], starts[name][1], 0.0)  # the floor below the start
+        np.testing.assert_allclose(vehicles[name]["p_world_m"], expected, atol=1e-9)
+    assert any(starts[n][2] > 0.5 for n in names)  # a circle starts in the air: z was dropped
+    assert main(["mock", "--formation", str(path), "--vehicles", "2"]) == 2
+    assert "--vehicles with --formation" in capsys.readouterr().err
+
+
+def test_cli_faults_apply_to_every_vehicle_or_the_one_named() -> None:
+    argv = ["mock", "--no-mocap", "--vehicles", "3", "--fault", "mocap-dropout"]
+    configs, timed, target = build_fleet(build_parser().parse_args([*argv, "--fault", "fan@4"]))
+    assert [c.faults.mocap_dropout for c in configs] == [True, True, True] and target is None
+    assert timed == (({"fan": True}, 4.0),)
+    args = build_parser().parse_args([*argv, "--fault-vehicle", "quad2"])
+    configs, timed, target = build_fleet(args)
+    assert [c.faults.mocap_dropout for c in configs] == [False, True, False] and target == 1

@@ -39,7 +39,9 @@ from typing import Any
 
 from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.config.calibration_dir import load_calibration
+from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import MocapConfig, load_mocap_config
+from groundstation.core.formation import start_points_m
 from groundstation.core.rotations import Vec3
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
 from groundstation.edges.mavlink.signing import load_signing_key
@@ -404,7 +406,14 @@ def _fleet_layout(args: argparse.Namespace) -> tuple[tuple[str, ...], tuple[Vec3
 
 
 def _formation_layout(path: Path) -> tuple[tuple[str, ...], tuple[Vec3, ...]]:
-    raise UsageError(f"--formation {path}: not available yet")
+    """The formation's vehicles in file order, each on the floor (z = 0) below its trial's
+    start point."""
+    mission = load_mission(path)  # a bad file is a MissionError: one line, exit 2
+    if mission.formation is None:
+        raise UsageError(f"--formation {path}: the mission has no [formation] table")
+    starts = start_points_m(mission)
+    names = tuple(v.name for v in mission.formation.vehicles)
+    return names, tuple((float(starts[n][0]), float(starts[n][1]), 0.0) for n in names)
 
 
 def build_fleet(

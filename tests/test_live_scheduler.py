@@ -66,3 +66,25 @@ def test_a_new_rate_restarts_a_running_grid() -> None:
     assert s.deadline_s == pytest.approx(5.025) and s.period_s == 0.025
     s.set_rate(0.025, MOCAP_HZ, now_s=6.0)  # same rate: grid untouched
     assert s.deadline_s == pytest.approx(5.025)
+
+
+def test_a_late_pose_costs_no_deadline_the_window_end_runs_the_tick() -> None:
+    # 120 Hz ticks on 120 Hz mocap: the window is half a period either side of the deadline.
+    period = 1.0 / 120.0
+    s = TickScheduler(
+        TickSource.MOCAP, phase_gain=0.2, spin_s=0.0, period_s=period, mocap_rate_hz=120.0
+    )
+    s.deadline_s = 1.0
+    w = s.window_s
+    early = s.begin(1.0 - 0.9 * w, TickTrigger.MOCAP)  # a pose early in the window
+    assert s.end(early, early.start_s + 0.002) == 0
+    nxt = s.deadline_s
+    assert nxt is not None
+    assert not s.due_on_pose(nxt - w - 1e-6)  # the next pose is late: nothing before the window
+    fallback = s.begin(nxt + w, TickTrigger.CLOCK)  # the window's end runs it on the prediction
+    assert fallback.deadline_s == nxt
+    assert s.end(fallback, fallback.start_s + 0.002) == 0
+    # The two ticks are more than 1.5 periods apart, which a count of gaps takes for a miss.
+    assert fallback.start_s - early.start_s > 1.5 * period
+    # The late pose, arriving now, is in the next deadline's window and runs that tick at once.
+    assert s.due_on_pose(fallback.start_s + 0.003)

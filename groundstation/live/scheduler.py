@@ -12,6 +12,14 @@ clock.
 
 A tick that ends so late that the next one's window has passed counts the skipped deadlines as
 missed. On a loaded host the OS scheduler, not this loop, is the limit (``fly --realtime``).
+
+A pose that comes late at the source never costs a deadline here: the window's end runs the tick
+on the predicted estimate, so what is counted is the ground station's own lateness. This count
+(``fly``'s ``missed_ticks``) is the grid's: a tick may end up to a period and a window after its
+deadline without a skip. ``bench.e2e`` also counts each deadline whose setpoint left after the
+next deadline (``deadlines_missed_in_trial``), and, as before, gaps of more than 1.5 periods
+between two ticks (``missed_ticks_in_trial``), which two ticks at opposite ends of their windows
+make without any deadline missed.
 """
 
 from __future__ import annotations

@@ -3,13 +3,19 @@ events it gives for the vehicles' statuses, tick by tick."""
 
 from __future__ import annotations
 
+import argparse
+import json
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
+from groundstation.cli.fly import settings_from_args
 from groundstation.core.flight_fsm import FlightState
 from groundstation.core.formation import FormationRule
 from groundstation.core.live_view import CommandKind
+from groundstation.errors import UsageError
+from groundstation.live.fleet import fleet_metadata, instance_url, vehicle_settings
 from groundstation.live.fleet_operator import (
     FleetConfig,
     FleetOperator,
@@ -18,8 +24,9 @@ from groundstation.live.fleet_operator import (
     closest_pair,
     fleet_exit_code,
 )
-from groundstation.live.settings import ExitCode
+from groundstation.live.settings import ExitCode, LiveSettings
 
+REPO = Path(__file__).resolve().parents[1]
 NAMES = ("quad1", "quad2", "quad3")
 SPOTS = {"quad1": (-1.0, 0.0, 1.0), "quad2": (0.0, 0.0, 1.0), "quad3": (1.0, 0.0, 1.0)}
 S = FlightState
@@ -259,3 +266,73 @@ def test_fleet_exit_code(codes: dict[str, int], out: list[str], expected: int) -
 def test_closest_pair() -> None:
     assert closest_pair(SPOTS) == ("quad1", "quad2", pytest.approx(1.0))
     assert closest_pair({"quad1": (0.0, 0.0, 0.0)}) is None
+
+
+# ---- the fleet's per-vehicle settings (live/fleet.py, no sockets) ------------------------------
+
+
+def _formation_settings(tmp_path: Path, url: str = "udpin://127.0.0.1:15540") -> LiveSettings:
+    args = argparse.Namespace(
+        mission=str(REPO / "missions" / "formation_circle.toml"),
+        controller="lqr",
+        calibration=None,
+        log=str(tmp_path / "fleet.mcap"),
+        vehicle=url,
+        operator=False,
+        foxglove=None,
+        foxglove_host=None,
+        signing_key=None,
+    )
+    return settings_from_args(args)
+
+
+def test_vehicle_i_flies_its_own_mission_on_the_instance_port_with_system_id_i_plus_1(
+    tmp_path: Path,
+) -> None:
+    s = _formation_settings(tmp_path)
+    assert s.mission.formation is not None
+    for v in s.mission.formation.vehicles:
+        vs = vehicle_settings(s, v)
+        assert vs.link.url == f"udpin://127.0.0.1:{15540 + v.index}"
+        assert vs.link.vehicle_system_id == v.index + 1
+        assert vs.mocap.bodies == (v.name,)
+        assert vs.mission.name == f"formation_circle/{v.name}" and vs.mission.formation is None
+        assert vs.fsm.start_on_command
+        assert vs.fsm.loiter_timeout_s > s.mission.formation.hold_timeout_s
+    meta = fleet_metadata(s, s.mission.formation)
+    vehicles = json.loads(meta["formation"]["vehicles"])
+    assert [v["name"] for v in vehicles] == list(NAMES)
+    assert meta["mission"]["name"] == "formation_circle"
+
+
+@pytest.mark.parametrize(
+    ("url", "index", "expected"),
+    [
+        ("udpin://0.0.0.0:14540", 2, "udpin://0.0.0.0:14542"),
+        ("udpout://10.0.0.5:14540", 1, "udpout://10.0.0.5:14541"),
+        ("udpin://0.0.0.0:0", 1, "a formation needs a base port"),
+        ("udpin://0.0.0.0:65535", 1, "past 65535"),
+    ],
+)
+def test_instance_url(url: str, index: int, expected: str) -> None:
+    if "://" in expected:
+        assert instance_url(url, index) == expected
+    else:
+        with pytest.raises(UsageError, match=expected):
+            instance_url(url, index)
+
+
+def test_fly_refuses_a_one_vehicle_test_hook_for_a_formation_in_one_line(tmp_path: Path) -> None:
+    from groundstation.cli.main import main
+
+    argv = [
+        "fly",
+        str(REPO / "missions" / "formation_circle.toml"),
+        "--no-dashboard",
+        "--log",
+        str(tmp_path / "x.mcap"),
+        "--test-solver-failure-after",
+        "1",
+    ]
+    assert main(argv) == 2
+    assert not (tmp_path / "x.mcap").exists()

@@ -1,5 +1,9 @@
 """``groundstation fly MISSION``: preflight, arm, take off, fly the trial, land, write the log.
 
+A formation mission (a ``[formation]`` table) flies every vehicle of it from this one process
+(:class:`~groundstation.live.fleet.FleetService`): vehicle i on the ``--vehicle`` URL's port + i,
+one log with each vehicle's channels under ``/<name>``; the exit code is the fleet's.
+
 Exit codes: 0 trial flown and landed; 2 the flight ended early (failsafe, abort) with the vehicle
 landed and disarmed; 3 could not arm; 4 stop requested but the landing was not confirmed in time;
 5 link to PX4 lost; 6 flown and landed but the log could not be written to its end (disk full;
@@ -52,7 +56,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--vehicle",
         default="udpin://0.0.0.0:14540",
-        help="MAVLink link URL (default udpin://0.0.0.0:14540, PX4's offboard port)",
+        help="MAVLink link URL (default udpin://0.0.0.0:14540, PX4's offboard port); a "
+        "formation's vehicle i uses its port + i (PX4 SITL's instance ports)",
     )
     p.add_argument(
         "--calibration",
@@ -204,6 +209,8 @@ def run(args: argparse.Namespace) -> int:
     """Fly; returns 0 after a landed flight (see the module docstring for the others)."""
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     settings = settings_from_args(args)
+    if settings.mission.formation is not None:
+        return _run_fleet(args, settings)
     if settings.foxglove is not None and not settings.foxglove.loopback_only:
         _log.warning(
             "--foxglove-host %s: anyone who can reach this address can watch the flight live",
@@ -264,6 +271,60 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"exit_code": code, "log": str(settings.log_path), **summary}, indent=2))
     else:
+        print(f"done (exit {code}); log: {settings.log_path}")
+    return code
+
+
+FLEET_REFUSED = ("test_solver_failure_after",)
+"""Options a formation flight refuses (one vehicle's test hooks)."""
+
+
+def _run_fleet(args: argparse.Namespace, settings: LiveSettings) -> int:
+    """Fly every vehicle of a formation mission; the fleet's exit code."""
+    from groundstation.live.fleet import FleetService
+
+    for name in FLEET_REFUSED:
+        if getattr(args, name, None) is not None:
+            flag = "--" + name.replace("_", "-")
+            raise UsageError(f"{flag}: not for a formation mission (fly one vehicle's mission)")
+    fleet = FleetService(settings)
+    dashboard = None
+    if not args.no_dashboard:
+        from groundstation.edges.dashboard.fleet import FleetPump
+        from groundstation.edges.dashboard.process import FleetDashboardProcess
+        from groundstation.edges.dashboard.server import DashboardConfig
+
+        dashboard = FleetDashboardProcess.for_fleet(
+            DashboardConfig(port=args.dashboard_port),
+            fleet,
+            min_separation_m=fleet.formation.min_separation_m,
+        )
+        dashboard.start()
+        fleet.pumps.append(FleetPump(fleet, dashboard))
+        print(f"dashboard at {dashboard.url}", flush=True)
+    if args.realtime is not None:
+        n = enable_realtime(args.realtime)
+        _log.info("SCHED_FIFO priority %d on %d threads", args.realtime, n)
+    names = ", ".join(fleet.vehicles)
+    print(
+        f"flying formation {settings.mission.name} ({names}) with {settings.controller}; "
+        f"log: {settings.log_path}",
+        flush=True,
+    )
+    try:
+        bound_gil_wait()
+        freeze_heap()
+        code = asyncio.run(fleet.run())
+    finally:
+        if dashboard is not None:
+            dashboard.stop()
+    per_vehicle = {name: timing_summary(svc.stats) for name, svc in fleet.services.items()}
+    if args.json:
+        out = {"exit_code": code, "log": str(settings.log_path), "vehicles": per_vehicle}
+        print(json.dumps(out, indent=2))
+    else:
+        for name, svc in fleet.services.items():
+            print(f"{name}: exit {svc.exit_code}", flush=True)
         print(f"done (exit {code}); log: {settings.log_path}")
     return code
 

@@ -56,10 +56,11 @@ class NamespacedLog:
     (``/quad2/estimate``, ``/quad2/mocap/quad2/pose``), events on ``/<name>/events``. The writer
     is the fleet's: this view neither creates nor closes it."""
 
-    def __init__(self, writer: LogWriter, name: str) -> None:
+    def __init__(self, name: str, writer: LogWriter | None = None) -> None:
         if not name or "/" in name:
             raise ValueError(f"vehicle name {name!r}: must be non-empty, without '/'")
         self.writer = writer
+        """The fleet's writer (None until the fleet opens it: nothing is written before)."""
         self.name = name
         self.prefix = "/" + name
         """Topic prefix."""
@@ -68,11 +69,13 @@ class NamespacedLog:
 
     def write(self, topic: str, t_s: float, message: Mapping[str, Any]) -> None:
         """``message`` on ``/<name><topic>``."""
-        self.writer.write(self.prefix + topic, t_s, message)
+        if self.writer is not None:
+            self.writer.write(self.prefix + topic, t_s, message)
 
     def event(self, t_s: float, kind: str, message: str, level: int = 2) -> None:
         """An event on ``/<name>/events``."""
-        self.writer.event(t_s, kind, message, level, topic=self.prefix + "/events")
+        if self.writer is not None:
+            self.writer.event(t_s, kind, message, level, topic=self.prefix + "/events")
 
 
 @dataclass(frozen=True)

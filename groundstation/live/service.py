@@ -119,7 +119,10 @@ class LiveService:
         self.s = settings
         self._sink = log
         self._frame_prefix = "" if log is None else log.frame_prefix
-        self._zenoh_session = zenoh_session
+        self.zenoh_session = zenoh_session
+        """The shared zenoh session its mocap subscriber uses (None: it opens its own); may be
+        set until :meth:`run`."""
+        self._label = "" if log is None else f"{log.name}: "
         self._handle_signals = handle_signals
         self._clock = clock
         self._views = views or []
@@ -157,6 +160,7 @@ class LiveService:
         self._link_msgs: deque[float] = deque()
         self._operator = -1
         self._preflight: PreflightRefusal | None = None
+        self._preflight_ok = False
         self._log: LogSink | None = None
         self._log_failed = False
         self._link: Px4Link | None = None
@@ -205,6 +209,11 @@ class LiveService:
         return self._px4_state()
 
     @property
+    def preflight_ok(self) -> bool:
+        """The newest tick on the ground found the arming checks passing (False before one)."""
+        return self._preflight_ok
+
+    @property
     def preflight_refusal(self) -> PreflightRefusal | None:
         """Why arming must wait, as the newest tick on the ground found (None: it need not)."""
         return self._preflight
@@ -251,7 +260,7 @@ class LiveService:
                 s.mocap,
                 on_sample=post_to_loop(self._loop, self._on_mocap),
                 clock=self._clock,
-                session=self._zenoh_session,
+                session=self.zenoh_session,
             )
             self._mocap.start()
             self._supervisor = Supervisor(
@@ -459,7 +468,8 @@ class LiveService:
         tick = self.tick
         state = tick.state
         refusal = self._preflight_check(now) if state in PREFLIGHT_STATES else None
-        self._preflight = refusal
+        if state in PREFLIGHT_STATES:
+            self._preflight, self._preflight_ok = refusal, refusal is None
         self._auto_command(now, state, refusal)
         assert self._requests is not None
         inputs = TickInputs(
@@ -592,7 +602,7 @@ class LiveService:
     # ---- events and views ------------------------------------------------------------------------
 
     def _event(self, e: Event) -> None:
-        _log.info("%s: %s", e.kind, e.message)
+        _log.info("%s%s: %s", self._label, e.kind, e.message)
         if self._log is not None:
             self._log.event(self._clock(), e.kind, e.message, e.level)
 

@@ -263,13 +263,16 @@ MOCK_ALIGNMENT_ARGS = ("--ekf2-fusion-delay", "3", "--ev-alignment", "1")
 
 @dataclass
 class Lab:
-    """One test's mock vehicle, ports and calibration; starts ``fly`` against it."""
+    """One test's mock vehicle (or ``vehicles`` of them: ``start_mock("--formation", FILE)``,
+    vehicle i on each port + i, PX4 SITL's instance convention), ports and calibration; starts
+    ``fly`` against it. The per-vehicle calls take ``vehicle`` = i (default 0)."""
 
     work: Path
     cal_dir: Path
     gs_port: int
     mock_port: int
     control_port: int
+    vehicles: int = 1
     procs: list[Proc] = field(default_factory=list)
     mock: Proc | None = None
     wait_until = staticmethod(wait_until)
@@ -325,29 +328,36 @@ class Lab:
         return self.mock
 
     def control(
-        self, request: dict[str, Any], timeout_s: float = 2.0, attempts: int = 3
+        self,
+        request: dict[str, Any],
+        timeout_s: float = 2.0,
+        attempts: int = 3,
+        vehicle: int = 0,
     ) -> dict[str, Any]:
-        """One request on the mock's control channel (UDP: asked again if no answer comes)."""
+        """One request on the mock's control channel of ``vehicle`` (UDP: asked again if no
+        answer comes)."""
         for i in range(attempts):
             try:
-                return control_request(self.control_port, request, timeout_s=timeout_s)
+                return control_request(self.control_port + vehicle, request, timeout_s=timeout_s)
             except TimeoutError:
                 if i == attempts - 1:
                     raise
         raise AssertionError("unreachable")
 
-    def status(self) -> dict[str, Any]:
+    def status(self, vehicle: int = 0) -> dict[str, Any]:
         """The mock's status (PX4 state, true state, counters)."""
-        reply = self.control({"cmd": "status"})
+        reply = self.control({"cmd": "status"}, vehicle=vehicle)
         assert reply["ok"], reply
         return reply["status"]
 
-    def faults(self, changes: dict[str, Any], for_s: float | None = None) -> dict[str, Any]:
+    def faults(
+        self, changes: dict[str, Any], for_s: float | None = None, vehicle: int = 0
+    ) -> dict[str, Any]:
         """Change the mock's faults (for ``for_s`` seconds, or until changed back)."""
         req: dict[str, Any] = {"cmd": "faults", "set": changes}
         if for_s is not None:
             req["for_s"] = for_s
-        reply = self.control(req)
+        reply = self.control(req, vehicle=vehicle)
         assert reply["ok"], reply
         return reply
 
@@ -389,11 +399,11 @@ class Lab:
             args.append("--realtime")
         return Flight(self._spawn("fly", args, preexec_fn), log_path)
 
-    def wait_landed_disarmed(self, timeout_s: float) -> dict[str, Any]:
+    def wait_landed_disarmed(self, timeout_s: float, vehicle: int = 0) -> dict[str, Any]:
         """Until the mock says disarmed and on the ground; returns that status."""
 
         def landed() -> dict[str, Any] | None:
-            s = self.status()
+            s = self.status(vehicle)
             return s if (not s["armed"] and s["on_ground"]) else None
 
         return wait_until("the mock to be landed and disarmed", landed, timeout_s, 0.2)
@@ -409,15 +419,36 @@ class Lab:
             p.kill()
 
 
+def free_port_block(count: int) -> int:
+    """The first of ``count`` consecutive UDP ports on 127.0.0.1 that are free now."""
+    import socket
+
+    if count == 1:
+        return free_port()
+    for _ in range(100):
+        base = free_port()
+        if base + count > 65535:
+            continue
+        with contextlib.ExitStack() as stack:
+            try:
+                for port in range(base, base + count):
+                    sock = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
+                    sock.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return base
+    raise RuntimeError(f"no block of {count} free UDP ports found")
+
+
 @pytest.fixture
-def new_lab(tmp_path: Path) -> Iterator[Callable[[str], Lab]]:
-    """Makes labs (own calibration copy and free ports each) in ``tmp_path``/<name>; every
-    process of every lab is killed at teardown."""
+def new_lab(tmp_path: Path) -> Iterator[Callable[..., Lab]]:
+    """Makes labs (own calibration copy and free ports each; ``vehicles=N``: N consecutive
+    ports each) in ``tmp_path``/<name>; every process of every lab is killed at teardown."""
     import socket
 
     labs: list[Lab] = []
 
-    def make(name: str) -> Lab:
+    def make(name: str, vehicles: int = 1) -> Lab:
         work = tmp_path / name
         work.mkdir()
         cal = make_calibration_dir(
@@ -428,9 +459,10 @@ def new_lab(tmp_path: Path) -> Iterator[Callable[[str], Lab]]:
         lab = Lab(
             work=work,
             cal_dir=cal,
-            gs_port=free_port(),
-            mock_port=free_port(),
-            control_port=free_port(),
+            gs_port=free_port_block(vehicles),
+            mock_port=free_port_block(vehicles),
+            control_port=free_port_block(vehicles),
+            vehicles=vehicles,
         )
         labs.append(lab)
         return lab
@@ -451,9 +483,9 @@ def lab(new_lab: Callable[[str], Lab]) -> Lab:
 # ------------------------------------------------------------------------------ log checks
 
 
-def events(log: LogData) -> list[tuple[float, str, str]]:
-    """(t_s, kind, message) of every /events record."""
-    return [(e["t_s"], e["kind"], e["message"]) for e in log.topic("/events")]
+def events(log: LogData, ns: str = "") -> list[tuple[float, str, str]]:
+    """(t_s, kind, message) of every /events record (``ns``: a fleet vehicle's, "/quad2")."""
+    return [(e["t_s"], e["kind"], e["message"]) for e in log.topic(f"{ns}/events")]
 
 
 def event_times(log: LogData, kind: str, contains: str = "") -> list[float]:
@@ -465,12 +497,15 @@ OFFBOARD_MAIN_MODE = 6
 ARMED_FLAG = 128
 
 
-def offboard_armed_windows(log: LogData) -> list[tuple[float, float]]:
-    """Intervals during which the newest vehicle HEARTBEAT said OFFBOARD and armed."""
+def offboard_armed_windows(log: LogData, ns: str = "", sysid: int = 1) -> list[tuple[float, float]]:
+    """Intervals during which the newest vehicle HEARTBEAT said OFFBOARD and armed (``ns``,
+    ``sysid``: a fleet vehicle's namespace and system id)."""
     hbs = [
         m
-        for m in log.topic("/vehicle/telemetry")
-        if m["direction"] == "in" and m["name"] == "HEARTBEAT" and m["fields"].get("_sysid") == 1
+        for m in log.topic(f"{ns}/vehicle/telemetry")
+        if m["direction"] == "in"
+        and m["name"] == "HEARTBEAT"
+        and m["fields"].get("_sysid") == sysid
     ]
     windows: list[tuple[float, float]] = []
     start: float | None = None
@@ -489,21 +524,21 @@ def offboard_armed_windows(log: LogData) -> list[tuple[float, float]]:
     return windows
 
 
-def setpoint_times(log: LogData) -> list[float]:
+def setpoint_times(log: LogData, ns: str = "") -> list[float]:
     """When setpoints went on the wire (SET_ATTITUDE_TARGET / SET_POSITION_TARGET_LOCAL_NED)."""
     return [
         m["t_s"]
-        for m in log.topic("/vehicle/telemetry")
+        for m in log.topic(f"{ns}/vehicle/telemetry")
         if m["direction"] == "out"
         and m["name"] in ("SET_ATTITUDE_TARGET", "SET_POSITION_TARGET_LOCAL_NED")
     ]
 
 
-def max_setpoint_gap_in_offboard(log: LogData) -> float:
+def max_setpoint_gap_in_offboard(log: LogData, ns: str = "", sysid: int = 1) -> float:
     """The longest time PX4 went without a setpoint while OFFBOARD and armed, s."""
-    sent = setpoint_times(log)
+    sent = setpoint_times(log, ns)
     worst = 0.0
-    for a, b in offboard_armed_windows(log):
+    for a, b in offboard_armed_windows(log, ns, sysid):
         inside = [t for t in sent if a <= t <= b]
         points = [a, *inside, b]
         for t0, t1 in itertools.pairwise(points):

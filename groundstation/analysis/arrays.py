@@ -21,6 +21,15 @@ CRC checked); a topic's JSON is decoded in one call when first read, and each fi
 when first read. ``log.complete`` is true only for a closed, intact file; ``log.damage`` says
 what a damaged one lost. No pandas: numpy arrays per field are what the analysis needs, and
 ``pandas.DataFrame(dict(log[topic].fields))`` is one line away for those who want it.
+
+A fleet log (one MCAP for N vehicles, each vehicle's channels under ``/<name>``)::
+
+    log_vehicles("logs/fleet.mcap")                   # ("quad1", "quad2", "quad3")
+    q2 = load_log("logs/fleet.mcap", vehicle="quad2")
+    q2["/estimate"]                                   # the file's /quad2/estimate
+
+``vehicle=None`` (the default) reads the file as it is: a single-vehicle log, or a fleet log's
+every channel with its prefix (``/formation/separation``, ``/quad2/estimate``, ...).
 """
 
 from __future__ import annotations
@@ -33,6 +42,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from groundstation.edges.fleet_log import vehicle_view, vehicles
 from groundstation.edges.mcap_log import read_log
 from groundstation.edges.mcap_read import LogDamage, LogData, TopicRecords
 
@@ -252,12 +262,31 @@ class LogArrays(Mapping[str, ChannelArrays]):
     def __len__(self) -> int:
         return len(self.raw.topics)
 
+    @property
+    def vehicle(self) -> str | None:
+        """The fleet log's vehicle this is the view of (None: the whole file)."""
+        return self.raw.vehicle
+
+    @property
+    def vehicles(self) -> tuple[str, ...]:
+        """The vehicles of a fleet log; () for a single-vehicle log and a vehicle's view."""
+        return vehicles(self.raw)
+
     def pose_topics(self) -> list[str]:
         """The ``/mocap/<body>/pose`` channels, sorted."""
         return sorted(t for t in self.raw.topics if t.startswith("/mocap/") and t.endswith("/pose"))
 
 
-def load_log(path: str | Path) -> LogArrays:
+def load_log(path: str | Path, vehicle: str | None = None) -> LogArrays:
     """Read a log into arrays per channel (closed, truncated or damaged: see ``complete`` and
-    ``damage``); files that are not groundstation logs raise LogError."""
-    return LogArrays(read_log(path))
+    ``damage``); files that are not groundstation logs raise LogError.
+
+    ``vehicle``: one vehicle of a fleet log, its channels un-prefixed (LogError naming the log's
+    vehicles if it holds no such vehicle); None: the file as it is."""
+    raw = read_log(path)
+    return LogArrays(raw if vehicle is None else vehicle_view(raw, vehicle))
+
+
+def log_vehicles(path: str | Path) -> tuple[str, ...]:
+    """The vehicles of a fleet log, in instance order; () for a single-vehicle log."""
+    return vehicles(read_log(path))

@@ -1,6 +1,7 @@
 """Paper-style report of many logs: Markdown + self-contained HTML + PNG figures + JSON.
 
-``write_report(logs, out_dir)`` reads each log once, cuts it into trials (``segment.py``),
+``write_report(logs, out_dir)`` reads each log once (a fleet log: each vehicle's view of it, its
+trials judged on the vehicle's own mission), cuts it into trials (``segment.py``),
 computes each trial's metrics with the ``analyze`` definitions (a log holding one trial gives
 exactly its ``analyze --json`` record; a log holding several gives one record per trial), and
 groups trials by mission, then by controller and source (the run metadata's ``driver``: sim,
@@ -28,7 +29,7 @@ from groundstation.analysis.report_tables import (
     LoadedLog,
     Row,
     TrialResult,
-    load_trials,
+    load_log_trials,
     report_notes,
     summarize,
 )
@@ -74,7 +75,7 @@ def write_report(
         if progress is not None:
             progress(str(p))
         try:
-            loaded.append(load_trials(p, cache))
+            loaded.extend(load_log_trials(p, cache))
         except LogError as exc:
             # A log cut short or damaged before its trial is a fault to mention, not bad input.
             why = _unmeasurable(p)
@@ -141,13 +142,13 @@ def _representative_runs(
         (t for t in trials if t.mission_def.name == mission),
         key=lambda t: (not t.averaged, _seed_key(t), str(t.log), t.segment.index),
     )
-    by_path = {lg.arrays.path: lg for lg in loaded}
+    by_log = {(lg.arrays.path, lg.arrays.vehicle): lg for lg in loaded}
     for t in ranked:
         key = (t.controller, t.source)
         if key in seen:
             continue
         seen.add(key)
-        lg = by_path[t.log]
+        lg = by_log[(t.log, t.vehicle)]
         runs.append(
             FigureRun(
                 f"{t.controller} ({t.source})",

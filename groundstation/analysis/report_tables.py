@@ -24,6 +24,8 @@ from groundstation.analysis.segment import (
     trial_metrics,
 )
 from groundstation.core.missions import Mission
+from groundstation.edges.fleet_log import vehicle_view, vehicles
+from groundstation.edges.mcap_log import read_log
 from groundstation.errors import LogError
 
 CONTROLLER_ORDER = ("tube-mpc", "mpc", "lqr", "pid", "px4")
@@ -58,6 +60,13 @@ class TrialResult:
     selection)."""
     mission_def: Mission
     """The mission it was flown and is judged against (the one in force at its start)."""
+    vehicle: str | None = None
+    """The fleet log's vehicle that flew it (None: a single-vehicle log)."""
+
+    @property
+    def where(self) -> str:
+        """The log, and the vehicle of a fleet log, for messages."""
+        return str(self.log) if self.vehicle is None else f"{self.log} [{self.vehicle}]"
 
     @property
     def mission(self) -> str:
@@ -150,13 +159,32 @@ class Row:
     """Aborted or truncated trials, and trials of damaged logs (listed, not averaged)."""
 
 
-def load_trials(path: str | Path, missions: dict[str, Mission] | None = None) -> LoadedLog:
-    """Read one log and compute its trials' metrics (LogError on a bad log).
+def load_trials(
+    path: str | Path, missions: dict[str, Mission] | None = None, vehicle: str | None = None
+) -> LoadedLog:
+    """Read one log (``vehicle``: that vehicle of a fleet log) and compute its trials' metrics
+    (LogError on a bad log); see :func:`trials_of`."""
+    return trials_of(load_log(path, vehicle), missions)
+
+
+def load_log_trials(
+    path: str | Path, missions: dict[str, Mission] | None = None
+) -> list[LoadedLog]:
+    """Read one log once: a single-vehicle log's trials, or each vehicle's of a fleet log (one
+    :class:`LoadedLog` per vehicle, in instance order)."""
+    raw = read_log(path)
+    names = vehicles(raw)
+    if not names:
+        return [trials_of(LogArrays(raw), missions)]
+    return [trials_of(LogArrays(vehicle_view(raw, n)), missions) for n in names]
+
+
+def trials_of(arrays: LogArrays, missions: dict[str, Mission] | None = None) -> LoadedLog:
+    """A log's trials and their metrics (LogError if it holds none).
 
     ``missions`` caches parsed missions by their text across logs (a campaign's logs share a
     few missions, and validating one samples its whole reference).
     """
-    arrays = load_log(path)
     record = arrays.metadata.get("mission", {})
     text = record.get("text")
     # The name too: a formation's vehicles share the text, each flies its own shifted mission.
@@ -178,7 +206,9 @@ def load_trials(path: str | Path, missions: dict[str, Mission] | None = None) ->
     for seg in segments:
         m = seg.mission if seg.mission is not None else mission
         lm = trial_metrics(arrays, m, None if whole else seg)
-        results.append(TrialResult(arrays.path, seg, len(segments), lm.as_json(), m))
+        results.append(
+            TrialResult(arrays.path, seg, len(segments), lm.as_json(), m, arrays.vehicle)
+        )
     return LoadedLog(arrays=arrays, mission=mission, trials=results, spans=spans)
 
 
@@ -237,14 +267,17 @@ def columns_for(kind_step_like: bool) -> list[tuple[str, str, str]]:
 
 def report_notes(trials: Sequence[TrialResult], logs: Sequence[LoadedLog]) -> list[str]:
     notes: list[str] = []
+    seen: set[Path] = set()  # a fleet log's file-wide notes once, not once per vehicle
     for lg in logs:
         a = lg.arrays
-        if a.damage is not None:
+        first = a.path not in seen
+        seen.add(a.path)
+        if first and a.damage is not None:
             notes.append(
                 f"{a.path}: damaged: {a.damage.describe()}; its figures come from what could be "
                 "read, and its trials are listed but left out of the means."
             )
-        elif not a.complete:
+        elif first and not a.complete:
             end = "no message" if a.end_t_s is None else f"t = {a.end_t_s:.3f} s"
             notes.append(
                 f"{a.path}: the log ends at {end} without its closing summary (cut short, e.g. by a crash); "
@@ -263,7 +296,7 @@ def report_notes(trials: Sequence[TrialResult], logs: Sequence[LoadedLog]) -> li
         if t.segment.status != "complete":
             w = t.record["window_s"]
             notes.append(
-                f"{t.log} trial {t.segment.index + 1}: {t.segment.status} ({t.segment.reason}); "
+                f"{t.where} trial {t.segment.index + 1}: {t.segment.status} ({t.segment.reason}); "
                 f"metrics cover mission time [{w[0]:.2f}, {w[1]:.2f}] s and are left out of the means."
             )
     return notes

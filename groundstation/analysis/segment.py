@@ -525,6 +525,7 @@ def trial_metrics(
         complete=log.complete,
         end_t_s=log.end_t_s,
         damage=log.damage,
+        vehicle=log.vehicle,
         window_s=(float(mt[sel][0]), float(mt[sel][-1])),
         metrics=TrackingMetrics(
             rmse_m=track.rmse_m,

@@ -7,10 +7,13 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
+from groundstation.analysis.arrays import LogArrays
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.formation import vehicle_mission
 from groundstation.core.metrics import StepMetrics, TrackingMetrics
 from groundstation.core.missions import Mission
+from groundstation.edges.fleet_log import select_vehicle, vehicle_view, vehicles
+from groundstation.edges.mcap_log import read_log
 from groundstation.edges.mcap_read import LogDamage
 from groundstation.errors import LogError, MissionError
 
@@ -45,6 +48,9 @@ class LogMetrics:
     scope: str = ""
     """What part of the log is measured when it is not the whole trial window ('' otherwise),
     for the text output; not in the JSON record."""
+    vehicle: str | None = None
+    """The fleet log's vehicle measured (None: a single-vehicle log); in the JSON record only
+    when set."""
 
     def as_json(self) -> dict[str, Any]:
         """The ``analyze --json`` record (keys fixed by the docs)."""
@@ -60,8 +66,10 @@ class LogMetrics:
                 "settling_time_s": s.settling_time_s,
             }
 
-        return {
-            "log": str(self.path),
+        record: dict[str, Any] = {"log": str(self.path)}
+        if self.vehicle is not None:
+            record["vehicle"] = self.vehicle
+        return record | {
             "mission": self.mission,
             "kind": self.kind,
             "controller": self.controller,
@@ -105,8 +113,40 @@ def own_mission(mission: Mission, recorded_name: str) -> Mission:
     return mission
 
 
-def analyze_log(path: str | Path) -> LogMetrics:
-    """Metrics of one log (read whole, truncated logs included).
+def analyze_log(path: str | Path, vehicle: str | None = None) -> LogMetrics:
+    """Metrics of one log (read whole, truncated logs included); see :func:`analyze_arrays`.
+
+    ``vehicle``: one vehicle of a fleet log (LogError naming the log's vehicles if it has no such
+    vehicle); None: a single-vehicle log (a fleet log then raises LogError naming its vehicles:
+    :func:`analyze_vehicles` measures them all).
+    """
+    return analyze_arrays(LogArrays(select_vehicle(read_log(path), vehicle)))
+
+
+def analyze_vehicles(path: str | Path) -> dict[str, LogMetrics]:
+    """Every vehicle of a fleet log, by name in instance order (the file read once), each
+    exactly as ``analyze_log(path, vehicle=name)``; LogError for a single-vehicle log."""
+    raw = read_log(path)
+    names = vehicles(raw)
+    if not names:
+        raise LogError(
+            f"{raw.path}: a single-vehicle log, no vehicles: analyze_log(path) measures it"
+        )
+    return {name: analyze_arrays(LogArrays(vehicle_view(raw, name))) for name in names}
+
+
+def analyze_each(path: str | Path, vehicle: str | None = None) -> list[LogMetrics]:
+    """What ``analyze LOG [--vehicle NAME]`` measures: a single-vehicle log's metrics, a fleet
+    log's ``vehicle``'s, or every vehicle's of a fleet log (``vehicle`` None; instance order)."""
+    raw = read_log(path)
+    names = vehicles(raw) if vehicle is None else (vehicle,)
+    if not names:
+        return [analyze_arrays(LogArrays(raw))]
+    return [analyze_arrays(LogArrays(vehicle_view(raw, name))) for name in names]
+
+
+def analyze_arrays(log: LogArrays) -> LogMetrics:
+    """Metrics of a log read (a single-vehicle log or a fleet log's vehicle view).
 
     A log without selection events: the whole trial window against the metadata's mission. A
     log with selections (the mission or controller changed on the ground between trials): the
@@ -115,7 +155,6 @@ def analyze_log(path: str | Path) -> LogMetrics:
     metrics (analysis/segment.py), so the report's numbers and ``analyze --json`` cannot drift
     apart.
     """
-    from groundstation.analysis.arrays import load_log
     from groundstation.analysis.segment import (
         analyzed_trial,
         segment_log,
@@ -123,7 +162,6 @@ def analyze_log(path: str | Path) -> LogMetrics:
         trial_metrics,
     )
 
-    log = load_log(path)
     spans = spans_of_log(log)
     if len(spans) == 1:
         return trial_metrics(log, spans[0].mission, None)

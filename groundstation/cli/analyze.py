@@ -4,6 +4,10 @@ paper-style report (Markdown, self-contained HTML, PNG figures, JSON) of many lo
 One record per log. A log whose mission or controller was changed on the ground between trials
 (``selection`` events of the live service) is measured on its last trial, against the mission
 and with the controller in force then; the report (``--report``) has one record per trial.
+
+A fleet log (one MCAP for N vehicles, each vehicle's channels under ``/<name>``) is measured
+vehicle by vehicle, one record each (with a ``vehicle`` key), in instance order; ``--vehicle
+NAME`` measures that one vehicle of every LOG.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ import json
 import sys
 import time
 
-from groundstation.analysis.trial import LogMetrics, analyze_log
+from groundstation.analysis.trial import LogMetrics, analyze_each
 from groundstation.cli.sim import print_metrics
 
 
@@ -44,6 +48,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "and source, mean +/- std over repeats",
     )
     p.add_argument("--no-figures", action="store_true", help="with --report: tables only (faster)")
+    p.add_argument(
+        "--vehicle",
+        metavar="NAME",
+        default=None,
+        help="measure this vehicle of each fleet LOG (default: every vehicle of a fleet log, one "
+        "record each; an unknown NAME is an error naming the log's vehicles)",
+    )
     p.set_defaults(func=run)
 
 
@@ -51,13 +62,15 @@ def run(args: argparse.Namespace) -> int:
     """Analyze every log; the first bad log stops with its one-line error."""
     if getattr(args, "report", None):
         return _report(args)
-    measured = [analyze_log(p) for p in args.logs]
+    vehicle = getattr(args, "vehicle", None)
+    measured = [lm for p in args.logs for lm in analyze_each(p, vehicle)]
     results = [lm.as_json() for lm in measured]
     if args.json:
         print(json.dumps(results, indent=2))
         return 0
     for lm, r in zip(measured, results, strict=True):
-        print(f"{r['log']}: {r['mission']} with {r['controller']} (seed {r['seed']}){_status(lm)}")
+        log = r["log"] if lm.vehicle is None else f"{r['log']} [{lm.vehicle}]"
+        print(f"{log}: {r['mission']} with {r['controller']} (seed {r['seed']}){_status(lm)}")
         if lm.damage is not None:
             print(f"  DAMAGED, figures from what could be read: {lm.damage.describe()}")
         if lm.scope:

@@ -22,6 +22,12 @@ Three outcomes, never a fourth:
   match its digest, or a record cannot be parsed where the file does not end; the damaged chunks
   are skipped (so a trial is read with a gap), and :class:`LogDamage` says where and how many
   messages were lost.
+
+Fleet logs (one MCAP for N vehicles) hold each vehicle's channels under ``/<name>``
+(``/quad2/estimate``, ``/quad2/mocap/quad2/pose``) beside fleet-level ones (``/events``,
+``/formation/separation``); ``edges/fleet_log.py`` names the vehicles and gives one vehicle's
+view, a :class:`LogData` (``vehicle`` set) whose channels are un-prefixed, exactly as that
+vehicle's own single-vehicle log would hold them.
 """
 
 from __future__ import annotations
@@ -222,6 +228,9 @@ class LogData:
     """True if every metadata record read was checked against what was written (by the data
     section's CRC or by the writer's digest); false for a log cut short that has no digest
     (written before it existed): metadata unchecked, it may differ from what was written."""
+    vehicle: str | None = None
+    """The vehicle of a fleet log this is the view of (``edges/fleet_log.py``), None for the
+    whole file."""
 
     @property
     def messages(self) -> Mapping[str, list[dict[str, Any]]]:

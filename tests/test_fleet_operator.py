@@ -7,15 +7,21 @@ import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
 from groundstation.cli.fly import settings_from_args
 from groundstation.core.flight_fsm import FlightState
 from groundstation.core.formation import FormationRule
-from groundstation.core.live_view import CommandKind
+from groundstation.core.live_view import CommandKind, OperatorCommand
 from groundstation.errors import UsageError
-from groundstation.live.fleet import fleet_metadata, instance_url, vehicle_settings
+from groundstation.live.fleet import (
+    FleetService,
+    fleet_metadata,
+    instance_url,
+    vehicle_settings,
+)
 from groundstation.live.fleet_operator import (
     FleetConfig,
     FleetOperator,
@@ -336,3 +342,53 @@ def test_fly_refuses_a_one_vehicle_test_hook_for_a_formation_in_one_line(tmp_pat
     ]
     assert main(argv) == 2
     assert not (tmp_path / "x.mcap").exists()
+
+
+class _FakeService:
+    """What FleetService reads of and sends to a vehicle's LiveService."""
+
+    def __init__(self, state: S) -> None:
+        self.tick = SimpleNamespace(
+            state=state, ready_for_trial=False, flew=False, trial_completed=False
+        )
+        self.px4 = SimpleNamespace(armed=False)
+        self.preflight_ok = True
+        self.last_pose = None
+        self.commands: list[CommandKind] = []
+        self.stops: list[int | None] = []
+
+    def command(self, cmd: OperatorCommand) -> None:
+        self.commands.append(cmd.kind)
+
+    def request_stop(self, signum: int | None = None) -> None:
+        self.stops.append(signum)
+
+
+def _fleet_with_fakes(tmp_path: Path) -> tuple[FleetService, dict[str, _FakeService]]:
+    fleet = FleetService(_formation_settings(tmp_path))
+    fakes = {n: _FakeService(S.IDLE) for n in NAMES}
+    fleet.services = fakes  # type: ignore[assignment]
+    return fleet, fakes
+
+
+def test_the_fleet_queues_its_operators_commands_into_each_vehicle(tmp_path: Path) -> None:
+    fleet, fakes = _fleet_with_fakes(tmp_path)
+    fleet.monitor_once(0.0)
+    assert all(f.commands == [K.ARM] for f in fakes.values())
+    for f in fakes.values():
+        f.tick.state, f.px4.armed = S.ARMED, True
+    fleet.monitor_once(0.5)
+    assert all(f.commands == [K.ARM, K.TAKEOFF] for f in fakes.values())
+    # A formation command from a view (the loop's side of submit) goes through the operator.
+    fleet._command(None, OperatorCommand(K.LAND))
+    fleet.monitor_once(0.6)
+    assert all(f.commands[-1] == K.LAND for f in fakes.values())
+    fleet._command("quad2", OperatorCommand(K.ABORT))
+    assert fakes["quad2"].commands[-1] == K.ABORT and fakes["quad1"].commands[-1] == K.LAND
+
+
+def test_a_signal_stops_every_vehicle_and_a_second_one_again(tmp_path: Path) -> None:
+    fleet, fakes = _fleet_with_fakes(tmp_path)
+    fleet.request_stop(2)
+    fleet.request_stop(2)
+    assert all(f.stops == [2, 2] for f in fakes.values())

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from groundstation.analysis.arrays import load_log, log_vehicles
+from groundstation.analysis.replay import counterfactual
 from groundstation.analysis.report import write_report
 from groundstation.analysis.segment import mission_of_log, segment_log
 from groundstation.analysis.trial import analyze_each, analyze_log, analyze_vehicles
@@ -266,3 +267,18 @@ def test_the_report_has_every_vehicle_s_trial(fleet, tmp_path: Path) -> None:
     for name in NAMES:
         rec = by_vehicle[name].analyze_record()
         assert rec == analyze_log(path, vehicle=name).as_json()
+
+
+def test_a_vehicle_of_a_fleet_log_is_re_run_as_its_own_log(fleet, tmp_path: Path) -> None:
+    _, path, runs = fleet
+    via_fleet = counterfactual(path, "pid", tmp_path / "cf-fleet.mcap", vehicle="quad3")
+    via_own = counterfactual(runs["quad3"], "pid", tmp_path / "cf-own.mcap")
+    assert via_fleet.ticks == via_own.ticks > 50
+    assert via_fleet.accel_diff_rms_mps2 == pytest.approx(via_own.accel_diff_rms_mps2, rel=1e-9)
+    # the re-run is a single-vehicle log of quad3's own mission
+    assert log_vehicles(via_fleet.out_path) == ()
+    own = mission_of_log(load_log(via_fleet.out_path))
+    assert own.name == "fleet_takeoff/quad3" and own.formation is None
+    with pytest.raises(LogError, match="a fleet log of 3 vehicles"):
+        counterfactual(path, "pid", tmp_path / "cf.mcap")
+    assert cli_main(["replay", str(path), "--quiet"]) == 2

@@ -54,6 +54,7 @@ from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import VehicleParams
 from groundstation.core.signals import AttitudeSetpoint, Estimate, FloatArray, Preview
 from groundstation.core.tick_record import TickLog, TickRecord
+from groundstation.edges.fleet_log import select_vehicle
 from groundstation.edges.mcap_log import LogData, LogWriter, read_log
 from groundstation.edges.run_metadata import jsonable
 from groundstation.errors import LogError
@@ -430,9 +431,11 @@ def counterfactual(
     *,
     controllers: ControllersConfig | None = None,
     params: VehicleParams | None = None,
+    vehicle: str | None = None,
 ) -> CounterfactualResult:
-    """Re-run ``controller`` open loop on the logged estimates and references; log to ``out``."""
-    raw = read_log(src)
+    """Re-run ``controller`` open loop on the logged estimates and references; log to ``out``
+    (``vehicle``: that vehicle of a fleet log, written as a single-vehicle log)."""
+    raw = select_vehicle(read_log(src), vehicle)
     mission = first_trial_span(LogArrays(raw)).mission
     prm = params if params is not None else params_of(raw)
     cfg = controllers if controllers is not None else controllers_of(raw)
@@ -604,12 +607,16 @@ def _body_of(raw: LogData) -> str:
     return "body"
 
 
-def plot_counterfactual(original: str | Path, replayed: str | Path, png: str | Path) -> Path:
-    """Overlay the commanded acceleration per axis: as flown vs as the re-run controller would."""
+def plot_counterfactual(
+    original: str | Path, replayed: str | Path, png: str | Path, vehicle: str | None = None
+) -> Path:
+    """Overlay the commanded acceleration per axis: as flown (``vehicle``: by that vehicle of a
+    fleet log) vs as the re-run controller would."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    a, b = LogArrays(read_log(original)), LogArrays(read_log(replayed))
+    a = LogArrays(select_vehicle(read_log(original), vehicle))
+    b = LogArrays(read_log(replayed))
     fig = Figure(figsize=(8.0, 6.5))
     FigureCanvasAgg(fig)
     axes = fig.subplots(3, 1, sharex=True)

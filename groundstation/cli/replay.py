@@ -26,6 +26,7 @@ from groundstation.analysis.replay import Player, counterfactual, plot_counterfa
 from groundstation.cli.calibration_options import add_airframe_option
 from groundstation.core.controllers.registry import SIM_CONTROLLERS
 from groundstation.core.live_view import LiveSnapshot, MissionView
+from groundstation.edges.fleet_log import select_vehicle
 from groundstation.edges.mcap_log import read_log
 from groundstation.errors import UsageError
 
@@ -47,6 +48,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--dashboard", action="store_true", help="also show it on the viser dashboard")
     p.add_argument("--port", type=int, default=8080, help="dashboard port (default 8080)")
     p.add_argument("--quiet", action="store_true", help="no terminal status line")
+    p.add_argument(
+        "--vehicle", metavar="NAME", default=None, help="a fleet log's vehicle to play or re-run"
+    )
     p.add_argument(
         "--controller",
         default=None,
@@ -144,14 +148,19 @@ def _counterfactual(args: argparse.Namespace) -> int:
             f"--controller {args.controller!r}: unknown controller (allowed: {', '.join(SIM_CONTROLLERS)})"
         )
     src = Path(args.log)
-    out = Path(args.out) if args.out else src.with_name(f"{src.stem}-cf-{args.controller}.mcap")
+    own = "" if args.vehicle is None else f"-{args.vehicle}"
+    out = (
+        Path(args.out) if args.out else src.with_name(f"{src.stem}{own}-cf-{args.controller}.mcap")
+    )
     controllers = params = None
     if args.calibration is not None:
         from groundstation.config.calibration_dir import load_calibration
 
         cal = load_calibration(args.calibration)
         controllers, params = cal.controllers, cal.params
-    res = counterfactual(src, args.controller, out, controllers=controllers, params=params)
+    res = counterfactual(
+        src, args.controller, out, controllers=controllers, params=params, vehicle=args.vehicle
+    )
     print(
         f"{src}: re-ran {res.controller} (flown: {res.original_controller or 'unknown'}) on "
         f"{res.ticks} ticks, open loop; |u_cf - u_flown| rms {res.accel_diff_rms_mps2:.4f} m/s^2, "
@@ -159,7 +168,7 @@ def _counterfactual(args: argparse.Namespace) -> int:
     )
     print(f"counterfactual log: {res.out_path}")
     if args.plot:
-        print(f"overlay: {plot_counterfactual(src, res.out_path, args.plot)}")
+        print(f"overlay: {plot_counterfactual(src, res.out_path, args.plot, args.vehicle)}")
     return 0
 
 
@@ -172,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
     """Play, or re-run a controller."""
     if args.controller is not None:
         return _counterfactual(args)
-    raw = read_log(args.log)
+    raw = select_vehicle(read_log(args.log), args.vehicle)
     views: list[Any] = []
     console = None
     if not args.quiet:

@@ -47,14 +47,20 @@ def vehicles_of(
     metadata: Mapping[str, Mapping[str, str]], channels: Iterable[str]
 ) -> tuple[str, ...]:
     """The vehicles a log holds: those its ``formation`` metadata record lists (fields read as
-    JSON), in its order (the instance order), then any other with a ``/<name>/control/setpoint``
-    channel, in ``channels``' order. () for a single-vehicle log."""
-    names: list[str] = []
+    JSON) that have a ``/<name>/...`` channel, in its order (the instance order), then any other
+    with a ``/<name>/control/setpoint`` channel, in ``channels``' order. () for a single-vehicle
+    log."""
+    channels = list(channels)
+    listed: list[str] = []
     for text in metadata.get(FORMATION_RECORD, {}).values():
         try:
-            names += _names_in(orjson.loads(text))
+            listed += _names_in(orjson.loads(text))
         except orjson.JSONDecodeError:
             continue
+    # A listed vehicle without a channel has nothing to read (and a vehicle's view written back
+    # as a log of its own keeps the record with un-prefixed channels: no vehicles).
+    prefixes = {t[1:].split("/", 1)[0] for t in channels if t.count("/") >= 2}
+    names = [n for n in listed if n in prefixes]
     for topic in channels:
         if topic.endswith(VEHICLE_MARKER_CHANNEL) and topic.count("/") == 3:
             names.append(topic[1 : -len(VEHICLE_MARKER_CHANNEL)])

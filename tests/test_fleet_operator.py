@@ -353,7 +353,8 @@ class _FakeService:
         )
         self.px4 = SimpleNamespace(armed=False)
         self.preflight_ok = True
-        self.last_pose = None
+        self.last_pose: SimpleNamespace | None = None
+        self.s = SimpleNamespace(mocap_stale_s=0.1)
         self.commands: list[CommandKind] = []
         self.stops: list[int | None] = []
 
@@ -392,3 +393,10 @@ def test_a_signal_stops_every_vehicle_and_a_second_one_again(tmp_path: Path) -> 
     fleet.request_stop(2)
     fleet.request_stop(2)
     assert all(f.stops == [2, 2] for f in fakes.values())
+
+
+def test_a_stale_pose_is_no_position_to_keep_apart(tmp_path: Path) -> None:
+    fleet, fakes = _fleet_with_fakes(tmp_path)
+    fakes["quad1"].last_pose = SimpleNamespace(p_world_m=(1.0, 2.0, 3.0), t_arrival_s=10.0)
+    assert fleet.status("quad1", 10.05).p_world_m == (1.0, 2.0, 3.0)
+    assert fleet.status("quad1", 10.2).p_world_m is None

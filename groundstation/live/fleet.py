@@ -297,11 +297,14 @@ class FleetService:
 
     # ---- the formation ---------------------------------------------------------------------------
 
-    def status(self, name: str) -> VehicleStatus:
-        """Vehicle ``name`` as the fleet's operator sees it now."""
+    def status(self, name: str, now: float) -> VehicleStatus:
+        """Vehicle ``name`` as the fleet's operator sees it at ``now`` (a stale pose is none:
+        a vehicle whose mocap is lost has no position to keep apart)."""
         svc = self.services[name]
         task = self._tasks.get(name)
         pose = svc.last_pose
+        if pose is not None and now - pose.t_arrival_s >= svc.s.mocap_stale_s:
+            pose = None
         tick = svc.tick
         return VehicleStatus(
             name=name,
@@ -317,7 +320,7 @@ class FleetService:
 
     def monitor_once(self, now: float) -> None:
         """One step of the formation: the operator's commands, its events, the separation."""
-        statuses = [self.status(n) for n in self.vehicles]
+        statuses = [self.status(n, now) for n in self.vehicles]
         step = self.operator.step(now, statuses)
         for e in step.events:
             self._event(e)

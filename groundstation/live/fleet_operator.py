@@ -98,7 +98,7 @@ class VehicleStatus:
     ended: bool = False
     """Its run is over (its service stopped)."""
     p_world_m: Vec3 | None = None
-    """Its newest mocap position, world ENU, m (None before the first)."""
+    """Its newest mocap position, world ENU, m (None before the first, or stale)."""
 
 
 @dataclass(frozen=True)

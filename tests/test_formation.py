@@ -385,6 +385,11 @@ def test_sim_flies_one_vehicle_of_a_formation(
     ref = load_log(log)["/reference"]["p_world_m"]
     # quad3's circle: centre (1.2, 0), radius 0.5
     assert np.all(np.abs(np.hypot(ref[:, 0] - 1.2, ref[:, 1]) - 0.5) < 1e-9)
+    first = tmp_path / "q1.mcap"
+    assert cli_main(["sim", str(short), "--controller", "lqr", "--log", str(first), "--json"]) == 0
+    captured = capsys.readouterr()
+    assert '"mission": "formation_circle/quad1"' in captured.out
+    assert "the fast sim flies one vehicle: quad1's own mission" in captured.err
     assert cli_main(["sim", str(short), "--vehicle", "quad9", "--log", str(log)]) == 2
     err = capsys.readouterr().err
     assert "--vehicle 'quad9': no such vehicle" in err and "quad1, quad2, quad3" in err

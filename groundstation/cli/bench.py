@@ -10,8 +10,10 @@ on the dashboard vs none, alternating flights), ``fuzz`` (generated bad inputs p
 missions, calibration, mocap packets, MAVLink to the ground station and to the mock vehicle;
 counts of ok, refused, tracebacks, hangs, silently wrong;
 exit 1 if any of the last three), ``soak`` (load: mocap at 1 kHz with CPU hogs, missed ticks
-and latency; soak: a long flight, memory slopes and socket queues). The machine is shared:
-figures are medians over repeats.
+and latency; soak: a long flight, memory slopes and socket queues), ``vehicles`` (N = 1, 2, 4,
+6, 8, 10 vehicles hovering in formation against ``mock --formation``, one fleet ``fly``: step
+p50/p99 over all vehicles' ticks, missed ticks, the largest N with p99 <= 5 ms and none missed).
+The machine is shared: figures are medians over repeats.
 """
 
 from __future__ import annotations
@@ -32,7 +34,9 @@ from groundstation.config.mission_loader import load_mission
 from groundstation.errors import UsageError
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
-SECTIONS = ("sim", "controllers", "tube", "campaign", "log", "e2e", "dashboard", "fuzz", "soak")
+SECTIONS = (
+    "sim", "controllers", "tube", "campaign", "log", "e2e", "dashboard", "fuzz", "soak", "vehicles"
+)  # fmt: skip
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -81,6 +85,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--hogs", type=int, default=2, help="soak: CPU hogs during the load flight (default 2)"
+    )
+    p.add_argument(
+        "--vehicle-counts",
+        default="1,2,4,6,8,10",
+        metavar="N,N,...",
+        help="vehicles: the fleet sizes flown, each 1..10 (default 1,2,4,6,8,10)",
     )
     p.add_argument("--calibration", default=None, help="calibration directory")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -196,6 +206,14 @@ def run(args: argparse.Namespace) -> int:
             calibration=args.calibration,
             progress=_progress,
         )
+    if "vehicles" in sections:
+        from groundstation.bench.fleet import bench_vehicle_count, parse_counts
+
+        counts = parse_counts(args.vehicle_counts)
+        with tempfile.TemporaryDirectory() as tmp:
+            figures["vehicles"] = bench_vehicle_count(
+                counts=counts, calibration=args.calibration, work=Path(tmp), progress=_progress
+            )
     failed = 1 if figures.get("fuzz", {}).get("failures") else 0
     if args.json:
         print(json.dumps(figures, indent=2))
@@ -255,6 +273,10 @@ def _print(f: dict[str, Any]) -> None:
         from groundstation.bench.soak import format_load_and_soak
 
         print(format_load_and_soak(f["soak"]))
+    if "vehicles" in f:
+        from groundstation.bench.fleet import format_vehicle_count
+
+        print(format_vehicle_count(f["vehicles"]))
 
 
 def _progress(message: str) -> None:

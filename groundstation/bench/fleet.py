@@ -1,0 +1,349 @@
+"""Vehicle-count bench: how many vehicles one machine flies at 30 Hz against the mock.
+
+For each N (1, 2, 4, 6, 8, 10 by default) a hover formation mission of N vehicles (a row 1 m
+apart at 1 m height, :func:`hover_formation_text`) is written to a temporary directory and flown
+by one fleet ground station (``groundstation fly``, a subprocess) against ``groundstation mock
+--formation`` (another subprocess: N PX4 look-alikes and N rigid bodies, one zenoh session), each
+on its own block of free ports (PX4 SITL's instance convention from a free base). From the
+flight's log, over every vehicle's trial ticks:
+
+* **step latency**: ``/<vehicle>/control/diagnostics`` ``step_latency_s`` (the tick's estimate ->
+  setpoint computation, wall clock), p50/p99/max over all vehicles' ticks together;
+* **missed ticks**: deadlines without a tick (gaps longer than 1.5 periods in each vehicle's
+  trial ticks, summed), and ``fly``'s own count where its summary gives one.
+
+The verdict is the largest N with step p99 <= 5 ms and no missed tick (issue 15: goal 10). With
+``realtime`` (root or CAP_SYS_NICE) both processes run under SCHED_FIFO as a lab would run them.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import random
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from groundstation.config.calibration_copy import make_calibration_dir
+from groundstation.core.formation import MAX_VEHICLES
+from groundstation.edges.mcap_log import read_log
+from groundstation.edges.ports import free_port
+from groundstation.edges.realtime import realtime_permitted
+from groundstation.errors import BenchError, UsageError
+
+Progress = Callable[[str], None]
+
+VEHICLE_COUNTS = (1, 2, 4, 6, 8, 10)
+"""The N flown by default."""
+STEP_P99_LIMIT_S = 0.005
+"""Issue 15's bound on the step latency p99 (with no missed tick)."""
+SPACING_M = 1.0
+"""Distance between neighbours in the hover row, m (the formation's minimum is 0.8 m)."""
+
+
+def hover_formation_text(name: str, count: int, rate_hz: float, duration_s: float) -> str:
+    """A formation of ``count`` vehicles hovering in a row along x, ``SPACING_M`` apart, centred
+    on (0, 0, 1) m, for a ``duration_s`` trial; no simulated disturbance; a geofence around the
+    row."""
+    half_x = 0.5 * (count - 1) * SPACING_M + 1.0
+    vehicles = "".join(
+        f'\n[[formation.vehicle]]\nname = "quad{i + 1}"\n'
+        f"offset_m = [{(i - 0.5 * (count - 1)) * SPACING_M:.3f}, 0.0, 0.0]\n"
+        for i in range(count)
+    )
+    return f"""[mission]
+name = "{name}"
+kind = "fan"
+rate_hz = {rate_hz}
+yaw_deg = 0.0
+duration_s = {duration_s}
+
+[geofence]
+min_m = [{-half_x:.3f}, -1.8, 0.0]
+max_m = [{half_x:.3f}, 1.8, 2.0]
+
+[disturbance]
+paper_sigma = false
+
+[fan]
+hover_m = [0.0, 0.0, 1.0]
+
+[formation]
+min_separation_m = 0.8
+on_failsafe = "land"
+hold_timeout_s = 10.0
+{vehicles}"""
+
+
+def free_port_block(count: int, *, kind: int = socket.SOCK_DGRAM) -> int:
+    """A base port whose ``count`` consecutive ports on 127.0.0.1 are all free now."""
+    rng = random.Random()
+    for _ in range(200):
+        base = rng.randrange(20000, 60000 - count)
+        socks: list[socket.socket] = []
+        try:
+            for p in range(base, base + count):
+                s = socket.socket(socket.AF_INET, kind)
+                socks.append(s)
+                s.bind(("127.0.0.1", p))
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in socks:
+                s.close()
+    raise BenchError(f"no block of {count} free ports found")
+
+
+def _pct(xs: Sequence[float], q: float) -> float | None:
+    return float(np.percentile(np.asarray(xs), q)) if len(xs) else None
+
+
+def _ms(x: float | None) -> float | None:
+    return None if x is None else 1e3 * x
+
+
+@contextlib.contextmanager
+def _process(cmd: Sequence[str], log_file: Path) -> Iterator[subprocess.Popen[bytes]]:
+    with log_file.open("wb") as out:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
+        try:
+            yield proc
+        finally:
+            if proc.poll() is None:
+                proc.terminate()
+                try:
+                    proc.wait(10.0)
+                except subprocess.TimeoutExpired:
+                    proc.kill()
+                    proc.wait()
+
+
+def _tail(path: Path, lines: int = 12) -> str:
+    return "\n".join(path.read_text(errors="replace").strip().splitlines()[-lines:])
+
+
+def vehicle_figures(log_path: Path, names: Sequence[str | None], rate_hz: float) -> dict[str, Any]:
+    """Step latencies and missed ticks over each vehicle's trial ticks in a fleet log (a name
+    None: a single-vehicle log, channels un-prefixed)."""
+    log = read_log(log_path)
+    period = 1.0 / rate_hz
+    latencies: list[float] = []
+    per_vehicle: dict[str, dict[str, Any]] = {}
+    for name in names:
+        prefix = "" if name is None else f"/{name}"
+        events = log.topic(f"{prefix}/events")
+        starts = [e["t_s"] for e in events if e["kind"] == "trial_start"]
+        ends = [e["t_s"] for e in events if e["kind"] == "trial_end"]
+        if not starts:
+            raise BenchError(f"{log_path}: {name} never started its trial")
+        t0 = starts[0]
+        t1 = ends[0] if ends else float(log.end_t_s or t0)
+        diags = [d for d in log.topic(f"{prefix}/control/diagnostics") if t0 <= d["t_s"] <= t1]
+        lat = [float(d["step_latency_s"]) for d in diags if d.get("step_latency_s") is not None]
+        t = np.array([d["t_s"] for d in diags])
+        gaps = np.diff(t) / period if t.size > 1 else np.zeros(0)
+        missed = int(np.sum(np.maximum(np.round(gaps) - 1.0, 0.0)))
+        latencies += lat
+        per_vehicle[name or "vehicle"] = {
+            "trial_ticks": len(diags),
+            "missed_ticks": missed,
+            "step_p99_ms": _ms(_pct(lat, 99)),
+        }
+    return {
+        "ticks": len(latencies),
+        "step_p50_ms": _ms(_pct(latencies, 50)),
+        "step_p99_ms": _ms(_pct(latencies, 99)),
+        "step_max_ms": _ms(max(latencies)) if latencies else None,
+        "missed_ticks": sum(v["missed_ticks"] for v in per_vehicle.values()),
+        "per_vehicle": per_vehicle,
+    }
+
+
+def hover_single_text(name: str, rate_hz: float, duration_s: float) -> str:
+    """The one-vehicle case (a formation has at least two): the same hover at (0, 0, 1) m."""
+    text = hover_formation_text(name, 2, rate_hz, duration_s)
+    return text[: text.index("[formation]")]
+
+
+def _wait_for_line(path: Path, text: str, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        if proc.poll() is not None:
+            raise BenchError(f"the mock exited {proc.returncode} at start:\n{_tail(path)}")
+        time.sleep(0.2)
+    raise BenchError(f"the mock did not come up in {timeout_s:.0f} s:\n{_tail(path)}")
+
+
+def fly_fleet_once(
+    count: int,
+    *,
+    work: Path,
+    calibration: Path | None,
+    controller: str,
+    rate_hz: float,
+    duration_s: float,
+    realtime: bool,
+) -> dict[str, Any]:
+    """One flight of ``count`` vehicles: the mock and ``fly`` as subprocesses; its figures."""
+    name = f"bench_fleet_{count}"
+    run_dir = work / name
+    cal_dir = make_calibration_dir(
+        run_dir / "calibration", zenoh_port=free_port(socket.SOCK_STREAM), source=calibration
+    )
+    mission = run_dir / f"{name}.toml"
+    if count == 1:
+        mission.write_text(hover_single_text(name, rate_hz, duration_s))
+        names: tuple[str | None, ...] = (None,)
+        layout = ["--start", "0,0,0"]
+    else:
+        mission.write_text(hover_formation_text(name, count, rate_hz, duration_s))
+        names = tuple(f"quad{i + 1}" for i in range(count))
+        layout = ["--formation", str(mission)]
+    gs_base, mock_base = free_port_block(count), free_port_block(count)
+    rt = ["--realtime"] if realtime else []
+    mock_cmd = [
+        sys.executable, "-m", "groundstation", "mock", *layout,
+        "--calibration", str(cal_dir), "--ports", f"{mock_base}:{gs_base}",
+        "--control-port", "-1", "--ekf2-fusion-delay", "3", "--ev-alignment", "1", *rt,
+    ]  # fmt: skip
+    log_path = run_dir / f"{name}.mcap"
+    fly_cmd = [
+        sys.executable, "-m", "groundstation", "fly", str(mission),
+        "--controller", controller, "--calibration", str(cal_dir),
+        "--vehicle", f"udpin://127.0.0.1:{gs_base}", "--log", str(log_path),
+        "--json", "--no-dashboard", *rt,
+    ]  # fmt: skip
+    timeout_s = duration_s + 120.0
+    with _process(mock_cmd, run_dir / "mock.out") as mock:
+        _wait_for_line(run_dir / "mock.out", "groundstation mock:", mock, 90.0)
+        fly_out = run_dir / "fly.out"
+        with _process(fly_cmd, fly_out) as fly:
+            try:
+                code = fly.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                raise BenchError(
+                    f"{name}: fly did not finish in {timeout_s:.0f} s:\n{_tail(fly_out)}"
+                ) from None
+    text = fly_out.read_text(errors="replace")
+    if code not in (0, 2) or not log_path.exists():
+        raise BenchError(f"{name}: fly exited {code}:\n{_tail(fly_out)}")
+    summary = _json_summary(text)
+    figures = vehicle_figures(log_path, names, rate_hz)
+    timing = summary.get("vehicles") or {"": summary}
+    figures.update(
+        vehicles=count,
+        exit_code=code,
+        fly_missed_ticks=sum(int(t.get("missed_ticks") or 0) for t in timing.values()),
+    )
+    return figures
+
+
+def _json_summary(text: str) -> dict[str, Any]:
+    """``fly --json``'s summary: the last top-level JSON object of its output."""
+    decoder = json.JSONDecoder()
+    found: dict[str, Any] = {}
+    for i, c in enumerate(text):
+        if c == "{" and (i == 0 or text[i - 1] == "\n"):
+            with contextlib.suppress(json.JSONDecodeError):
+                obj, _ = decoder.raw_decode(text[i:])
+                if isinstance(obj, dict):
+                    found = obj
+    return found
+
+
+def bench_vehicle_count(
+    *,
+    counts: Sequence[int] = VEHICLE_COUNTS,
+    calibration: str | None = None,
+    controller: str = "tube-mpc",
+    rate_hz: float = 30.0,
+    duration_s: float = 20.0,
+    realtime: bool | None = None,
+    work: Path,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Fly each N in ``counts``; per N the figures, and the largest N within the bound."""
+    rt = realtime_permitted() if realtime is None else realtime
+    cal = Path(calibration) if calibration is not None else None
+    runs: list[dict[str, Any]] = []
+    for n in counts:
+        if progress is not None:
+            progress(f"bench vehicles: {n} vehicle{'s' if n > 1 else ''}, {duration_s:g} s hover")
+        runs.append(
+            fly_fleet_once(
+                n,
+                work=work,
+                calibration=cal,
+                controller=controller,
+                rate_hz=rate_hz,
+                duration_s=duration_s,
+                realtime=rt,
+            )
+        )
+    ok = [r["vehicles"] for r in runs if within_bound(r)]
+    return {
+        "rate_hz": rate_hz,
+        "controller": controller,
+        "trial_s": duration_s,
+        "realtime": rt,
+        "cpus": os.cpu_count(),
+        "load_average_1min_at_end": os.getloadavg()[0],
+        "step_p99_limit_ms": 1e3 * STEP_P99_LIMIT_S,
+        "runs": runs,
+        "max_vehicles_within_bound": max(ok) if ok else None,
+    }
+
+
+def within_bound(run: dict[str, Any]) -> bool:
+    """Step p99 <= 5 ms and no missed tick (in the trials, nor by ``fly``'s own count)."""
+    p99 = run["step_p99_ms"]
+    return (
+        p99 is not None
+        and p99 <= 1e3 * STEP_P99_LIMIT_S
+        and run["missed_ticks"] == 0
+        and run["fly_missed_ticks"] == 0
+    )
+
+
+def format_vehicle_count(f: dict[str, Any]) -> str:
+    """The section as text: one line per N, then the verdict."""
+    lines = [
+        f"vehicles at {f['rate_hz']:g} Hz ({f['controller']}, {f['trial_s']:g} s hover, "
+        f"realtime {'on' if f['realtime'] else 'off'}, {f['cpus']} CPUs, load "
+        f"{f['load_average_1min_at_end']:.1f}):"
+    ]
+    for r in f["runs"]:
+        lines.append(
+            f"  N={r['vehicles']:2d}: step p50 {r['step_p50_ms']:.3f} ms  p99 "
+            f"{r['step_p99_ms']:.3f} ms  max {r['step_max_ms']:.2f} ms over {r['ticks']} ticks, "
+            f"missed {r['missed_ticks']} in trials ({r['fly_missed_ticks']} whole flight), "
+            f"exit {r['exit_code']}{'' if within_bound(r) else '  (over the bound)'}"
+        )
+    best = f["max_vehicles_within_bound"]
+    lines.append(
+        f"  largest N with step p99 <= {f['step_p99_limit_ms']:g} ms and no missed tick: "
+        f"{best if best is not None else 'none'}"
+    )
+    return "\n".join(lines)
+
+
+def parse_counts(text: str) -> tuple[int, ...]:
+    """``--vehicle-counts``: a comma list of fleet sizes, each 1..10 (UsageError otherwise)."""
+    try:
+        counts = tuple(int(c) for c in text.split(","))
+    except ValueError:
+        raise UsageError(f"--vehicle-counts {text!r}: must be a comma list of integers") from None
+    if not counts or not all(1 <= n <= MAX_VEHICLES for n in counts):
+        raise UsageError(f"--vehicle-counts {text!r}: each must be in 1..{MAX_VEHICLES}")
+    return counts

@@ -60,11 +60,12 @@ class _FleetSpec:
 
 def _child_main(
     config: DashboardConfig,
-    missions: list[str] | _FleetSpec,
+    missions: list[str],
     controllers: list[str],
     inbox: Queue[tuple[str, Any]],
     outbox: Queue[tuple[str, Any]],
     parent_pid: int,
+    fleet_spec: _FleetSpec | None = None,
 ) -> None:
     """The child: run the dashboard until told to stop (or the parent's queue closes, or the
     parent dies: the queue holds this child's own end open, so only the kernel can tell)."""
@@ -77,14 +78,14 @@ def _child_main(
     # Ctrl-C reaches the whole process group: the parent lands and then stops this child.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     dash: Dashboard
-    if isinstance(missions, _FleetSpec):
+    if fleet_spec is not None:
         from groundstation.edges.dashboard.fleet import FleetDashboard
 
         fleet = FleetDashboard(
             config,
-            missions.vehicles,
+            fleet_spec.vehicles,
             lambda vehicle, cmd: outbox.put(("fleet_command", (vehicle, cmd))),
-            min_separation_m=missions.min_separation_m,
+            min_separation_m=fleet_spec.min_separation_m,
         )
         dash = fleet
         handlers: dict[str, Callable[[Any], None]] = {
@@ -125,14 +126,15 @@ class DashboardProcess:
         missions: Sequence[str],
         controllers: Sequence[str],
     ) -> None:
-        self._init(config, submit, list(missions), list(controllers))
+        self._init(config, submit, list(missions), list(controllers), None)
 
     def _init(
         self,
         config: DashboardConfig,
         submit: Callable[[Any], None],
-        missions: list[str] | _FleetSpec,
+        missions: list[str],
         controllers: list[str],
+        fleet_spec: _FleetSpec | None,
     ) -> None:
         self.config = config
         self._submit = submit
@@ -150,6 +152,7 @@ class DashboardProcess:
                 self._inbox,
                 self._outbox,
                 os.getpid(),
+                fleet_spec,
             ),
             name="groundstation-dashboard",
             daemon=True,
@@ -271,7 +274,7 @@ class FleetDashboardProcess(DashboardProcess):
         def submit_pair(payload: tuple[str | None, OperatorCommand]) -> None:
             submit(*payload)
 
-        self._init(config, submit_pair, _FleetSpec(names, min_separation_m), [])
+        self._init(config, submit_pair, [], [], _FleetSpec(names, min_separation_m))
 
     @classmethod
     def for_fleet(

@@ -242,6 +242,10 @@ def build_trace(
         },
         "pose_published_gaps_over_1_5_periods": len(_gaps(in_trial, t_start, t_end, 1.5 * period)),
         "fly_gc": _gc_summary(fly_trace["gc"], t_start, t_end),
+        "fly_heap": {
+            k: fly_trace.get(k)
+            for k in ("tracked_objects", "frozen_objects", "full_collection_at_exit_s")
+        },
         "mock_gc": _gc_summary(session.mock_trace.gc, t_start, t_end),
         "fly_log_max_s": max(
             (s[1] for s in fly_trace["log"] if t_start <= s[0] <= t_end), default=None

@@ -60,12 +60,18 @@ class StallTrace:
         )
 
     def as_json(self) -> dict[str, Any]:
-        """The trace, with the objects the collector tracks and those frozen, now."""
+        """The trace, with the objects the collector tracks and those frozen now, and how long
+        a full collection of the heap as it is takes (what one during the flight stopped the
+        loop for)."""
+        t0 = time.monotonic()
+        gc.collect()
+        full_s = time.monotonic() - t0
         return {
             "gc": self.gc,
             "log": self.log,
             "tracked_objects": len(gc.get_objects()),
             "frozen_objects": gc.get_freeze_count(),
+            "full_collection_at_exit_s": full_s,
         }
 
 

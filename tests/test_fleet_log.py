@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from groundstation.analysis.arrays import load_log, log_vehicles
+from groundstation.analysis.foxglove import check_mcap, export_foxglove
 from groundstation.analysis.replay import counterfactual
 from groundstation.analysis.report import write_report
 from groundstation.analysis.segment import mission_of_log, segment_log
@@ -282,3 +283,35 @@ def test_a_vehicle_of_a_fleet_log_is_re_run_as_its_own_log(fleet, tmp_path: Path
     with pytest.raises(LogError, match="a fleet log of 3 vehicles"):
         counterfactual(path, "pid", tmp_path / "cf.mcap")
     assert cli_main(["replay", str(path), "--quiet"]) == 2
+
+
+def test_a_fleet_log_exports_for_foxglove_vehicle_by_vehicle(fleet, tmp_path: Path) -> None:
+    _, path, runs = fleet
+    out = export_foxglove(path, tmp_path / "fox.mcap")
+    check = check_mcap(out)
+    assert check.problems == ()
+    fox, src = read_log(out), read_log(path)
+    assert "/tf" not in fox.topics and "/scene/reference" not in fox.topics
+    assert fox.topic("/formation/separation") == src.topic("/formation/separation")
+    for name in NAMES:
+        poses = [t for t in src.topics if t.startswith(f"/{name}/mocap/")]
+        assert len(poses) == 1
+        body = poses[0][len(f"/{name}/mocap/") : -len("/pose")]
+        tf = fox.topic(f"/{name}/tf")
+        assert len(tf) == len(src.topic(poses[0]))  # one per pose
+        assert {m["transforms"][0]["child_frame_id"] for m in tf} == {f"{name}/{body}"}
+        assert fox.topic(f"/{name}/scene/reference") and fox.topic(f"/{name}/control/error")
+    # a vehicle's export is its own sim run's export, channel for channel
+    single = read_log(export_foxglove(runs["quad2"], tmp_path / "fox2.mcap"))
+    q2 = vehicle_view(fox, "quad2")
+    for topic in ("/control/error", "/scene/reference"):
+        assert q2.topic(topic) == single.topic(topic), topic
+
+
+def test_the_dashboard_preview_plays_one_vehicle_of_a_fleet_log(fleet) -> None:
+    from groundstation.analysis.dashboard_preview import LogTrack
+
+    mission, path, _ = fleet
+    assert mission.formation is not None
+    track = LogTrack.from_log(vehicle_view(read_log(path), "quad3"))
+    assert track.mission.trial == vehicle_mission(mission, mission.formation.vehicle("quad3")).trial

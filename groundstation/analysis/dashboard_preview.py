@@ -40,6 +40,7 @@ from groundstation.core.live_view import (
 )
 from groundstation.core.missions import Mission, Reference
 from groundstation.edges.dashboard import Dashboard, DashboardConfig
+from groundstation.edges.fleet_log import select_vehicle
 from groundstation.edges.mcap_log import LogData, read_log
 from groundstation.errors import GroundstationError, LogError
 
@@ -581,9 +582,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--port", type=int, default=8080)
     ap.add_argument("--allow-remote", action="store_true", help="allow a non-loopback --host")
     ap.add_argument("--speed", type=float, default=1.0, help="playback speed factor")
+    ap.add_argument("--vehicle", default=None, help="a fleet log's vehicle to play")
     args = ap.parse_args(argv)
     try:
-        track = LogTrack.from_log(read_log(args.log))
+        track = LogTrack.from_log(select_vehicle(read_log(args.log), args.vehicle))
         missions = sorted(str(p) for p in Path("missions").glob("*.toml")) or [track.mission.source]
         config = DashboardConfig(host=args.host, port=args.port, allow_remote=args.allow_remote)
         rig = PreviewRig(track, config, missions, PREVIEW_CONTROLLERS, speed=args.speed)

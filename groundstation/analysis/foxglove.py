@@ -44,6 +44,7 @@ from groundstation.core.foxglove_views import (
     tracking_error,
 )
 from groundstation.core.missions import Mission
+from groundstation.edges.fleet_log import vehicle_view, vehicles
 from groundstation.edges.mcap_log import SCHEMAS, LogData, LogWriter, read_log
 from groundstation.errors import LogError
 
@@ -282,10 +283,11 @@ def _tick(t_s: float) -> int:
 
 
 def foxglove_messages(
-    raw: LogData, mission: Mission
+    raw: LogData, mission: Mission, frame_prefix: str = ""
 ) -> Iterator[tuple[str, float, dict[str, Any]]]:
     """The Foxglove channels of a log at full rate, (topic, log time s, message), in time
-    order: /tf on every pose, /scene and /control/error on every tick, /scene/reference at 1 Hz."""
+    order: /tf on every pose, /scene and /control/error on every tick, /scene/reference at 1 Hz
+    (``frame_prefix``: before each body frame, ``"<name>/"`` for a fleet log's vehicle)."""
     out: list[tuple[str, float, dict[str, Any]]] = []
     for topic, rec in raw.topics.items():
         if not (topic.startswith("/mocap/") and topic.endswith("/pose")):
@@ -297,7 +299,7 @@ def foxglove_messages(
                 float(m.get("t_s", ns / 1e9)),
                 (p["x"], p["y"], p["z"]),
                 (q["w"], q["x"], q["y"], q["z"]),
-                body,
+                frame_prefix + body,
             )
             out.append(("/tf", ns / 1e9, msg))
     # One control tick's messages share its time; keys in microseconds absorb float noise.
@@ -340,14 +342,22 @@ def foxglove_messages(
 def export_foxglove(src: str | Path, dst: str | Path) -> Path:
     """Write a Foxglove-ready copy of log ``src``: every channel, with /tf on every pose,
     /scene and /control/error on every tick and /scene/reference at 1 Hz (replacing the
-    lower-rate copies the drivers log, see ``core/tick_record.py``)."""
+    lower-rate copies the drivers log, see ``core/tick_record.py``). A fleet log: each vehicle's
+    under ``/<name>``, its body frame ``<name>/<body>``, its reference its own mission's."""
     from groundstation.analysis.arrays import LogArrays
     from groundstation.analysis.segment import mission_of_log
 
     raw = read_log(src)
-    mission = mission_of_log(LogArrays(raw))
     merged = raw.merged()
-    extra = list(foxglove_messages(raw, mission))
+    names = vehicles(raw)
+    if not names:
+        extra = list(foxglove_messages(raw, mission_of_log(LogArrays(raw))))
+    else:
+        extra = []
+        for name in names:
+            view = vehicle_view(raw, name)
+            own = foxglove_messages(view, mission_of_log(LogArrays(view)), f"{name}/")
+            extra += [(f"/{name}{topic}", t, m) for topic, t, m in own]
     regenerated = {topic for topic, _, _ in extra}
     rows = sorted(
         [(t, 0, topic, m) for t, topic, m in merged if topic not in regenerated]

@@ -154,6 +154,12 @@ def test_hold_rule_and_its_timeout_are_read() -> None:
         ),
         (
             'min_separation_m = 0.8\non_failsafe = "land"\n',
+            _vehicles(("quad1", (0, 0, 0)), ("mocap", (1, 0, 0))),
+            "formation.vehicle[1].name = 'mocap': must be 1 to 32 letters, digits, '_', '-' or "
+            "'.', starting with a letter, and not one of control, estimate",
+        ),
+        (
+            'min_separation_m = 0.8\non_failsafe = "land"\n',
             _vehicles(("quad1", (0, 0, 0)), ("quad2", (1, 0, math.inf))),
             "formation.vehicle[1].offset_m = [1, 0, inf]: must be finite",
         ),
@@ -211,7 +217,8 @@ def test_names_accepted_are_mocap_rigid_body_names() -> None:
         assert valid_vehicle_name(n)
         cfg = parse_mocap_config(text.replace('bodies = ["quad1"]', f'bodies = ["{n}"]'), "m")
         assert cfg.key_for(n) == f"mocap/{n}/pose"
-    for bad in ["", "1quad", "quad 1", " quad1", "quad/1", "quad*", "q$", "a" * 33, "q#1"]:
+    bad_names = ["", "1quad", "quad 1", " quad1", "quad/1", "quad*", "q$", "a" * 33, "q#1"]
+    for bad in [*bad_names, "mocap", "control", "formation", "events"]:
         assert not valid_vehicle_name(bad)
 
 

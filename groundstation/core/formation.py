@@ -47,7 +47,15 @@ from i = 10 on."""
 OFFSET_M = Bound(-100.0, 100.0, "m", "per axis, a formation within a lab")
 SEPARATION_M = Bound(0.01, 100.0, "m", "between two vehicles in a lab")
 HOLD_TIMEOUT_S = Bound(0.1, 600.0, "s", "a hover the battery allows")
-NAME_RULE = "1 to 32 letters, digits, '_', '-' or '.', starting with a letter"
+RESERVED_NAMES = frozenset(
+    {"control", "estimate", "events", "formation", "mocap", "reference", "scene", "tf", "vehicle"}
+)
+"""The first parts of a log's own channel names (``/control/setpoint``, ``/mocap/<body>/pose``,
+``/formation/separation``, ...): a vehicle so named would be read as one of them."""
+NAME_RULE = (
+    "1 to 32 letters, digits, '_', '-' or '.', starting with a letter, and not one of "
+    + ", ".join(sorted(RESERVED_NAMES))
+)
 """Vehicle names are mocap rigid-body names (their zenoh key), log namespaces ("/<name>/...")
 and command-line arguments: a subset of what the mocap config accepts for a body (no spaces, no
 '/', no zenoh wildcards)."""
@@ -56,7 +64,7 @@ _NAME = re.compile(r"[A-Za-z][A-Za-z0-9_.\-]{0,31}")
 
 def valid_vehicle_name(name: str) -> bool:
     """Whether ``name`` follows :data:`NAME_RULE`."""
-    return _NAME.fullmatch(name) is not None
+    return _NAME.fullmatch(name) is not None and name not in RESERVED_NAMES
 
 
 class FormationRule(StrEnum):

@@ -9,6 +9,9 @@ flight's log, over every vehicle's trial ticks:
 
 * **step latency**: ``/<vehicle>/control/diagnostics`` ``step_latency_s`` (the tick's estimate ->
   setpoint computation, wall clock), p50/p99/max over all vehicles' ticks together;
+* **compute**: ``fly``'s own p99 of the controller's compute per vehicle (the worst vehicle's):
+  the step latency beyond it is waiting in the one loop behind the other vehicles' ticks (every
+  body's pose of a mocap frame arrives at once);
 * **missed ticks**: deadlines without a tick (gaps longer than 1.5 periods in each vehicle's
   trial ticks, summed), and ``fly``'s own count where its summary gives one.
 
@@ -101,6 +104,10 @@ def free_port_block(count: int, *, kind: int = socket.SOCK_DGRAM) -> int:
             for s in socks:
                 s.close()
     raise BenchError(f"no block of {count} free ports found")
+
+
+def _text_ms(x: float | None) -> str:
+    return "-" if x is None else f"{x:.3f}"
 
 
 def _pct(xs: Sequence[float], q: float) -> float | None:
@@ -241,10 +248,14 @@ def fly_fleet_once(
     summary = _json_summary(text)
     figures = vehicle_figures(log_path, names, rate_hz)
     timing = summary.get("vehicles") or {"": summary}
+    computes = [t["compute_p99_s"] for t in timing.values() if t.get("compute_p99_s") is not None]
     figures.update(
         vehicles=count,
         exit_code=code,
         fly_missed_ticks=sum(int(t.get("missed_ticks") or 0) for t in timing.values()),
+        # The controller's own compute (fly's figure): what the step latency is beyond, it
+        # waited for the loop (the other vehicles' ticks on the same poses).
+        compute_p99_ms_worst_vehicle=_ms(max(computes)) if computes else None,
     )
     return figures
 
@@ -277,6 +288,7 @@ def bench_vehicle_count(
     rt = realtime_permitted() if realtime is None else realtime
     cal = Path(calibration) if calibration is not None else None
     runs: list[dict[str, Any]] = []
+    load_at_start = os.getloadavg()[0]
     for n in counts:
         if progress is not None:
             progress(f"bench vehicles: {n} vehicle{'s' if n > 1 else ''}, {duration_s:g} s hover")
@@ -291,16 +303,20 @@ def bench_vehicle_count(
                 realtime=rt,
             )
         )
-    ok = [r["vehicles"] for r in runs if within_bound(r)]
+    for r in runs:
+        r["within_bound"] = within_bound(r)
+    ok = [r["vehicles"] for r in runs if r["within_bound"]]
     return {
         "rate_hz": rate_hz,
         "controller": controller,
         "trial_s": duration_s,
         "realtime": rt,
         "cpus": os.cpu_count(),
+        "load_average_1min_at_start": load_at_start,
         "load_average_1min_at_end": os.getloadavg()[0],
         "step_p99_limit_ms": 1e3 * STEP_P99_LIMIT_S,
         "runs": runs,
+        "counts_within_bound": ok,
         "max_vehicles_within_bound": max(ok) if ok else None,
     }
 
@@ -321,12 +337,13 @@ def format_vehicle_count(f: dict[str, Any]) -> str:
     lines = [
         f"vehicles at {f['rate_hz']:g} Hz ({f['controller']}, {f['trial_s']:g} s hover, "
         f"realtime {'on' if f['realtime'] else 'off'}, {f['cpus']} CPUs, load "
-        f"{f['load_average_1min_at_end']:.1f}):"
+        f"{f['load_average_1min_at_start']:.1f} -> {f['load_average_1min_at_end']:.1f}):"
     ]
     for r in f["runs"]:
         lines.append(
             f"  N={r['vehicles']:2d}: step p50 {r['step_p50_ms']:.3f} ms  p99 "
-            f"{r['step_p99_ms']:.3f} ms  max {r['step_max_ms']:.2f} ms over {r['ticks']} ticks, "
+            f"{r['step_p99_ms']:.3f} ms  max {r['step_max_ms']:.2f} ms over {r['ticks']} ticks "
+            f"(compute p99 {_text_ms(r.get('compute_p99_ms_worst_vehicle'))} ms), "
             f"missed {r['missed_ticks']} in trials ({r['fly_missed_ticks']} whole flight), "
             f"exit {r['exit_code']}{'' if within_bound(r) else '  (over the bound)'}"
         )

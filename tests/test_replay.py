@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from groundstation.analysis.arrays import load_log
-from groundstation.analysis.replay import Player, counterfactual
+from groundstation.analysis.replay import Player, SnapshotState, counterfactual
 from groundstation.analysis.segment import mission_of_log, trial_metrics
 from groundstation.cli import replay as cmd_replay
 from groundstation.config.mission_loader import parse_mission
@@ -262,3 +262,28 @@ def test_cmd_replay_accepts_px4(
     args = parse(["replay", str(log), "--controller", "px4", "--out", str(out)])
     assert args.func(args) == 0
     assert "re-ran px4 (flown: pid)" in capsys.readouterr().out and out.exists()
+
+
+@pytest.mark.parametrize(
+    ("kinds", "state", "armed"),
+    [
+        # A sim log: its event kinds map to states.
+        (["sim_start", "trial_start"], "trial", True),
+        (["sim_start", "trial_start", "trial_end", "landed"], "landed", False),
+        # A live log names each state; its trial_end (here: ended by a hold) is no landing.
+        (["state:preflight", "state:armed", "state:takeoff", "state:trial"], "trial", True),
+        (["state:takeoff", "state:trial", "state:loiter", "trial_end"], "loiter", True),
+        (["state:trial", "state:hold"], "hold", True),
+        (["state:trial", "state:px4_land"], "px4_land", True),
+        (["state:trial", "state:px4_land", "state:landed"], "landed", False),
+        (["state:trial", "state:bogus"], "trial", True),
+    ],
+)
+def test_replayed_state_and_armed_follow_the_events(
+    kinds: list[str], state: str, armed: bool
+) -> None:
+    s = SnapshotState("circle", "tube-mpc")
+    for i, kind in enumerate(kinds):
+        s.feed("/events", float(i), {"kind": kind, "message": ""})
+    snap = s.snapshot(float(len(kinds)))
+    assert (snap.flight_state, snap.armed) == (state, armed)

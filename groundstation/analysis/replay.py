@@ -49,6 +49,7 @@ from groundstation.core.controllers.base import ControlOutput, PositionControlle
 from groundstation.core.controllers.px4_position import Px4OnEstimate
 from groundstation.core.controllers.registry import PX4_CONTROLLER, make_controller
 from groundstation.core.controllers.suite import ControllersConfig
+from groundstation.core.flight_states import AIRBORNE, FlightState
 from groundstation.core.live_view import LiveSnapshot, MissionView
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import VehicleParams
@@ -77,7 +78,22 @@ EVENT_STATES = {
     "landing_start": "landing",
     "landed": "landed",
 }
-"""Event kind -> flight state shown in replayed snapshots."""
+"""Event kind -> flight state shown in replayed snapshots (sim logs; live logs name the state
+in their ``state:<name>`` events)."""
+
+ARMED_STATES = frozenset(
+    str(s) for s in (FlightState.ARMED, *AIRBORNE, FlightState.HOLD, FlightState.PX4_LAND)
+)
+"""States in which the replayed vehicle is shown armed."""
+
+
+def _named_state(kind: str, state: str) -> str:
+    """The flight state a live log's ``state:<name>`` event names (else ``state``)."""
+    name = kind.removeprefix("state:")
+    return name if kind.startswith("state:") and name in FLIGHT_STATE_NAMES else state
+
+
+FLIGHT_STATE_NAMES = frozenset(str(s) for s in FlightState)
 
 
 class LiveView(Protocol):
@@ -121,6 +137,7 @@ class SnapshotState:
     def reset(self) -> None:
         """Back to before the first message."""
         self.flight_state = "idle"
+        self._states_named = False  # a live log names each state in a ``state:<name>`` event
         self.p: tuple[float, float, float] | None = None
         self.q: tuple[float, float, float, float] | None = None
         self.ref: tuple[float, float, float] | None = None
@@ -160,7 +177,12 @@ class SnapshotState:
             self.violations += int(self.violation)
         elif topic == "/events":
             kind = str(m.get("kind", ""))
-            self.flight_state = EVENT_STATES.get(kind, self.flight_state)
+            if kind.startswith("state:"):
+                self._states_named = True
+            if self._states_named:
+                self.flight_state = _named_state(kind, self.flight_state)
+            else:
+                self.flight_state = EVENT_STATES.get(kind, self.flight_state)
             self.last_event = kind
 
     def snapshot(self, t_s: float) -> LiveSnapshot:
@@ -191,7 +213,7 @@ class SnapshotState:
             mocap_rate_hz=float(len(window)),
             ev_rate_hz=0.0,
             px4_mode="REPLAY",
-            armed=self.flight_state in ("armed", "takeoff", "trial", "landing"),
+            armed=self.flight_state in ARMED_STATES,
             battery_pct=None,
             operator_client_id=-1,
             last_command_result="",

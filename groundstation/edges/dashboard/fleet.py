@@ -125,6 +125,9 @@ class _FleetStatusPanel:
 class FleetDashboard(Dashboard):
     """A fleet's viser dashboard (see the module doc). Nothing happens until :meth:`start`."""
 
+    PANEL_WIDTH_PX = 600
+    """Wider than one vehicle's: the status table's row fits on one line."""
+
     def __init__(
         self,
         config: DashboardConfig,

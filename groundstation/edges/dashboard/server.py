@@ -175,6 +175,9 @@ class Dashboard:
     file paths (the argument of ``select_mission``), ``controllers`` controller names.
     """
 
+    PANEL_WIDTH_PX = 440
+    """Width of the side panel, px."""
+
     def __init__(
         self,
         config: DashboardConfig,
@@ -276,7 +279,7 @@ class Dashboard:
         )
         server.gui.set_panel_label("groundstation")
         server.gui.main_panel.dock_right()
-        server.gui.main_panel.set_width(440)
+        server.gui.main_panel.set_width(self.PANEL_WIDTH_PX)
         server.initial_camera.position = (2.5, -2.9, 2.1)
         server.initial_camera.look_at = (0.0, 0.0, 0.7)
         server.initial_camera.up = (0.0, 0.0, 1.0)

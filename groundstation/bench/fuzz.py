@@ -67,7 +67,7 @@ HANG_S = 5.0
 """An input that takes longer than this is a hang, s."""
 
 REPO = Path(__file__).resolve().parents[2]
-MISSION_FILES = ("takeoff", "point_to_point", "circle", "fan")
+MISSION_FILES = ("takeoff", "point_to_point", "circle", "fan", "wall_circle", "formation_circle")
 CALIBRATION_FILES = ("vehicle", "controllers", "disturbance", "mocap")
 
 

@@ -119,6 +119,37 @@ def check_mission(m: Mission) -> str | None:
         a = PaperSigma(sig, 0).accel_world_mps2(m.duration_s, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0))
         if not all(math.isfinite(c) for c in a):
             return f"sigma not finite: {a}"
+    if m.formation is not None:
+        return _check_formation(m, ref, tol)
+    return None
+
+
+def _check_formation(m: Mission, ref: Reference, tol: float) -> str | None:
+    """Every vehicle's path (the shared reference plus its offset) inside the geofence, every
+    pair at least the minimum apart in the air and on the floor, names unique, 2..10 vehicles."""
+    f = m.formation
+    assert f is not None
+    names = [v.name for v in f.vehicles]
+    if not 2 <= len(names) <= 10 or len(set(names)) != len(names):
+        return f"formation vehicles {names}"
+    if not f.min_separation_m > 0.0 or not f.hold_timeout_s > 0.0:
+        return f"formation min_separation_m {f.min_separation_m}, hold {f.hold_timeout_s}"
+    offsets = [np.asarray(v.offset_m, dtype=float) for v in f.vehicles]
+    for i, a in enumerate(offsets):
+        for b in offsets[i + 1 :]:
+            d = a - b
+            if min(float(np.linalg.norm(d)), float(np.hypot(d[0], d[1]))) < f.min_separation_m:
+                return f"formation pair {a.tolist()} / {b.tolist()} closer than the minimum"
+    fence = m.geofence
+    for t in np.linspace(0.0, m.duration_s, 24).tolist():
+        p0 = ref.sample(t).p_world_m
+        for v, off in zip(f.vehicles, offsets, strict=True):
+            p = p0 + off
+            if not all(
+                lo - tol <= c <= hi + tol
+                for lo, c, hi in zip(fence.min_m, p, fence.max_m, strict=True)
+            ):
+                return f"formation vehicle {v.name} at t = {t} leaves the geofence: {p.tolist()}"
     return None
 
 

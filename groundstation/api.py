@@ -41,6 +41,7 @@ from groundstation.core.controllers.base import ControlDiagnostics
 from groundstation.core.controllers.px4_position import Px4OnEstimate
 from groundstation.core.controllers.registry import PX4_CONTROLLER, SIM_CONTROLLERS, make_controller
 from groundstation.core.estimator import PoseEstimator
+from groundstation.core.formation import vehicle_mission
 from groundstation.core.missions import Mission, Reference
 from groundstation.core.params import VehicleParams
 from groundstation.core.pipeline import ControlPipeline, TickResult
@@ -178,23 +179,44 @@ def build_pipeline(
     controller: str,
     calibration: str | Path | Calibration | None = None,
     trial_start_s: float = 0.0,
+    vehicle: str | None = None,
 ) -> Pipeline:
     """The pipeline flying ``controller`` (one of :data:`CONTROLLER_NAMES`) on ``mission`` (a
     mission file or a loaded mission), designed on ``calibration`` (a calibration directory,
     an airframe file ``DIR/airframes/NAME.toml``, a loaded :class:`Calibration`, or None for
     ``./calibration`` or the embedded defaults). Mission time 0 is ``t_s = trial_start_s``.
+    A formation mission flies one of its vehicles: ``vehicle`` names it (its own mission, the
+    shared reference shifted by its offset); required for a formation, refused otherwise.
 
     Bad files raise the loaders' one-line errors (MissionError, CalibrationError); an unknown
-    controller raises UsageError naming the allowed ones.
+    controller or vehicle raises UsageError naming the allowed ones.
     """
     if controller not in CONTROLLER_NAMES:
         raise UsageError(
             f"controller {controller!r}: unknown (allowed: {', '.join(CONTROLLER_NAMES)})"
         )
-    m = mission if isinstance(mission, Mission) else load_mission(mission)
+    m = _one_vehicle(mission if isinstance(mission, Mission) else load_mission(mission), vehicle)
     cal = (
         calibration
         if isinstance(calibration, Calibration)
         else load_calibration(None if calibration is None else str(calibration))
     )
     return Pipeline(m, controller, cal, trial_start_s)
+
+
+def _one_vehicle(mission: Mission, vehicle: str | None) -> Mission:
+    """The single-vehicle mission to fly: ``mission`` itself, or a formation's ``vehicle``'s."""
+    f = mission.formation
+    if f is None:
+        if vehicle is not None:
+            raise UsageError(f"vehicle {vehicle!r}: mission {mission.name!r} is no formation")
+        return mission
+    if vehicle is None:
+        raise UsageError(
+            f"mission {mission.name!r} is a formation: name the vehicle to fly "
+            f"(vehicles: {', '.join(f.names)})"
+        )
+    try:
+        return vehicle_mission(mission, f.vehicle(vehicle))
+    except KeyError as exc:
+        raise UsageError(str(exc.args[0])) from None

@@ -125,3 +125,18 @@ def test_reset_forgets_poses_and_state() -> None:
     again = pipe.step(20 / 120.0)
     assert again is not None
     assert again.thrust_n == pytest.approx(first.thrust_n, abs=1e-9)
+
+
+def test_a_formation_flies_the_named_vehicles_own_mission() -> None:
+    formation = REPO / "missions" / "formation_circle.toml"
+    with pytest.raises(UsageError, match=r"name the vehicle to fly.*quad1, quad2, quad3"):
+        build_pipeline(formation, "pid", CALIBRATION)
+    with pytest.raises(UsageError, match="no vehicle 'quad9'"):
+        build_pipeline(formation, "pid", CALIBRATION, vehicle="quad9")
+    with pytest.raises(UsageError, match="is no formation"):
+        build_pipeline(CIRCLE, "pid", CALIBRATION, vehicle="quad1")
+    shared = Reference(load_mission(formation)).start_position()
+    for name, dx in (("quad1", -1.2), ("quad3", 1.2)):
+        pipe = build_pipeline(formation, "pid", CALIBRATION, vehicle=name)
+        start = Reference(pipe.mission).start_position()
+        np.testing.assert_allclose(start - shared, [dx, 0.0, 0.0], atol=1e-12)

@@ -11,6 +11,7 @@ import pytest
 from groundstation.bench.fleet import (
     SPACING_M,
     VEHICLE_COUNTS,
+    _combined,
     hover_formation_text,
     hover_single_text,
     parse_counts,
@@ -57,3 +58,23 @@ def test_the_bound_is_p99_within_5_ms_and_no_missed_tick() -> None:
     assert not within_bound({**run, "missed_ticks": 1})
     assert not within_bound({**run, "fly_missed_ticks": 1})
     assert not within_bound({**run, "step_p99_ms": None})
+
+
+def test_repeated_flights_combine_into_medians_and_summed_misses() -> None:
+    def flight(p99: float, missed: int) -> dict[str, object]:
+        return {
+            "ticks": 600,
+            "step_p50_ms": 1.0,
+            "step_p99_ms": p99,
+            "step_max_ms": 2 * p99,
+            "compute_p99_ms_worst_vehicle": 1.5,
+            "missed_ticks": missed,
+            "fly_missed_ticks": 0,
+            "exit_code": 0,
+        }
+
+    run = _combined(4, [flight(4.0, 0), flight(9.0, 0), flight(3.0, 0)])
+    assert run["step_p99_ms"] == pytest.approx(4.0) and run["step_max_ms"] == pytest.approx(18.0)
+    assert run["ticks"] == 1800 and run["within_bound"]
+    run = _combined(4, [flight(4.0, 0), flight(3.0, 1)])
+    assert run["missed_ticks"] == 1 and not run["within_bound"]

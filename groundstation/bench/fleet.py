@@ -276,6 +276,7 @@ def _json_summary(text: str) -> dict[str, Any]:
 def bench_vehicle_count(
     *,
     counts: Sequence[int] = VEHICLE_COUNTS,
+    repeats: int = 1,
     calibration: str | None = None,
     controller: str = "tube-mpc",
     rate_hz: float = 30.0,
@@ -284,32 +285,38 @@ def bench_vehicle_count(
     work: Path,
     progress: Progress | None = None,
 ) -> dict[str, Any]:
-    """Fly each N in ``counts``; per N the figures, and the largest N within the bound."""
+    """Fly each N in ``counts``, ``repeats`` rounds (every N once a round, so a spell of load
+    on the shared machine does not fall on one N); per N the medians over the rounds of the
+    latency figures, the missed ticks summed, and the largest N within the bound."""
     rt = realtime_permitted() if realtime is None else realtime
     cal = Path(calibration) if calibration is not None else None
-    runs: list[dict[str, Any]] = []
+    flights: dict[int, list[dict[str, Any]]] = {n: [] for n in counts}
     load_at_start = os.getloadavg()[0]
-    for n in counts:
-        if progress is not None:
-            progress(f"bench vehicles: {n} vehicle{'s' if n > 1 else ''}, {duration_s:g} s hover")
-        runs.append(
-            fly_fleet_once(
-                n,
-                work=work,
-                calibration=cal,
-                controller=controller,
-                rate_hz=rate_hz,
-                duration_s=duration_s,
-                realtime=rt,
+    for k in range(repeats):
+        for n in counts:
+            if progress is not None:
+                progress(
+                    f"bench vehicles: {n} vehicle{'s' if n > 1 else ''}, {duration_s:g} s hover "
+                    f"(round {k + 1} of {repeats})"
+                )
+            flights[n].append(
+                fly_fleet_once(
+                    n,
+                    work=work / f"round{k + 1}",
+                    calibration=cal,
+                    controller=controller,
+                    rate_hz=rate_hz,
+                    duration_s=duration_s,
+                    realtime=rt,
+                )
             )
-        )
-    for r in runs:
-        r["within_bound"] = within_bound(r)
+    runs = [_combined(n, flights[n]) for n in counts]
     ok = [r["vehicles"] for r in runs if r["within_bound"]]
     return {
         "rate_hz": rate_hz,
         "controller": controller,
         "trial_s": duration_s,
+        "repeats": repeats,
         "realtime": rt,
         "cpus": os.cpu_count(),
         "load_average_1min_at_start": load_at_start,
@@ -319,6 +326,33 @@ def bench_vehicle_count(
         "counts_within_bound": ok,
         "max_vehicles_within_bound": max(ok) if ok else None,
     }
+
+
+def _median(values: Sequence[float | None]) -> float | None:
+    xs = [v for v in values if v is not None]
+    return float(np.median(xs)) if xs else None
+
+
+def _combined(count: int, flights: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """One N over its flights: medians of p50/p99/compute, the worst max, missed ticks summed."""
+    run = {
+        "vehicles": count,
+        "flights": len(flights),
+        "ticks": sum(f["ticks"] for f in flights),
+        "step_p50_ms": _median([f["step_p50_ms"] for f in flights]),
+        "step_p99_ms": _median([f["step_p99_ms"] for f in flights]),
+        "step_p99_ms_each": [f["step_p99_ms"] for f in flights],
+        "step_max_ms": max((f["step_max_ms"] or 0.0) for f in flights),
+        "compute_p99_ms_worst_vehicle": _median(
+            [f["compute_p99_ms_worst_vehicle"] for f in flights]
+        ),
+        "missed_ticks": sum(f["missed_ticks"] for f in flights),
+        "fly_missed_ticks": sum(f["fly_missed_ticks"] for f in flights),
+        "exit_codes": [f["exit_code"] for f in flights],
+        "per_flight": list(flights),
+    }
+    run["within_bound"] = within_bound(run)
+    return run
 
 
 def within_bound(run: dict[str, Any]) -> bool:
@@ -336,6 +370,7 @@ def format_vehicle_count(f: dict[str, Any]) -> str:
     """The section as text: one line per N, then the verdict."""
     lines = [
         f"vehicles at {f['rate_hz']:g} Hz ({f['controller']}, {f['trial_s']:g} s hover, "
+        f"{f['repeats']} flight{'s' if f['repeats'] > 1 else ''} per N (medians), "
         f"realtime {'on' if f['realtime'] else 'off'}, {f['cpus']} CPUs, load "
         f"{f['load_average_1min_at_start']:.1f} -> {f['load_average_1min_at_end']:.1f}):"
     ]
@@ -345,7 +380,8 @@ def format_vehicle_count(f: dict[str, Any]) -> str:
             f"{r['step_p99_ms']:.3f} ms  max {r['step_max_ms']:.2f} ms over {r['ticks']} ticks "
             f"(compute p99 {_text_ms(r.get('compute_p99_ms_worst_vehicle'))} ms), "
             f"missed {r['missed_ticks']} in trials ({r['fly_missed_ticks']} whole flight), "
-            f"exit {r['exit_code']}{'' if within_bound(r) else '  (over the bound)'}"
+            f"exit {','.join(map(str, r['exit_codes']))}"
+            f"{'' if r['within_bound'] else '  (over the bound)'}"
         )
     best = f["max_vehicles_within_bound"]
     lines.append(

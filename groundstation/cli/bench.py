@@ -92,6 +92,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="N,N,...",
         help="vehicles: the fleet sizes flown, each 1..10 (default 1,2,4,6,8,10)",
     )
+    p.add_argument(
+        "--vehicle-repeats",
+        type=int,
+        default=1,
+        metavar="R",
+        help="vehicles: flights per fleet size, in R rounds (medians; default 1: about 6 min)",
+    )
     p.add_argument("--calibration", default=None, help="calibration directory")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.set_defaults(func=run)
@@ -210,9 +217,15 @@ def run(args: argparse.Namespace) -> int:
         from groundstation.bench.fleet import bench_vehicle_count, parse_counts
 
         counts = parse_counts(args.vehicle_counts)
+        if not 1 <= args.vehicle_repeats <= 20:
+            raise UsageError(f"--vehicle-repeats {args.vehicle_repeats}: must be in 1..20")
         with tempfile.TemporaryDirectory() as tmp:
             figures["vehicles"] = bench_vehicle_count(
-                counts=counts, calibration=args.calibration, work=Path(tmp), progress=_progress
+                counts=counts,
+                repeats=args.vehicle_repeats,
+                calibration=args.calibration,
+                work=Path(tmp),
+                progress=_progress,
             )
     failed = 1 if figures.get("fuzz", {}).get("failures") else 0
     if args.json:

@@ -42,10 +42,10 @@ def freeze_heap() -> None:
     """Collect the set-up's garbage, then put every object alive out of the garbage collector's
     reach (``gc.freeze``), right before a service's loop starts.
 
-    Why: ``fly``'s imports alone leave ~73,000 tracked objects, and CPython's full (generation 2)
-    collection walks them all: 66 ms of a stopped control loop (7 missed ticks at 120 Hz) in a
-    ``bench.e2e --trace`` flight. Frozen, a full collection walks only what the flight made
-    since. The frozen objects are freed by reference
+    Why: ``fly`` flies with ~93,000 objects tracked by the collector, and CPython's full
+    (generation 2) collection walks them all: 51-66 ms of a stopped control loop, 5-7 missed
+    ticks at 120 Hz, once in a 10^4-tick flight (``bench.e2e --trace``). Frozen, ~3,700 are left
+    to walk and a full collection takes ~1 ms. The frozen objects are freed by reference
     counting as before; only cycles among them are kept, and ``collect`` first leaves none that
     are already garbage."""
     gc.collect()

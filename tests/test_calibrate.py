@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import shutil
 import tomllib
@@ -28,9 +29,9 @@ from groundstation.config.mission_loader import parse_mission
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.missions import Mission
 from groundstation.core.params import PAPER_VEHICLE
-from groundstation.edges.mcap_log import LogWriter, stamp
+from groundstation.edges.mcap_log import LogWriter, read_log, stamp
 from groundstation.edges.run_metadata import build_metadata
-from groundstation.errors import GroundstationError
+from groundstation.errors import GroundstationError, UsageError
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
 REPO = Path(__file__).resolve().parents[1]
@@ -278,3 +279,27 @@ def test_calibrate_mocap_updates_yaw_offset(
 def test_yaw_offset_needs_px4_attitude(hover_log: Path) -> None:
     with pytest.raises(GroundstationError, match="/vehicle/telemetry"):
         estimate_yaw_offset(load_log(hover_log))
+
+
+def test_calibrate_reads_one_vehicle_of_a_fleet_log(
+    hover_log: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """A fleet log holds every vehicle's channels under /<name>: each vehicle is its own
+    airframe, so the vehicle must be named; the named one calibrates as its own log would."""
+    raw = read_log(hover_log)
+    fleet = tmp_path / "fleet.mcap"
+    meta = {k: dict(v) for k, v in raw.metadata.items()}
+    meta["formation"] = {"vehicles": json.dumps([{"name": "quad1"}, {"name": "quad2"}])}
+    with LogWriter(fleet, meta) as w:
+        for t, topic, m in raw.merged():
+            for name in ("quad1", "quad2"):
+                w.write(f"/{name}{topic}", t, m)
+    d = calibration_copy(tmp_path)
+    with pytest.raises(UsageError, match=r"give --vehicle NAME \(vehicles: quad1, quad2\)"):
+        run_cmd(["calibrate", "hover", str(fleet), "--calibration", str(d)])
+    with pytest.raises(GroundstationError, match="quad7"):
+        run_cmd(["calibrate", "hover", str(fleet), "--calibration", str(d), "--vehicle", "quad7"])
+    argv = ["calibrate", "hover", str(fleet), "--calibration", str(d), "--vehicle", "quad2"]
+    assert run_cmd([*argv, "--write"]) == 0
+    params, _ = load_vehicle(d / "vehicle.toml")
+    assert abs(params.hover_throttle - TRUE_HOVER) <= 0.02 * TRUE_HOVER

@@ -30,7 +30,7 @@ from datetime import date
 from pathlib import Path
 from typing import Any
 
-from groundstation.analysis.arrays import load_log
+from groundstation.analysis.arrays import LogArrays, load_log, log_vehicles
 from groundstation.analysis.calibrate import (
     INPUTS,
     estimate_disturbance,
@@ -58,6 +58,12 @@ def register(subparsers: Any) -> None:
             "--calibration", default=None, help="calibration directory (default ./calibration)"
         )
         sp.add_argument("--write", action="store_true", help="write without asking")
+        sp.add_argument(
+            "--vehicle",
+            default=None,
+            metavar="NAME",
+            help="a fleet log (a formation flight): the vehicle to calibrate from",
+        )
         sp.set_defaults(func=run)
 
     common(sub.add_parser("hover", help="hover throttle (and thrust curve) -> vehicle.toml"))
@@ -210,13 +216,23 @@ def run(args: argparse.Namespace) -> int:
     raise UsageError(f"calibrate {what!r}: allowed hover, disturbance, mocap")
 
 
+def _load(args: argparse.Namespace) -> LogArrays:
+    """The log's arrays: a fleet log's --vehicle (required there: each vehicle differs)."""
+    names = log_vehicles(args.log)
+    if names and args.vehicle is None:
+        raise UsageError(
+            f"{args.log}: a fleet log: give --vehicle NAME (vehicles: {', '.join(names)})"
+        )
+    return load_log(args.log, args.vehicle)
+
+
 def _hover(args: argparse.Namespace) -> int:
     d = _calibration_dir(args.calibration)
     path = d / "vehicle.toml"
     if not path.is_file():
         raise CalibrationError(f"{path}: missing; calibrate hover updates an existing vehicle.toml")
     current, _ = load_vehicle(path)
-    log = load_log(args.log)
+    log = _load(args)
     # Mass and drag of the current file (what the estimate is written into).
     est = estimate_hover(log, params=current)
     print(
@@ -255,7 +271,7 @@ def _optional(module: str) -> Any:
 def _disturbance(args: argparse.Namespace) -> int:
     d = _calibration_dir(args.calibration)
     path = d / "disturbance.toml"
-    log = load_log(args.log)
+    log = _load(args)
     try:
         est = estimate_disturbance(
             log, quantile=args.quantile, margin_fraction=args.margin, input_kind=args.input
@@ -378,7 +394,7 @@ def _mocap(args: argparse.Namespace) -> int:
         current = float(tomllib.loads(old)["frame"]["yaw_offset_deg"])
     except (tomllib.TOMLDecodeError, KeyError, TypeError, ValueError):
         raise CalibrationError(f"{path}: frame.yaw_offset_deg is missing or not a number") from None
-    log = load_log(args.log)
+    log = _load(args)
     est = estimate_yaw_offset(log)
     print(
         f"PX4 frame = mocap world turned by {est.offset_deg:+.3f} deg about up (spread "

@@ -39,6 +39,7 @@ from groundstation.edges.realtime import (
     DEFAULT_PRIORITY,
     bound_gil_wait,
     enable_realtime,
+    freeze_heap,
     realtime_permitted,
     to_normal_priority,
 )
@@ -256,6 +257,7 @@ def run(args: argparse.Namespace) -> int:
     )
     try:
         bound_gil_wait()  # zenoh's threads share this process's GIL with the loop
+        freeze_heap()
         code = asyncio.run(service.run())
         return 0 if code in (128 + int(sig) for sig in STOP_SIGNALS) else code
     finally:

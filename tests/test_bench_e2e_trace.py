@@ -113,15 +113,27 @@ def test_a_stop_lined_up_with_a_garbage_collection_of_fly(tmp_path: Path) -> Non
     assert len(t["ticks"]) == len(d) and t["ticks"][21][-1] == 3
 
 
-def test_a_machine_stall_comes_first_and_nothing_found_is_the_loop(tmp_path: Path) -> None:
+def test_the_longest_stall_is_the_cause_and_nothing_found_is_the_loop(tmp_path: Path) -> None:
     d, t_stop = stalled_flight()
     fly_trace = tmp_path / "fly.json"
     fly_trace.write_text(json.dumps({"gc": [[t_stop + 0.002, 0.025, 2, 10]], "log": []}))
-    session = TraceSession(tmp_path, fly_trace)
-    session.probe_results = [
-        {"cpu": 0, "priority": 11, "wakeups": 1, "threshold_s": 0.002, "late": [[t_stop, 0.02, 2]]}
-    ]
-    assert trace_of(d, session)["misses"][0]["cause"] == "machine"
+
+    def probe_late(late_s: float) -> TraceSession:
+        session = TraceSession(tmp_path, fly_trace)
+        session.probe_results = [
+            {
+                "cpu": 0,
+                "priority": 11,
+                "wakeups": 1,
+                "threshold_s": 0.002,
+                "late": [[t_stop, late_s, 2]],
+            }
+        ]
+        return session
+
+    assert trace_of(d, probe_late(0.03))["misses"][0]["cause"] == "machine"
+    short = trace_of(d, probe_late(0.003))["misses"][0]
+    assert short["cause"] == "fly_gc" and "machine" in short
     nothing = TraceSession(tmp_path, tmp_path / "none.json")
     assert trace_of(d, nothing)["misses"][0]["cause"] == "loop"
     # The mock published nothing in the gap either: the pose was late at the source.

@@ -21,7 +21,9 @@ gap between two ticks that skipped a deadline is set beside what happened in it:
   collection, or its loop late): the pose the tick waited for was late at the source;
 * ``loop``: none of these (``fly``'s loop late for another reason).
 
-A gap can have several; ``cause`` is the first in that order. ``deadline_misses`` does the same
+A gap can have several; ``cause`` is the one of the longest stall (a probe's lateness, a
+collection's or a flush's duration, the pose gap beyond a period), ``foreign_rt`` only when no
+stall was seen (its evidence is presence, not a stall), ``loop`` when nothing was. ``deadline_misses`` does the same
 for each deadline whose setpoint left after the next deadline or that the grid skipped (the
 bench's ``deadlines_missed_in_trial``), over the time from the previous tick to its send.
 """
@@ -47,7 +49,7 @@ from groundstation.edges.mcap_log import LogData
 from groundstation.edges.realtime import DEFAULT_PRIORITY
 
 CAUSES = ("machine", "foreign_rt", "fly_gc", "fly_log", "mock_gc", "source", "loop")
-"""Causes of a missed tick, in the order :func:`build_trace` picks the first."""
+"""Causes of a missed tick (see the module doc for how :func:`build_trace` picks one)."""
 
 RT_WATCH_PERIOD_MS = 500.0
 """How often the RT processes of the machine are listed, ms."""
@@ -193,8 +195,21 @@ def build_trace(
             "mock_gc": _overlaps(session.mock_trace.gc, t0 - period, t1, 0.25 * period),
             "source": _gaps(pub, t0 - period, t1, 1.5 * period),
         }
+        stall_s = {
+            "machine": [x[1] for x in found["machine"]],
+            "fly_gc": [x[1] for x in found["fly_gc"]],
+            "fly_log": [x[1] for x in found["fly_log"]],
+            "mock_gc": [x[1] for x in found["mock_gc"]],
+            "source": [x[1] - period for x in found["source"]],
+        }
+        longest = {k: max(v) for k, v in stall_s.items() if v}
+        cause = (
+            max(longest, key=lambda k: longest[k])
+            if longest
+            else ("foreign_rt" if found["foreign_rt"] else "loop")
+        )
         return {
-            "cause": next((c for c in CAUSES[:-1] if found[c]), "loop"),
+            "cause": cause,
             "pose_published_gap_max_s": _max_gap(pub, t0, t1),
             "pose_arrival_gap_max_s": _max_gap(arrivals, t0, t1),
             "pose_handled_gap_max_s": _max_gap(handled, t0, t1),

@@ -21,9 +21,10 @@ gap between two ticks that skipped a deadline is set beside what happened in it:
   collection, or its loop late): the pose the tick waited for was late at the source;
 * ``loop``: none of these (``fly``'s loop late for another reason).
 
-A gap can have several; ``cause`` is the one of the longest stall (a probe's lateness, a
-collection's or a flush's duration, the pose gap beyond a period), ``foreign_rt`` only when no
-stall was seen (its evidence is presence, not a stall), ``loop`` when nothing was. ``deadline_misses`` does the same
+A gap can have several; ``cause`` is the one of the longest stall seen (a probe's lateness, a
+collection's or a flush's duration); without one, ``source`` (a stalled machine stalls the mock
+too, so a gap in its poses is the source's own only when nothing else stopped), then
+``foreign_rt`` (its evidence is presence, not a stall), then ``loop``. ``deadline_misses`` does the same
 for each deadline whose setpoint left after the next deadline or that the grid skipped (the
 bench's ``deadlines_missed_in_trial``), over the time from the previous tick to its send.
 """
@@ -200,14 +201,10 @@ def build_trace(
             "fly_gc": [x[1] for x in found["fly_gc"]],
             "fly_log": [x[1] for x in found["fly_log"]],
             "mock_gc": [x[1] for x in found["mock_gc"]],
-            "source": [x[1] - period for x in found["source"]],
         }
         longest = {k: max(v) for k, v in stall_s.items() if v}
-        cause = (
-            max(longest, key=lambda k: longest[k])
-            if longest
-            else ("foreign_rt" if found["foreign_rt"] else "loop")
-        )
+        later = [c for c in ("source", "foreign_rt") if found[c]]
+        cause = max(longest, key=lambda k: longest[k]) if longest else (later or ["loop"])[0]
         return {
             "cause": cause,
             "pose_published_gap_max_s": _max_gap(pub, t0, t1),

@@ -189,7 +189,8 @@ def build_trace(
 
     def attribute(t0: float, t1: float) -> dict[str, Any]:
         found = {
-            "machine": [s for s in probe_stalls if t0 - 0.05 <= s[0] <= t1],
+            # A probe's late wake-up spans [its grid time, + lateness]: the stall, as long.
+            "machine": [s for s in probe_stalls if s[0] <= t1 and s[0] + s[1] >= t0],
             "foreign_rt": sorted({r[1] for r in foreign if t0 - 2 * half <= r[0] <= t1 + 2 * half}),
             "fly_gc": _overlaps(fly_trace["gc"], t0, t1, 0.25 * period),
             "fly_log": _overlaps(fly_trace["log"], t0, t1, 0.25 * period),

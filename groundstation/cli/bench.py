@@ -12,7 +12,9 @@ counts of ok, refused, tracebacks, hangs, silently wrong;
 exit 1 if any of the last three), ``soak`` (load: mocap at 1 kHz with CPU hogs, missed ticks
 and latency; soak: a long flight, memory slopes and socket queues), ``vehicles`` (N = 1, 2, 4,
 6, 8, 10 vehicles hovering in formation against ``mock --formation``, one fleet ``fly``: step
-p50/p99 over all vehicles' ticks, missed ticks, the largest N with p99 <= 5 ms and none missed).
+p50/p99 over all vehicles' ticks, missed ticks, the largest N with p99 <= 5 ms and none missed),
+``router`` (pose publish -> setpoint through ``groundstation router`` across network namespaces
+vs peer to peer on loopback, alternating flights; needs root and ``ip``).
 The machine is shared: figures are medians over repeats.
 """
 
@@ -35,7 +37,8 @@ from groundstation.errors import UsageError
 from groundstation.sim.fast_sim import SimSetup, run_sim
 
 SECTIONS = (
-    "sim", "controllers", "tube", "campaign", "log", "e2e", "dashboard", "fuzz", "soak", "vehicles"
+    "sim", "controllers", "tube", "campaign", "log", "e2e", "dashboard", "fuzz", "soak", "vehicles",
+    "router",
 )  # fmt: skip
 
 
@@ -98,6 +101,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=1,
         metavar="R",
         help="vehicles: flights per fleet size, in R rounds (medians; default 1: about 6 min)",
+    )
+    p.add_argument(
+        "--router-s", type=float, default=70.0, help="router: trial length a flight, s (default 70)"
+    )
+    p.add_argument(
+        "--router-repeats", type=int, default=3, help="router: flights of each kind (default 3)"
     )
     p.add_argument("--calibration", default=None, help="calibration directory")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
@@ -227,6 +236,14 @@ def run(args: argparse.Namespace) -> int:
                 work=Path(tmp),
                 progress=_progress,
             )
+    if "router" in sections:
+        from groundstation.bench.router_latency import bench_router_latency
+
+        with tempfile.TemporaryDirectory() as tmp:
+            figures["router"] = bench_router_latency(
+                trial_s=args.router_s, repeats=args.router_repeats, calibration=args.calibration,
+                work=Path(tmp), progress=_progress,
+            )  # fmt: skip
     failed = 1 if figures.get("fuzz", {}).get("failures") else 0
     if args.json:
         print(json.dumps(figures, indent=2))
@@ -290,6 +307,10 @@ def _print(f: dict[str, Any]) -> None:
         from groundstation.bench.fleet import format_vehicle_count
 
         print(format_vehicle_count(f["vehicles"]))
+    if "router" in f:
+        from groundstation.bench.router_latency import format_router_latency
+
+        print(format_router_latency(f["router"]))
 
 
 def _progress(message: str) -> None:

@@ -15,6 +15,7 @@ from groundstation.live.stats import (
     LiveStats,
     QuantileSketch,
     timing_summary,
+    timing_text,
 )
 
 QS = (0.0, 1.0, 10.0, 25.0, 50.0, 90.0, 99.0, 99.9, 100.0)
@@ -145,3 +146,15 @@ def test_the_service_rate_windows_hold_one_second_without_a_view() -> None:
         _within_1s(times, i * 1e-3)
     assert len(times) == 1001
     assert times[0] == pytest.approx(99.999 - 1.0) and times[-1] == pytest.approx(99.999)
+
+
+def test_a_tick_done_after_the_next_deadline_is_late() -> None:
+    """The deadline's own account: done more than a period after its deadline (whether or not
+    the grid skipped one), not a tick started late that finished in time."""
+    st = LiveStats()
+    period = 1.0 / 120.0
+    for deadline, done in ((0.0, 0.004), (1.0, 1.0 + 0.99 * period), (2.0, 2.0 + 1.01 * period)):
+        st.tick_done(done, period, deadline)
+    st.tick_done(3.0 + 2.5 * period, period, 3.0)
+    assert st.late_ticks == 2
+    assert timing_summary(st)["late_ticks"] == 2 and "late 2," in timing_text(st)

@@ -451,6 +451,7 @@ class LiveService:
         except Exception as exc:  # any bug: never leave offboard without setpoints by crashing
             self._on_tick_error(now, exc)
         done = self._clock()
+        st.tick_done(done, self.scheduler.period_s, slot.deadline_s)
         skipped = self.scheduler.end(slot, done)
         if skipped:
             st.missed_ticks += skipped

@@ -156,6 +156,9 @@ class LiveStats:
     """Tick start -> setpoint sent (state machine, estimate, controller, mapping), s."""
     missed_ticks: int = 0
     """Deadlines skipped because a tick came more than a period late."""
+    late_ticks: int = 0
+    """Ticks done after the next deadline (their setpoint, if any, left a period late or
+    more), skipped or not: the deadline's own account, where ``missed_ticks`` is the grid's."""
     mocap_ticks: int = 0
     """Ticks started by a pose arrival."""
     clock_ticks: int = 0
@@ -177,6 +180,11 @@ class LiveStats:
             self.period_jitter_s.add(abs(t_s - last[0] - period_s))
         self._last_tick = (t_s, period_s)
 
+    def tick_done(self, done_s: float, period_s: float, deadline_s: float) -> None:
+        """The tick for ``deadline_s`` on a grid of ``period_s`` ended at ``done_s``."""
+        if done_s - deadline_s > period_s:
+            self.late_ticks += 1
+
 
 def ms_text(v: float | None) -> str:
     """Seconds as milliseconds with two decimals ('n/a' for None)."""
@@ -191,6 +199,7 @@ def timing_summary(stats: LiveStats) -> dict[str, Any]:
         "mocap_ticks": stats.mocap_ticks,
         "clock_ticks": stats.clock_ticks,
         "missed_ticks": stats.missed_ticks,
+        "late_ticks": stats.late_ticks,
         "tick_errors": stats.tick_errors,
         "setpoints_refused": stats.setpoints_refused,
         "period_s": stats.period_s,
@@ -211,7 +220,7 @@ def timing_text(stats: LiveStats) -> str:
     t = timing_summary(stats)
     return (
         f"ticks {t['ticks']} ({t['mocap_ticks']} on a pose, {t['clock_ticks']} on the "
-        f"clock), missed {t['missed_ticks']}, errors {t['tick_errors']}, stale setpoints "
+        f"clock), missed {t['missed_ticks']}, late {t['late_ticks']}, errors {t['tick_errors']}, stale setpoints "
         f"refused {t['setpoints_refused']}, period jitter "
         f"p50/p99 {ms_text(t['period_jitter_p50_s'])}/{ms_text(t['period_jitter_p99_s'])} ms, "
         f"step latency p50/p99 {ms_text(t['step_latency_p50_s'])}/"

@@ -46,7 +46,7 @@ from groundstation.core.rotations import Vec3
 from groundstation.edges.mavlink.px4_vehicle_side import VehicleLinkConfig
 from groundstation.edges.mavlink.signing import load_signing_key
 from groundstation.edges.mavlink.wire import ParamType
-from groundstation.edges.realtime import DEFAULT_PRIORITY, enable_realtime
+from groundstation.edges.realtime import DEFAULT_PRIORITY, enable_realtime, freeze_heap
 from groundstation.errors import UsageError
 from groundstation.mock.fleet import (
     DEFAULT_SPACING_M,
@@ -527,6 +527,7 @@ async def _main(
         if args.realtime is not None:
             # After start(): numba compiling the physics must not run at RT priority.
             enable_realtime(args.realtime)
+        freeze_heap()  # a full collection of the set-up's heap would stall the physics
         for i, vehicle in enumerate(fleet.vehicles):
             if fault_target is None or fault_target == i:
                 for changes, duration in timed:

@@ -1,4 +1,5 @@
-"""Small programs the namespace test (test_router_netns.py) runs inside its namespaces.
+"""Small programs the namespace test (test_router_netns.py) runs inside its namespaces (which
+groundstation/bench/netns.py makes).
 
 ``python netns_tools.py relay LISTEN_HOST LISTEN_PORT TARGET_HOST TARGET_PORT``: a plain TCP
 relay (a jump host, or ``ssh -L``) until SIGINT/SIGTERM.

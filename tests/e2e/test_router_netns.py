@@ -1,7 +1,8 @@
 """Hosts joined by a zenoh router: mocap, ground station and a dashboard viewer in network
 namespaces of their own, a take-off flown across them.
 
-Topology (``ip netns``, veth pairs made inside the namespaces; CI runs as root)::
+Topology (``ip netns``, veth pairs made inside the namespaces; CI runs as root; the lab
+topology of groundstation/bench/netns.py, which ``groundstation bench --only router`` flies too)::
 
     mocap  (mock vehicle + its mocap publisher) --lan-- router --lan-- gs (groundstation fly)
        \\______________ radio (MAVLink UDP only) ________________/       |
@@ -20,7 +21,8 @@ address -> its loopback), as a lab's jump host and ``ssh -L`` would carry it.
 
 Latency through the router (``E2E_P99_BOUND_MS``): pose publish -> setpoint on the wire, per
 setpoint, from fly's log: the pose's age at arrival (UNIX clock, the one clock all namespaces
-share, minus the mock's emulated exposure latency) + arrival -> setpoint sent (monotonic).
+share, minus the mock's emulated exposure latency) + arrival -> setpoint sent (monotonic); the
+one definition the bench measures too (``router_latency.trial_latencies_ms``).
 
 The command itself on loopback: a client and a peer joined through it, SIGTERM's clean exit
 with its JSON, and one-line refusals (exit 2) of a malformed endpoint, a busy port and an
@@ -33,15 +35,12 @@ import dataclasses
 import inspect
 import json
 import os
-import re
-import shutil
 import signal
 import socket
 import subprocess
 import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -53,6 +52,16 @@ import pytest
 from test_flights import TOL, assert_close, sim_metrics
 
 from groundstation.analysis.trial import analyze_log
+from groundstation.bench.netns import (
+    LINKS,
+    RADIO,
+    ROUTER_PORT,
+    Hosts,
+    lab_hosts,
+    netns_unavailable,
+    router_calibration,
+)
+from groundstation.bench.router_latency import log_latencies_ms
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import ZenohSettings, parse_mocap_config
 from groundstation.edges.mcap_log import read_log
@@ -70,7 +79,6 @@ REPO = Path(__file__).resolve().parents[2]
 TOOLS = Path(__file__).with_name("netns_tools.py")
 """The relay and the dashboard viewer, run as scripts inside the namespaces."""
 RT_PRIORITY = 10
-ROUTER_PORT = 7447
 MAVLINK_GS_PORT = 14540
 MAVLINK_VEHICLE_PORT = 14580
 DASHBOARD_PORT = 8080
@@ -90,124 +98,21 @@ loaded host: max 14.7 ms). The median bound is the router's cost with room for t
 p99 bound catches a systematic stall (batching, a starved router) and stays well under the
 mocap gate's 50 ms staleness limit, past which poses would be refused."""
 
-# Addresses: one /30 per link; .1 the router's end of a LAN link.
-LINKS = {
-    "mocap": ("10.71.1.1", "10.71.1.2"),
-    "gs": ("10.71.2.1", "10.71.2.2"),
-    "viewer": ("10.71.3.1", "10.71.3.2"),
-}
-RADIO = ("10.71.9.1", "10.71.9.2")  # mocap's end, gs's end
-
-
-def _ip(*args: str) -> None:
-    subprocess.run(["ip", *args], check=True, capture_output=True, timeout=10)
-
-
-def _netns_permitted() -> str | None:
-    """None if this process may make network namespaces, else why not."""
-    if shutil.which("ip") is None:
-        return "the ip command (iproute2) is missing"
-    if os.geteuid() != 0:
-        return "ip netns needs root (CI runs as root)"
-    return None
-
-
-NS_PREFIX = "gsn"
 ROLES = ("router", "mocap", "gs", "viewer")
-
-
-def _delete_orphans() -> None:
-    """Delete this test's namespaces left by a run that was killed (no finalizer ran): named
-    ``gsn<pid>-<role>`` with no process ``pid`` alive."""
-    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True, timeout=10)
-    for line in listed.stdout.splitlines():
-        m = re.fullmatch(rf"{NS_PREFIX}(\d+)-({'|'.join(ROLES)})", line.split(" ")[0])
-        if m is not None and not Path(f"/proc/{m.group(1)}").exists():
-            subprocess.run(["ip", "netns", "delete", m.group(0)], capture_output=True, timeout=10)
-
-
-@dataclass
-class Hosts:
-    """The four namespaces; ``ns[role]`` is the namespace's name."""
-
-    ns: dict[str, str]
-    procs: list[subprocess.Popen[bytes]] = field(default_factory=list)
-
-    def exec_args(self, role: str, *cmd: str) -> list[str]:
-        return ["ip", "netns", "exec", self.ns[role], *cmd]
-
-    def run(self, role: str, *cmd: str) -> str:
-        out = subprocess.run(
-            self.exec_args(role, *cmd), check=True, capture_output=True, timeout=10, text=True
-        )
-        return out.stdout
 
 
 @pytest.fixture
 def hosts() -> Iterator[Hosts]:
     """Makes the namespaces and links; deletes them (and stops what ran there) on every exit."""
-    why = _netns_permitted()
+    why = netns_unavailable()
     if why is not None:
         pytest.fail(f"network namespaces unavailable: {why}")
-    _delete_orphans()
-    tag = f"{NS_PREFIX}{os.getpid()}"
-    h = Hosts({role: f"{tag}-{role}" for role in ROLES})
-    try:
-        for name in h.ns.values():
-            _ip("netns", "add", name)
-            _ip("-n", name, "link", "set", "lo", "up")
-        r = h.ns["router"]
-        h.run("router", "sysctl", "-q", "-w", "net.ipv4.ip_forward=0")
-        for role, (r_addr, h_addr) in LINKS.items():
-            _ip("-n", r, "link", "add", f"to-{role}", "type", "veth", "peer", "name", "lan",
-                "netns", h.ns[role])  # fmt: skip
-            _ip("-n", r, "addr", "add", f"{r_addr}/30", "dev", f"to-{role}")
-            _ip("-n", r, "link", "set", f"to-{role}", "up")
-            _ip("-n", h.ns[role], "addr", "add", f"{h_addr}/30", "dev", "lan")
-            _ip("-n", h.ns[role], "link", "set", "lan", "up")
-        _ip("-n", h.ns["mocap"], "link", "add", "radio", "type", "veth", "peer", "name", "radio",
-            "netns", h.ns["gs"])  # fmt: skip
-        for role, addr in (("mocap", RADIO[0]), ("gs", RADIO[1])):
-            _ip("-n", h.ns[role], "addr", "add", f"{addr}/30", "dev", "radio")
-            _ip("-n", h.ns[role], "link", "set", "radio", "up")
+    with lab_hosts(ROLES) as h:
         yield h
-    finally:
-        for p in reversed(h.procs):
-            if p.poll() is None:
-                p.send_signal(signal.SIGINT)
-                try:
-                    p.wait(timeout=8.0)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-                    p.wait(timeout=5.0)
-        for name in h.ns.values():
-            # Deleting a namespace deletes its veth ends (and so their peers).
-            subprocess.run(["ip", "netns", "delete", name], capture_output=True, timeout=10)
-
-
-def _calibration(src: Path, dst: Path, role: str) -> Path:
-    """A copy of ``src`` whose mocap.toml connects to the router from ``role``'s side."""
-    shutil.copytree(src, dst)
-    mocap = dst / "mocap.toml"
-    text = mocap.read_text()
-    head, sep, rest = text.partition("[zenoh]\n")
-    assert sep, f"{mocap}: no [zenoh] table"
-    nxt = rest.find("\n[")
-    body = (
-        'mode = "client"\n'
-        f'connect = ["tcp/{LINKS[role][0]}:{ROUTER_PORT}"]\n'
-        "listen = []\n"
-        "multicast_scouting = false\n"
-    )
-    mocap.write_text(head + sep + body + rest[nxt + 1 :])
-    return dst
 
 
 def _spawn(h: Hosts, role: str, work: Path, name: str, *cmd: str) -> subprocess.Popen[bytes]:
-    with open(work / f"{name}.out", "wb") as fo, open(work / f"{name}.err", "wb") as fe:
-        p = subprocess.Popen(h.exec_args(role, *cmd), cwd=REPO, stdout=fo, stderr=fe)
-    h.procs.append(p)
-    return p
+    return h.spawn(role, cmd, work / f"{name}.out", work / f"{name}.err", cwd=REPO)
 
 
 def _gs(h: Hosts, role: str, work: Path, name: str, *args: str) -> subprocess.Popen[bytes]:
@@ -229,39 +134,10 @@ def _wait_for(what: str, ok: Any, timeout_s: float, every_s: float = 0.1) -> Any
         time.sleep(every_s)
 
 
-def _listening(h: Hosts, role: str, addr: str, port: int) -> bool:
-    """Whether a TCP socket listens on addr:port in ``role``'s namespace (``ss``)."""
-    return f"{addr}:{port} " in h.run(role, "ss", "-Htln")
-
-
 def _stop(p: subprocess.Popen[bytes], timeout_s: float = 10.0) -> int:
     if p.poll() is None:
         p.send_signal(signal.SIGINT)
     return p.wait(timeout=timeout_s)
-
-
-def _latencies_ms(log_path: Path, mock_latency_s: float) -> tuple[list[float], list[float]]:
-    """(publish -> setpoint sent, publish -> arrival in fly) per trial setpoint, ms."""
-    log = read_log(log_path)
-    ev = log.topic("/events")
-    t0 = next(e["t_s"] for e in ev if e["kind"] == "trial_start")
-    t1 = next((e["t_s"] for e in ev if e["kind"] == "trial_end"), float(log.end_t_s or t0))
-    poses: dict[int, dict[str, Any]] = {}
-    for topic in log.topics:
-        if topic.startswith("/mocap/") and topic.endswith("/pose"):
-            for m in log.topic(topic):
-                if m.get("seq") is not None:
-                    poses[int(m["seq"])] = m
-    e2e, hop = [], []
-    for d in log.topic("/control/diagnostics"):
-        seq = d.get("pose_seq")
-        if not (t0 <= d["t_s"] <= t1) or seq is None or int(seq) not in poses:
-            continue
-        pose = poses[int(seq)]
-        publish_to_arrival_s = pose["latency_s"] - mock_latency_s
-        hop.append(1e3 * publish_to_arrival_s)
-        e2e.append(1e3 * (publish_to_arrival_s + d["sent_t_s"] - pose["arrival_t_s"]))
-    return e2e, hop
 
 
 def test_a_take_off_across_namespaces_joined_only_by_the_zenoh_router(
@@ -269,8 +145,8 @@ def test_a_take_off_across_namespaces_joined_only_by_the_zenoh_router(
 ) -> None:
     h, work = hosts, lab.work
     realtime = realtime_permitted()
-    cal_mocap = _calibration(lab.cal_dir, work / "cal-mocap", "mocap")
-    cal_gs = _calibration(lab.cal_dir, work / "cal-gs", "gs")
+    cal_mocap = router_calibration(lab.cal_dir, work / "cal-mocap", "mocap")
+    cal_gs = router_calibration(lab.cal_dir, work / "cal-gs", "gs")
 
     # Isolation first: no host has a route beyond its own links, the router forwards nothing.
     assert h.run("router", "sysctl", "-n", "net.ipv4.ip_forward").strip() == "0"
@@ -317,7 +193,7 @@ def test_a_take_off_across_namespaces_joined_only_by_the_zenoh_router(
     ):
         _wait_for(
             f"{addr}:{port} to listen in {role}",
-            lambda r=role, a=addr, p=port: _listening(h, r, a, p),
+            lambda r=role, a=addr, p=port: h.listening(r, a, p),
             60.0,
         )
         assert fly.poll() is None, _text(work, "fly")[-3000:]
@@ -352,7 +228,7 @@ def test_a_take_off_across_namespaces_joined_only_by_the_zenoh_router(
         ("peer", f"tcp/{LINKS['mocap'][1]}"),
     }, sessions
 
-    e2e, hop = _latencies_ms(log_path, MockMocapConfig().latency_s)
+    e2e, hop = log_latencies_ms(log_path, MockMocapConfig().latency_s)
     assert len(e2e) >= 150, len(e2e)
     p50, p99 = (float(np.percentile(e2e, q)) for q in (50, 99))
     hop50, hop99 = (float(np.percentile(hop, q)) for q in (50, 99))

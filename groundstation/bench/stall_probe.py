@@ -37,6 +37,19 @@ STEAL_READ_EVERY = 10
 """Wake-ups between two reads of the CPU's steal time (the baseline of a late wake-up's)."""
 
 
+class _StopOnSignal:
+    """Whether SIGTERM or SIGINT came (its handlers installed on construction): what ends a
+    probe's loop, which then writes its file."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        signal.signal(signal.SIGTERM, self._on_signal)
+        signal.signal(signal.SIGINT, self._on_signal)
+
+    def _on_signal(self, _sig: int, _frame: object) -> None:
+        self.requested = True
+
+
 def cpu_steal_ticks(cpu: int) -> int | None:
     """Steal time of ``cpu`` so far, clock ticks (``/proc/stat``; None if not there)."""
     with contextlib.suppress(OSError):
@@ -49,14 +62,7 @@ def cpu_steal_ticks(cpu: int) -> int | None:
 
 def probe(cpu: int, priority: int, period_s: float, threshold_s: float) -> dict[str, Any]:
     """Wake every ``period_s`` on ``cpu`` until SIGTERM/SIGINT; the late wake-ups."""
-    stop = False
-
-    def on_signal(_sig: int, _frame: object) -> None:
-        nonlocal stop
-        stop = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = _StopOnSignal()
     os.sched_setaffinity(0, {cpu})
     if priority > 0:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
@@ -65,7 +71,7 @@ def probe(cpu: int, priority: int, period_s: float, threshold_s: float) -> dict[
     wakeups = 0
     steal_before = cpu_steal_ticks(cpu)
     t_next = time.monotonic() + period_s
-    while not stop:
+    while not stop.requested:
         delay = t_next - time.monotonic()
         if delay > 0.0:
             time.sleep(delay)
@@ -116,16 +122,9 @@ def rt_processes() -> list[tuple[int, int, str]]:
 def watch_rt(period_s: float) -> dict[str, Any]:
     """Every ``period_s`` until SIGTERM/SIGINT: the RT user processes (see :func:`rt_processes`),
     each process once per sample."""
-    stop = False
-
-    def on_signal(_sig: int, _frame: object) -> None:
-        nonlocal stop
-        stop = True
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
+    stop = _StopOnSignal()
     seen: list[list[Any]] = []
-    while not stop:
+    while not stop.requested:
         now = time.monotonic()
         seen += [[now, pid, prio, cmd] for pid, prio, cmd in rt_processes()]
         time.sleep(period_s)

@@ -78,7 +78,8 @@ def test_distribution_percentiles_and_max() -> None:
 
 def _run(p50: float, p99: float, cpu: float | None = None) -> dict[str, Any]:
     e2e = {"samples": 2000, "p50_ms": p50, "p90_ms": p50 + 1, "p99_ms": p99, "max_ms": p99 + 5}
-    run: dict[str, Any] = {"e2e": e2e, "publish_to_arrival": {"p50_ms": p50 / 2, "p99_ms": p99}}
+    run: dict[str, Any] = {"e2e": e2e, "publish_to_arrival": {"p50_ms": p50 / 2, "p99_ms": p99},
+                           "missed_ticks": 1}  # fmt: skip
     if cpu is not None:
         run["router_cpu_ms_per_s"] = cpu
     return run
@@ -94,6 +95,7 @@ def test_medians_over_runs_with_their_spread_and_the_ratio_of_the_medians() -> N
     assert r["e2e"]["p99_ms"]["median"] == 7.0
     assert r["router_cpu_ms_per_s"]["median"] == 11.0
     assert "router_cpu_ms_per_s" not in f["loopback"]
+    assert f["router"]["fly_missed_ticks"] == 3
     assert abs(f["ratio_p50_router_over_loopback"] - 1.6 / 0.8) < 1e-12
     assert abs(f["ratio_p99_router_over_loopback"] - 7.0 / 3.0) < 1e-12
 
@@ -111,6 +113,12 @@ def test_the_circle_loads_and_lasts_the_asked_trial(tmp_path: Path, trial_s: flo
 def test_the_default_flight_gives_at_least_2000_setpoints() -> None:
     defaults = router_latency.bench_router_latency.__kwdefaults__
     assert defaults is not None and defaults["trial_s"] * 30.0 >= 2000, defaults
+
+
+def test_fly_ticks_from_its_json_summary() -> None:
+    text = 'groundstation fly: armed\n{\n  "missed_ticks": 2,\n  "late_ticks": 1\n}\n'
+    assert router_latency._fly_ticks(text) == {"missed_ticks": 2, "late_ticks": 1}
+    assert router_latency._fly_ticks("no summary") == {"missed_ticks": None, "late_ticks": None}
 
 
 def test_netns_unavailable_without_root(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -148,6 +148,8 @@ def combine_runs(runs: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
             k: spread([r["publish_to_arrival"][k] for r in runs]) for k in ("p50_ms", "p99_ms")
         },
     }
+    missed = [r["missed_ticks"] for r in runs if r.get("missed_ticks") is not None]
+    out["fly_missed_ticks"] = sum(missed) if missed else None
     cpu = [r["router_cpu_ms_per_s"] for r in runs if r.get("router_cpu_ms_per_s") is not None]
     if cpu:
         out["router_cpu_ms_per_s"] = spread(cpu)
@@ -287,6 +289,7 @@ def fly_once(
         "e2e": distribution_ms(e2e),
         "publish_to_arrival": distribution_ms(hop),
         "load_average_1min": os.getloadavg()[0],
+        **_fly_ticks((work / "fly.out").read_text(errors="replace")),
     }
     if cpu0 is not None and cpu1 is not None:
         out["router_cpu_ms_per_s"] = 1e3 * (cpu1 - cpu0) / (t1 - t0)
@@ -302,6 +305,16 @@ def _start_router(h: Hosts, work: Path, realtime: bool) -> subprocess.Popen[byte
         # Every pose crosses it: in a lab it is a machine of its own.
         set_policy_all_threads(os.SCHED_FIFO, DEFAULT_PRIORITY, router.pid)
     return router
+
+
+def _fly_ticks(text: str) -> dict[str, int | None]:
+    """fly's own counts of missed and late ticks over its flight, from its ``--json`` summary
+    (None where it has none): a stall of fly's loop shows here, not in the transport."""
+    try:
+        summary = json.loads(text[text.index("{") :])
+    except ValueError:
+        summary = {}
+    return {k: summary.get(k) for k in ("missed_ticks", "late_ticks")}
 
 
 def _spawn(h: Hosts, role: str, work: Path, name: str, cmd: list[str]) -> subprocess.Popen[bytes]:
@@ -388,7 +401,10 @@ def format_router_latency(f: Mapping[str, Any]) -> str:
         )
         cpu = k.get("router_cpu_ms_per_s")
         extra = "" if cpu is None else f", router CPU {cpu['median']:.1f} ms/s"
-        lines.append(f"  {kind:8s} {figs} ms over {k['samples']} setpoints{extra}")
+        lines.append(
+            f"  {kind:8s} {figs} ms over {k['samples']} setpoints{extra}, fly's missed ticks "
+            f"{k.get('fly_missed_ticks')}"
+        )
     lines.append(
         f"  ratio router/loopback: p50 {f['ratio_p50_router_over_loopback']:.2f}, "
         f"p99 {f['ratio_p99_router_over_loopback']:.2f}"

@@ -170,6 +170,38 @@ def fly_command(
     return cmd
 
 
+def bench_fly_command(
+    work: Path,
+    name: str,
+    mission_text: str,
+    *,
+    cal_dir: Path,
+    gs_port: int,
+    controller: str,
+    realtime: bool,
+    extra: Sequence[str] = (),
+    trace_out: Path | None = None,
+    priority: int = DEFAULT_PRIORITY,
+) -> tuple[list[str], Path]:
+    """Write bench flight ``name``'s mission (``mission_text``) to ``work/name.toml``; its
+    :func:`fly_command` and the log it writes (``work/name.mcap``)."""
+    mission = work / f"{name}.toml"
+    mission.write_text(mission_text)
+    log_path = work / f"{name}.mcap"
+    cmd = fly_command(
+        mission,
+        cal_dir=cal_dir,
+        gs_port=gs_port,
+        log_path=log_path,
+        controller=controller,
+        realtime=realtime,
+        extra=extra,
+        trace_out=trace_out,
+        priority=priority,
+    )
+    return cmd, log_path
+
+
 @dataclass
 class MockFlight:
     """A running bench flight: the mock vehicle (this process) and ``fly`` (a subprocess)."""
@@ -270,41 +302,28 @@ async def fly_once(
     gs_port = free_port()
     duration = spec.ticks / spec.rate_hz + 1.0
     name = f"bench_{int(spec.rate_hz)}hz_{spec.tick_source}_{spec.dashboard}"
-    mission = work / f"{name}.toml"
-    mission.write_text(hover_mission_text(name, spec.rate_hz, duration))
-    log_path = work / f"{name}.mcap"
     rec = _Recorder()
     dashboard_port = free_port(socket.SOCK_STREAM)
     extra = ["--tick-source", spec.tick_source]
     extra += (
         ["--no-dashboard"] if spec.dashboard == "off" else ["--dashboard-port", str(dashboard_port)]
     )
-    cmd = fly_command(
-        mission,
-        cal_dir=cal_dir,
-        gs_port=gs_port,
-        log_path=log_path,
-        controller=controller,
-        realtime=realtime,
-        extra=extra,
-        priority=priority,
-    )
     hooks = MockHooks(on_mocap_published=rec.on_mocap, on_attitude_target=rec.on_target)
     browser_connected_t: float | None = None
     async with contextlib.AsyncExitStack() as stack:
         session = stack.enter_context(tracing(work, name, realtime, priority)) if trace else None
-        if session is not None:
-            cmd = fly_command(
-                mission,
-                cal_dir=cal_dir,
-                gs_port=gs_port,
-                log_path=log_path,
-                controller=controller,
-                realtime=realtime,
-                extra=extra,
-                trace_out=session.fly_trace_path,
-                priority=priority,
-            )
+        cmd, log_path = bench_fly_command(
+            work,
+            name,
+            hover_mission_text(name, spec.rate_hz, duration),
+            cal_dir=cal_dir,
+            gs_port=gs_port,
+            controller=controller,
+            realtime=realtime,
+            extra=extra,
+            trace_out=None if session is None else session.fly_trace_path,
+            priority=priority,
+        )
         flight = await stack.enter_async_context(
             mock_and_fly(
                 cmd,

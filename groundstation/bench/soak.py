@@ -53,8 +53,8 @@ from groundstation.bench.e2e_flight import (
     RunSpec,
     _analyze,
     _Recorder,
+    bench_fly_command,
     bench_mission_text,
-    fly_command,
     fly_result,
     mock_and_fly,
 )
@@ -171,15 +171,13 @@ async def _fly(
     progress: Progress | None,
 ) -> dict[str, Any]:
     gs_port = free_port()
-    mission = work / f"{spec.name}.toml"
-    mission.write_text(circle_mission_text(spec.name, spec.rate_hz, spec.trial_s))
-    log_path = work / f"{spec.name}.mcap"
     rec = _Recorder() if spec.record_latency else _BoundedLatency()
-    cmd = fly_command(
-        mission,
+    cmd, log_path = bench_fly_command(
+        work,
+        spec.name,
+        circle_mission_text(spec.name, spec.rate_hz, spec.trial_s),
         cal_dir=cal_dir,
         gs_port=gs_port,
-        log_path=log_path,
         controller=controller,
         realtime=realtime,
         extra=["--dashboard-port", str(free_port(socket.SOCK_STREAM))],

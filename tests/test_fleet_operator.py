@@ -26,6 +26,7 @@ from groundstation.live.fleet_operator import (
     FleetConfig,
     FleetOperator,
     FleetPhase,
+    FleetStep,
     VehicleStatus,
     closest_pair,
     fleet_exit_code,
@@ -400,3 +401,219 @@ def test_a_stale_pose_is_no_position_to_keep_apart(tmp_path: Path) -> None:
     fakes["quad1"].last_pose = SimpleNamespace(p_world_m=(1.0, 2.0, 3.0), t_arrival_s=10.0)
     assert fleet.status("quad1", 10.05).p_world_m == (1.0, 2.0, 3.0)
     assert fleet.status("quad1", 10.2).p_world_m is None
+
+
+# ---- the faults of one vehicle of a flying formation (docs/faults.md, the fleet rows) ----------
+
+
+def _taking_off(op: FleetOperator) -> FleetOperator:
+    op.step(0.0, fleet(S.IDLE, preflight_ok=True))
+    op.step(1.0, fleet(S.ARMED, armed=True))
+    assert op.phase == FleetPhase.TAKEOFF
+    return op
+
+
+@pytest.mark.parametrize("phase", ["arming", "takeoff", "trial", "rule"])
+def test_after_a_stop_the_operator_commands_nothing_logs_no_departure_takes_no_command(
+    phase: str,
+) -> None:
+    op = FleetOperator(config(resend_s=1.0), NAMES)
+    if phase == "arming":
+        op.step(0.0, fleet(S.IDLE, preflight_ok=True))  # ARM to every vehicle, not yet acted on
+    elif phase == "takeoff":
+        _taking_off(op)
+    else:
+        flying(op)
+        if phase == "rule":
+            op.step(4.0, with_(trial(), "quad1", state=S.PX4_LAND))
+    op.stop()
+    # Every vehicle's service has the stop: in the air they hand to PX4 land, on the ground idle.
+    for t, vs in [(5.0, fleet(S.PX4_LAND, armed=True, flew=True)), (9.0, fleet(S.IDLE))]:
+        step = op.step(t, vs)
+        assert step == FleetStep(), (t, step)
+    assert op.out == ([] if phase != "rule" else ["quad1"])
+    refusal = op.formation_command(K.START_TRIAL)
+    assert refusal is not None and "stopping" in refusal.message
+
+
+def test_two_vehicles_leaving_at_once_are_one_departure_and_the_rule_is_for_the_rest() -> None:
+    op = flying(FleetOperator(config(rule=FormationRule.LAND), NAMES))
+    vs = with_(with_(trial(), "quad1", state=S.PX4_LAND), "quad2", state=S.ABORT)
+    step = op.step(5.0, vs)
+    assert step.commands == (("quad3", K.LAND),)
+    (event,) = step.events
+    assert event.kind == "formation_failsafe"
+    assert "quad1 left the formation (px4_land)" in event.message
+    assert "quad2 left the formation (abort)" in event.message
+    assert op.out == ["quad1", "quad2"]
+
+
+@pytest.mark.parametrize(
+    ("rule", "states", "expected"),
+    [
+        # quad2 has not acted on its take-off yet (on the ground, armed): nothing to hold, land
+        # (disarm) it now, not after a refused hold and a resend.
+        (
+            FormationRule.HOLD,
+            {"quad1": S.PX4_LAND, "quad2": S.ARMED, "quad3": S.TAKEOFF},
+            (("quad2", K.LAND), ("quad3", K.HOLD)),
+        ),
+        (
+            FormationRule.LAND,
+            {"quad1": S.PX4_LAND, "quad2": S.ARMED, "quad3": S.TAKEOFF},
+            (("quad2", K.LAND), ("quad3", K.LAND)),
+        ),
+        # A mocap hold takes the formation's hold (it resumes into loiter).
+        (
+            FormationRule.HOLD,
+            {"quad1": S.ABORT, "quad2": S.HOLD, "quad3": S.TAKEOFF},
+            (("quad2", K.HOLD), ("quad3", K.HOLD)),
+        ),
+    ],
+)
+def test_the_rule_lands_what_does_not_fly_and_holds_what_does(
+    rule: FormationRule, states: dict[str, S], expected: tuple[tuple[str, CommandKind], ...]
+) -> None:
+    op = _taking_off(FleetOperator(config(rule=rule, hold_timeout_s=5.0), NAMES))
+    vs = [replace(v, armed=True, flew=v.state != S.ARMED) for v in fleet(states)]
+    assert op.step(2.0, vs).commands == expected
+    if rule == FormationRule.HOLD:
+        held = tuple(n for n, k in expected if k == K.HOLD)
+        loiter = [replace(v, state=S.LOITER) if v.name in held else v for v in vs]
+        loiter = (
+            with_(loiter, "quad2", state=S.IDLE, armed=False) if "quad2" not in held else loiter
+        )
+        landed = op.step(7.0, loiter).commands
+        assert landed == tuple((n, K.LAND) for n in held)
+
+
+@pytest.mark.parametrize("rule", [FormationRule.LAND, FormationRule.HOLD])
+def test_a_vehicle_that_did_not_start_with_the_others_is_landed_and_the_rule_applies(
+    rule: FormationRule,
+) -> None:
+    op = flying(FleetOperator(config(rule=rule, resend_s=1.0), NAMES))  # started at t = 2
+    late = with_(trial(), "quad2", state=S.TAKEOFF, ready_for_trial=False)
+    assert op.step(2.5, late).commands == ()  # it takes the command at its next tick
+    step = op.step(3.0, late)
+    other = K.HOLD if rule == FormationRule.HOLD else K.LAND
+    assert step.commands == (("quad1", other), ("quad3", other), ("quad2", K.LAND))
+    (event,) = step.events
+    assert "quad2 left the formation (did not start its trial with the others)" in event.message
+    assert op.out == ["quad2"]
+
+
+def test_a_vehicle_held_on_its_own_has_left_its_trial_and_the_others_follow_the_rule() -> None:
+    op = flying(FleetOperator(config(rule=FormationRule.LAND), NAMES))
+    step = op.step(5.0, with_(trial(), "quad3", state=S.LOITER))
+    assert step.commands == (("quad1", K.LAND), ("quad2", K.LAND))
+    assert "quad3 left the formation (holding position, out of its trial)" in step.events[0].message
+
+
+@pytest.mark.parametrize(
+    ("auto", "kind", "refused"),
+    [
+        (True, K.ARM, True),
+        (True, K.TAKEOFF, True),
+        (True, K.START_TRIAL, True),
+        (True, K.SELECT_CONTROLLER, True),
+        (True, K.SELECT_MISSION, True),
+        (True, K.LAND, False),
+        (True, K.ABORT, False),
+        (True, K.STOP, False),
+        (True, K.HOLD, False),
+        (False, K.ARM, False),  # operator mode, waiting: one vehicle is the operator's to fly
+        (False, K.SELECT_CONTROLLER, False),
+        (False, K.SELECT_MISSION, True),
+    ],
+)
+def test_a_views_command_for_one_vehicle_during_the_sequence(
+    auto: bool, kind: CommandKind, refused: bool
+) -> None:
+    op = FleetOperator(config(auto=auto), NAMES)
+    refusal = op.vehicle_command_refusal("quad2", kind)
+    assert (refusal is not None) == refused
+    if refusal is not None:
+        assert refusal.kind == "refused" and refusal.message.startswith(f"quad2: {kind}: refused")
+
+
+def test_operator_mode_waits_again_once_every_vehicle_is_down_after_a_flight() -> None:
+    op = FleetOperator(config(auto=False), NAMES)
+    op.formation_command(K.START_TRIAL)
+    flying(op)
+    assert op.vehicle_command_refusal("quad1", K.ARM) is not None
+    op.step(20.0, fleet(S.LANDED, flew=True, trial_completed=True))
+    assert op.phase == FleetPhase.WAITING
+    assert op.vehicle_command_refusal("quad1", K.ARM) is None
+
+
+def test_after_giving_up_arming_nothing_is_asked_again() -> None:
+    op = FleetOperator(config(arm_timeout_s=10.0, resend_s=1.0), NAMES)
+    op.step(0.0, fleet(S.IDLE, preflight_ok=True))
+    vs = with_(fleet(S.ARMED, armed=True), "quad2", state=S.IDLE, preflight_ok=False)
+    assert op.step(10.5, vs).give_up
+    assert op.step(12.0, vs).commands == ()
+
+
+def test_a_separation_breach_between_a_landing_and_a_flying_vehicle_is_a_breach() -> None:
+    op = flying(FleetOperator(config(rule=FormationRule.HOLD, min_separation_m=0.8), NAMES))
+    vs = with_(trial(), "quad1", state=S.LANDING, trial_completed=True, p_world_m=(-0.4, 0, 0.8))
+    step = op.step(5.0, vs)
+    assert [e.kind for e in step.events] == ["separation_breach"]
+    # The one landing after its trial lands on; the others hold.
+    assert step.commands == (("quad2", K.HOLD), ("quad3", K.HOLD))
+
+
+def test_a_monitor_failure_is_never_a_clean_exit() -> None:
+    ok = dict.fromkeys(NAMES, int(ExitCode.OK))
+    assert fleet_exit_code(ok, NAMES, [], gave_up=False) == ExitCode.OK
+    assert fleet_exit_code(ok, NAMES, [], gave_up=False, monitor_failed=True) == (
+        ExitCode.ENDED_EARLY
+    )
+    codes = {**ok, "quad2": 130}
+    assert fleet_exit_code(codes, NAMES, [], gave_up=False, monitor_failed=True) == 130
+
+
+def test_a_hold_longer_than_the_state_machines_loiter_timeout_is_the_fleets_to_end(
+    tmp_path: Path,
+) -> None:
+    s = _formation_settings(tmp_path)
+    f = s.mission.formation
+    assert f is not None
+    long_hold = replace(s, mission=replace(s.mission, formation=replace(f, hold_timeout_s=90.0)))
+    for v in f.vehicles:
+        assert vehicle_settings(long_hold, v).fsm.loiter_timeout_s > 90.0
+        assert s.fsm.loiter_timeout_s < 90.0
+
+
+def test_a_stop_ends_the_fleets_sequence_before_the_next_monitor_step(tmp_path: Path) -> None:
+    fleet, fakes = _fleet_with_fakes(tmp_path)
+    fleet.request_stop(2)
+    fleet.monitor_once(0.0)  # the vehicles still idle: without the stop, ARM to every vehicle
+    assert all(f.commands == [] and f.stops == [2] for f in fakes.values())
+
+
+def test_a_monitor_that_raises_stops_every_vehicle_and_the_exit_is_not_clean(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import asyncio
+
+    fleet, fakes = _fleet_with_fakes(tmp_path)
+
+    def broken(now_s: float, vehicles: object) -> FleetStep:
+        raise ValueError("a bug in the operator")
+
+    monkeypatch.setattr(fleet.operator, "step", broken)
+    asyncio.run(asyncio.wait_for(fleet._monitor(), timeout=2.0))  # returns: it does not go on
+    assert all(f.stops == [None] for f in fakes.values())
+    assert fleet._monitor_failed and fleet.operator.phase == FleetPhase.STOPPED
+
+
+def test_a_views_sequence_command_for_one_vehicle_is_refused_a_land_goes_through(
+    tmp_path: Path,
+) -> None:
+    fleet, fakes = _fleet_with_fakes(tmp_path)
+    assert fleet.operator.phase == FleetPhase.ARMING  # auto: the sequence runs
+    fleet._command("quad2", OperatorCommand(K.TAKEOFF))
+    assert fakes["quad2"].commands == []
+    fleet._command("quad2", OperatorCommand(K.LAND))
+    assert fakes["quad2"].commands == [K.LAND]

@@ -14,14 +14,19 @@ vehicle system id i + 1, mocap rigid body = its name.
 
 A monitor task at the control rate gives the operator every vehicle's status, queues its
 commands into the services (each takes them at its next tick) and logs the closest pair on
-``/formation/separation``. Signals: the first SIGINT/SIGTERM is every vehicle's stop (land, or
-hand to PX4 land, as ``fly`` does), the second stops every vehicle at once; the log closes
-after the last vehicle's run. Exit code: :func:`~.fleet_operator.fleet_exit_code`.
+``/formation/separation``. A monitor step that raises leaves the formation without its
+operator (no rule, no separation watch): that is an event and every vehicle's stop, never a
+formation flying on unwatched; the exit is then non-zero. Signals: the first SIGINT/SIGTERM is
+every vehicle's stop (land, or hand to PX4 land, as ``fly`` does) and ends the operator's
+sequence, the second stops every vehicle at once; the log closes after the last vehicle's run.
+Exit code: :func:`~.fleet_operator.fleet_exit_code`.
 
 The view API (a fleet dashboard's :class:`~groundstation.edges.dashboard.fleet.FleetSource`):
 :attr:`vehicles`, :meth:`snapshot`, :meth:`mission_views` (on the loop, from the pumps given
 as ``pumps``, called at the view rate), :meth:`submit` (any thread; vehicle None = the whole
-formation, through the operator so that the trials still start together).
+formation, through the operator so that the trials still start together; a command for one
+vehicle the operator's sequence does not allow is refused, see
+:meth:`~.fleet_operator.FleetOperator.vehicle_command_refusal`).
 """
 
 from __future__ import annotations
@@ -163,6 +168,7 @@ class FleetService:
         self._tasks: dict[str, asyncio.Task[int]] = {}
         self._stops = 0
         self._gave_up = False
+        self._monitor_failed = False
 
     # ---- the view API ----------------------------------------------------------------------------
 
@@ -192,7 +198,11 @@ class FleetService:
 
     def _command(self, vehicle: str | None, cmd: OperatorCommand) -> None:
         if vehicle is not None:
-            self.services[vehicle].command(cmd)
+            refusal = self.operator.vehicle_command_refusal(vehicle, cmd.kind)
+            if refusal is None:
+                self.services[vehicle].command(cmd)
+            else:
+                self._event(refusal)
             return
         refusal = self.operator.formation_command(cmd.kind)
         if refusal is not None:
@@ -250,7 +260,9 @@ class FleetService:
             if session is not None:
                 session.close()
             codes = {n: t.result() for n, t in self._tasks.items() if _returned(t)}
-            code = fleet_exit_code(codes, self.vehicles, self.operator.out, self._gave_up)
+            code = fleet_exit_code(
+                codes, self.vehicles, self.operator.out, self._gave_up, self._monitor_failed
+            )
             text = ", ".join(f"{n} {c}" for n, c in codes.items())
             self._event(Event("fleet_stop", f"exit {code} (vehicles: {text})"))
             writer.close()
@@ -285,6 +297,7 @@ class FleetService:
         """SIGINT/SIGTERM: every vehicle lands (or hands to PX4 land) and stops; a second
         request stops every vehicle at once."""
         self._stops += 1
+        self.operator.stop()
         name = signal.Signals(signum).name if signum is not None else "stop"
         what = "every vehicle lands before exit" if self._stops == 1 else "closing now"
         self._event(Event("stop_requested", f"{name}: {what}", 2 if self._stops == 1 else 3))
@@ -346,8 +359,25 @@ class FleetService:
             await asyncio.sleep(period)
             try:
                 self.monitor_once(self._clock())
-            except Exception:  # the formation's monitor must never stop the vehicles' flights
-                _log.exception("formation monitor failed")
+            except Exception as exc:  # a bug: the formation must not fly on without its operator
+                self.on_monitor_failure(exc)
+                return
+
+    def on_monitor_failure(self, exc: Exception) -> None:
+        """The monitor raised: no rule and no separation watch from now on, so every vehicle
+        stops (lands, or PX4 land in the air), as on a signal; the exit is non-zero."""
+        _log.error("formation monitor failed", exc_info=exc)
+        self._monitor_failed = True
+        self._event(
+            Event(
+                "formation_monitor_failed",
+                f"formation monitor raised {exc!r}: no formation rule or separation watch: "
+                "every vehicle stops",
+                4,
+            )
+        )
+        if self._stops == 0:
+            self.request_stop()
 
     async def _view_loop(self) -> None:
         period = 1.0 / self.s.view_hz

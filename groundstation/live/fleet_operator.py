@@ -21,10 +21,24 @@ the same sequence: "start trial" on the ground means arm, take off, start):
 
 A vehicle **leaves the formation** when, after take-off was commanded: PX4 land (a failsafe, a
 mocap loss the hold did not ride out) or abort; on the way down or on the ground without having
-completed its trial (landed early, disarmed under us); its run ended before it completed its
-trial. Then the others follow the formation's rule: ``land`` (land where they are; armed on the
-ground: disarm) or ``hold`` (hover where they are, ``LOITER``, for ``hold_timeout_s``, then
-land). The vehicle that left is not commanded: its own state machine (or PX4) has it.
+completed its trial (landed early, disarmed under us); holding position (``LOITER``) that the
+formation did not ask for (a view's hold for that vehicle: its trial has ended); its run ended
+before it completed its trial; not in its trial ``resend_s`` after the start command (it did
+not start with the others: the fleet lands it). Then the others follow the formation's rule:
+``land`` (land where they are; armed on the ground: disarm) or ``hold`` (hover where they are,
+``LOITER``, for ``hold_timeout_s``, then land; one that is not flying, on the ground armed or
+landing on the ground, is landed instead). The vehicle that left is not commanded (but for the
+one that did not start): its own state machine (or PX4) has it. Vehicles that leave at the same
+instant are one departure: one event, the rule for the rest.
+
+A **view's command for one vehicle** while the fleet's sequence runs (every phase but waiting):
+land, abort, stop and hold reach it (a safety command always gets through; the vehicle then
+leaves the formation); arm, take off, start trial and a controller selection are refused (the
+sequence flies it); a mission selection is always refused (it flies its formation mission).
+
+A **stop** (:meth:`FleetOperator.stop`: a signal, a vehicle's run that raised, the fleet's
+monitor failing) ends the sequence: every vehicle's own service lands it (PX4 land in the air)
+and the operator commands nothing more, logs no departure, takes no formation command.
 
 A **separation breach** (two airborne vehicles' newest mocap positions closer than the
 formation's minimum) is a fleet event and the formation rule applied to every vehicle: no one
@@ -36,7 +50,8 @@ on (a vehicle in a mocap hold ignores commands) is queued again every ``resend_s
 
 Exit code (:func:`fleet_exit_code`): 0 only if every vehicle completed its trial and landed;
 NOT_ARMED if the fleet gave up arming; otherwise the code of the first vehicle that left the
-formation (the cause), else the first non-zero code in formation order (a stop signal: 130).
+formation (the cause), else the first non-zero code in formation order (a stop signal: 130);
+ENDED_EARLY where that would be 0 but the fleet's monitor failed.
 """
 
 from __future__ import annotations
@@ -77,6 +92,8 @@ class FleetPhase(StrEnum):
     """The formation's rule applies (a vehicle left, or a separation breach)."""
     GAVE_UP = "gave_up"
     """Not all armed in time: the fleet does not fly."""
+    STOPPED = "stopped"
+    """Stopped (a signal, a failure): each vehicle's service lands it; nothing is commanded."""
 
 
 @dataclass(frozen=True)
@@ -152,6 +169,8 @@ class FleetOperator:
     _goal: CommandKind = CommandKind.START_TRIAL
     """Where the sequence ends: START_TRIAL (the flight), ARM (operator: armed, then wait)."""
     _arm_t0_s: float | None = None
+    _started_s: float | None = None
+    """When every trial was told to start."""
     _land_at_s: float | None = None
     _held: tuple[str, ...] = ()
     _wanted: dict[str, _Wanted] = field(default_factory=dict)
@@ -161,25 +180,45 @@ class FleetOperator:
         if self.config.auto and self.phase == FleetPhase.WAITING:
             self.phase = FleetPhase.ARMING
 
-    # ---- a view's command to the formation -----------------------------------------------------
+    # ---- a view's command ---------------------------------------------------------------------
 
     def formation_command(self, kind: CommandKind) -> Event | None:
         """A view's command for every vehicle, acted on at the next :meth:`step`; the refusal
         to log (None: accepted)."""
         if kind in (CommandKind.SELECT_MISSION, CommandKind.SELECT_CONTROLLER):
-            return Event(
-                "refused",
+            return _refused(
                 f"{kind}: refused for a formation: it flies its formation mission "
-                "(fly another mission file to change it)",
-                3,
+                "(fly another mission file to change it)"
             )
+        if self.phase == FleetPhase.STOPPED:
+            return _refused(f"formation {kind}: refused: the formation is stopping")
         self._pending.append(kind)
         return None
+
+    def vehicle_command_refusal(self, name: str, kind: CommandKind) -> Event | None:
+        """Why a view's command for vehicle ``name`` alone must not reach it (None: it may)."""
+        if kind == CommandKind.SELECT_MISSION:
+            return _refused(f"{name}: {kind}: refused: it flies its formation mission")
+        if kind in _SEQUENCE_COMMANDS and self.phase != FleetPhase.WAITING:
+            return _refused(
+                f"{name}: {kind}: refused: the formation's sequence flies it ({self.phase}); "
+                "land, abort or hold reach one vehicle, the formation's controls all"
+            )
+        return None
+
+    def stop(self) -> None:
+        """The sequence ends (a signal, a failure): nothing more is commanded."""
+        self.phase = FleetPhase.STOPPED
+        self._wanted.clear()
+        self._pending.clear()
+        self._land_at_s = None
 
     # ---- one instant ----------------------------------------------------------------------------
 
     def step(self, now_s: float, vehicles: Sequence[VehicleStatus]) -> FleetStep:
         """The commands and events at ``now_s``."""
+        if self.phase == FleetPhase.STOPPED:
+            return FleetStep()
         by_name = {v.name: v for v in vehicles}
         cmds: list[tuple[str, CommandKind]] = []
         events: list[Event] = []
@@ -188,6 +227,12 @@ class FleetOperator:
         self._pending.clear()
         if self.phase in (FleetPhase.TAKEOFF, FleetPhase.TRIAL, FleetPhase.RULE):
             self._watch(now_s, by_name, cmds, events)
+            if not self.config.auto and all(
+                v.state in GROUND_STATES and not v.armed for v in by_name.values()
+            ):
+                # Operator mode: the flight is over; the next one is the operator's.
+                self.phase, self._land_at_s = FleetPhase.WAITING, None
+                events.append(Event("formation", "every vehicle on the ground: waiting"))
         give_up = False
         if self.phase == FleetPhase.ARMING:
             give_up = self._arming(now_s, by_name, cmds, events)
@@ -208,6 +253,7 @@ class FleetOperator:
         if kind in (CommandKind.ARM, CommandKind.START_TRIAL) and on_ground:
             self.phase, self._arm_t0_s, self._goal = FleetPhase.ARMING, None, kind
             self.rule_since_s, self._land_at_s, self.out = None, None, []
+            self._started_s = None
             what = "arm together" if kind == CommandKind.ARM else "arm, take off, start together"
             events.append(Event("formation", f"formation {kind}: {what}"))
             return
@@ -230,12 +276,10 @@ class FleetOperator:
             events.append(Event("refused", f"formation {kind}: refused in {self.phase}", 3))
             return
         # land, abort, hold: to every vehicle at once; the sequence stops there.
-        self.phase = FleetPhase.RULE
         self.rule_since_s, self._land_at_s = now_s, None
-        self._wanted.clear()
-        for name in self.names:
-            self._send(now_s, name, kind, cmds)
-        events.append(Event("formation", f"formation {kind}: to every vehicle"))
+        self._all_to(
+            now_s, FleetPhase.RULE, kind, f"formation {kind}: to every vehicle", cmds, events
+        )
 
     def _all_armed(self, by_name: Mapping[str, VehicleStatus]) -> bool:
         return all(v.state == FlightState.ARMED for v in by_name.values())
@@ -243,11 +287,24 @@ class FleetOperator:
     def _start_takeoff(
         self, now_s: float, cmds: list[tuple[str, CommandKind]], events: list[Event]
     ) -> None:
-        self.phase = FleetPhase.TAKEOFF
+        text = "every vehicle armed: take-off"
+        self._all_to(now_s, FleetPhase.TAKEOFF, CommandKind.TAKEOFF, text, cmds, events)
+
+    def _all_to(
+        self,
+        now_s: float,
+        phase: FleetPhase,
+        kind: CommandKind,
+        text: str,
+        cmds: list[tuple[str, CommandKind]],
+        events: list[Event],
+    ) -> None:
+        """The fleet enters ``phase`` with ``kind`` to every vehicle on the same step."""
+        self.phase = phase
         self._wanted.clear()
-        events.append(Event("formation", "every vehicle armed: take-off"))
+        events.append(Event("formation", text))
         for name in self.names:
-            self._send(now_s, name, CommandKind.TAKEOFF, cmds)
+            self._send(now_s, name, kind, cmds)
 
     def _arming(
         self,
@@ -279,6 +336,7 @@ class FleetOperator:
             )
             if self.config.auto:
                 self.phase = FleetPhase.GAVE_UP
+                self._wanted.clear()  # every run ends now: nothing is asked again
                 return True
             self.phase = FleetPhase.WAITING
             for v in by_name.values():
@@ -302,11 +360,9 @@ class FleetOperator:
     ) -> None:
         started = self.config.auto or self._goal == CommandKind.START_TRIAL
         if started and all(v.ready_for_trial for v in by_name.values()):
-            self.phase = FleetPhase.TRIAL
-            self._wanted.clear()
-            events.append(Event("formation", "every vehicle ready: the trials start"))
-            for name in self.names:
-                self._send(now_s, name, CommandKind.START_TRIAL, cmds)
+            self._started_s = now_s
+            text = "every vehicle ready: the trials start"
+            self._all_to(now_s, FleetPhase.TRIAL, CommandKind.START_TRIAL, text, cmds, events)
 
     def _watch(
         self,
@@ -316,24 +372,30 @@ class FleetOperator:
         events: list[Event],
     ) -> None:
         ruled = self.rule_since_s is not None
-        for v in by_name.values():
-            if v.name in self.out:
-                continue
-            why = _left_because(v, self.phase, following=ruled)
-            if not why:
-                continue
-            self.out.append(v.name)
-            if self.rule_since_s is None:
-                events.append(
-                    Event(
-                        "formation_failsafe",
-                        f"{v.name} left the formation ({why}): the others {self.config.rule}",
-                        4,
-                    )
-                )
-                self._apply_rule(now_s, by_name, (v.name,), cmds)
+        start_missed = (
+            self.phase == FleetPhase.TRIAL
+            and self._started_s is not None
+            and now_s - self._started_s >= self.config.resend_s
+        )
+        left = [
+            (v.name, why)
+            for v in by_name.values()
+            if v.name not in self.out
+            and (why := _left_because(v, self.phase, following=ruled, start_missed=start_missed))
+        ]
+        if left:
+            self.out.extend(name for name, _ in left)
+            text = "; ".join(f"{name} left the formation ({why})" for name, why in left)
+            if ruled:
+                events.append(Event("formation", text, 3))
             else:
-                events.append(Event("formation", f"{v.name} left the formation ({why})", 3))
+                events.append(
+                    Event("formation_failsafe", f"{text}: the others {self.config.rule}", 4)
+                )
+                self._apply_rule(now_s, by_name, cmds)
+                for name, why in left:
+                    if why == _NOT_STARTED:
+                        self._send(now_s, name, CommandKind.LAND, cmds)
         if self.rule_since_s is None:
             airborne = {
                 v.name: v.p_world_m
@@ -351,7 +413,7 @@ class FleetOperator:
                         4,
                     )
                 )
-                self._apply_rule(now_s, by_name, (), cmds)
+                self._apply_rule(now_s, by_name, cmds)
         if self._land_at_s is not None and now_s >= self._land_at_s:
             self._land_at_s = None
             events.append(
@@ -365,22 +427,29 @@ class FleetOperator:
         self,
         now_s: float,
         by_name: Mapping[str, VehicleStatus],
-        exclude: tuple[str, ...],
         cmds: list[tuple[str, CommandKind]],
     ) -> None:
+        """The formation's rule on every vehicle still in it and still ours (not out, not
+        handed to PX4, not done): ``hold`` holds those flying and lands the others."""
         self.phase, self.rule_since_s = FleetPhase.RULE, now_s
         hold = self.config.rule == FormationRule.HOLD
-        kind = CommandKind.HOLD if hold else CommandKind.LAND
         self._wanted.clear()
-        targets = tuple(
-            n
+        targets = [
+            v
             for n in self.names
-            if n not in exclude and not by_name[n].trial_completed and not by_name[n].ended
-        )
-        for name in targets:
-            self._send(now_s, name, kind, cmds)
+            if n not in self.out
+            and not (v := by_name[n]).trial_completed
+            and not v.ended
+            and v.state not in GONE
+        ]
+        held = []
+        for v in targets:
+            holds = hold and _holds(v)
+            self._send(now_s, v.name, CommandKind.HOLD if holds else CommandKind.LAND, cmds)
+            if holds:
+                held.append(v.name)
         if hold:
-            self._held, self._land_at_s = targets, now_s + self.config.hold_timeout_s
+            self._held, self._land_at_s = tuple(held), now_s + self.config.hold_timeout_s
 
     def _send(
         self, now_s: float, name: str, kind: CommandKind, cmds: list[tuple[str, CommandKind]]
@@ -406,6 +475,27 @@ class FleetOperator:
                 w.sent_s = now_s
 
 
+_SEQUENCE_COMMANDS = (
+    CommandKind.ARM,
+    CommandKind.TAKEOFF,
+    CommandKind.START_TRIAL,
+    CommandKind.SELECT_CONTROLLER,
+)
+"""A view's commands for one vehicle that the fleet's running sequence refuses."""
+
+_NOT_STARTED = "did not start its trial with the others"
+
+
+def _refused(text: str) -> Event:
+    return Event("refused", text, 3)
+
+
+def _holds(v: VehicleStatus) -> bool:
+    """A hold command would hold ``v`` (it flies; a vehicle landing low may be on the ground,
+    where its state machine refuses a hold, so a landing one is landed on)."""
+    return v.state in HOLDABLE and v.state != FlightState.LANDING
+
+
 def _acted_on(kind: CommandKind, v: VehicleStatus) -> bool:
     """The vehicle is where ``kind`` takes it (or past it)."""
     s = v.state
@@ -421,15 +511,22 @@ def _acted_on(kind: CommandKind, v: VehicleStatus) -> bool:
     return s in (FlightState.LANDING, *GONE) or (s in GROUND_STATES and not v.armed)
 
 
-def _left_because(v: VehicleStatus, phase: FleetPhase, following: bool) -> str:
+def _left_because(
+    v: VehicleStatus, phase: FleetPhase, following: bool, start_missed: bool = False
+) -> str:
     """Why ``v`` is out of the formation now ('' if it is not), once take-off was commanded;
-    ``following``: the rule applies, and landing is what it asks."""
+    ``following``: the rule applies, and landing is what it asks; ``start_missed``: the start
+    command is ``resend_s`` old, so a vehicle still waiting to start did not start with them."""
     if v.state in GONE:
         return str(v.state)
     if v.trial_completed or following:
         return ""
     if v.ended:
         return "its run ended"
+    if v.state == FlightState.LOITER:
+        return "holding position, out of its trial"
+    if start_missed and v.state in (FlightState.TAKEOFF, FlightState.ARMED):
+        return _NOT_STARTED
     if v.flew and v.state in (FlightState.LANDING, *GROUND_STATES):
         return "landed early" if v.state != FlightState.LANDING else "landing early"
     if phase in (FleetPhase.TAKEOFF, FleetPhase.TRIAL) and v.state in GROUND_STATES:
@@ -438,7 +535,11 @@ def _left_because(v: VehicleStatus, phase: FleetPhase, following: bool) -> str:
 
 
 def fleet_exit_code(
-    codes: Mapping[str, int], names: Sequence[str], out: Sequence[str], gave_up: bool
+    codes: Mapping[str, int],
+    names: Sequence[str],
+    out: Sequence[str],
+    gave_up: bool,
+    monitor_failed: bool = False,
 ) -> int:
     """The fleet's exit code from each vehicle's (see the module docstring)."""
     if gave_up:
@@ -447,7 +548,7 @@ def fleet_exit_code(
         code = codes.get(name, ExitCode.ENDED_EARLY)
         if code != ExitCode.OK:
             return code
-    return ExitCode.OK
+    return ExitCode.ENDED_EARLY if monitor_failed else ExitCode.OK
 
 
 def closest_pair(p_world_m: Mapping[str, Vec3]) -> tuple[str, str, float] | None:

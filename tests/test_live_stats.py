@@ -137,15 +137,13 @@ def test_jitter_skips_the_pair_across_a_rate_change_and_measures_the_rest() -> N
 
 
 def test_the_service_rate_windows_hold_one_second_without_a_view() -> None:
-    from collections import deque
+    from groundstation.live.view_feed import RateWindow
 
-    from groundstation.live.service import _within_1s
-
-    times: deque[float] = deque()
+    window = RateWindow()
     for i in range(100_000):  # 1 kHz for 100 s, no snapshot taken
-        _within_1s(times, i * 1e-3)
-    assert len(times) == 1001
-    assert times[0] == pytest.approx(99.999 - 1.0) and times[-1] == pytest.approx(99.999)
+        window.add(i * 1e-3)
+    assert len(window) == 1001
+    assert window.rate_hz(99.999) == 1001.0 and window.rate_hz(100.9985) == 1.0
 
 
 def test_a_tick_done_after_the_next_deadline_is_late() -> None:

@@ -27,7 +27,6 @@ import json
 import logging
 import signal
 import time
-from collections import deque
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
@@ -84,6 +83,7 @@ from groundstation.live.tick import (
     Sent,
     TickInputs,
 )
+from groundstation.live.view_feed import RateWindow, ViewFeed
 from groundstation.live.views import live_snapshot
 from groundstation.live.vision import send_vision, vision_link_config
 
@@ -125,8 +125,7 @@ class LiveService:
         self._label = "" if log is None else f"{log.name}: "
         self._handle_signals = handle_signals
         self._clock = clock
-        self._views = views or []
-        self._mission_view = mission_view
+        self._feed = ViewFeed(views, mission_view)
         self.stats = LiveStats()
         self._estimator = PoseEstimator(settings.calibration.controllers.estimator)
         setup = build_setup(settings)
@@ -155,9 +154,8 @@ class LiveService:
         self._stop: StopRequest | None = None
         self._last_pose: MocapSample | None = None
         self._last_pose_handled: float | None = None
-        # Times of the last second's vision messages sent and MAVLink messages received (rates).
-        self._ev_sent: deque[float] = deque()
-        self._link_msgs: deque[float] = deque()
+        self._ev_sent = RateWindow()
+        self._link_msgs = RateWindow()
         self._operator = -1
         self._preflight: PreflightRefusal | None = None
         self._preflight_ok = False
@@ -275,13 +273,16 @@ class LiveService:
             )
             if writer is not None and writer.live is not None:
                 self._event(Event("foxglove_live", f"Foxglove live view at {writer.live.url}"))
-            self._show_mission()
+            self._feed.show_mission(self._view)
             tasks = [
                 asyncio.create_task(
                     self.scheduler.run(self._clock, self._run_tick), name="control"
                 ),
                 asyncio.create_task(self._supervisor.run(), name="supervisor"),
-                asyncio.create_task(self._view_loop(), name="views"),
+                asyncio.create_task(
+                    self._feed.run(1.0 / s.view_hz, lambda: self.snapshot(self._clock())),
+                    name="views",
+                ),
             ]
             await self._done.wait()
         finally:
@@ -360,7 +361,7 @@ class LiveService:
         if self.scheduler.due_on_pose(now):
             self._run_tick(now, TickTrigger.MOCAP)
         if self._link is not None and send_vision(self._link, self._estimator, pose):
-            _within_1s(self._ev_sent, now)
+            self._ev_sent.add(now)
         if self._log is not None:
             self._log.write(f"/mocap/{sample.body}/pose", now, pose_message(sample, now))
 
@@ -368,7 +369,7 @@ class LiveService:
         self, direction: str, name: str, fields: dict[str, Any], t_s: float
     ) -> None:
         if direction == "in":
-            _within_1s(self._link_msgs, t_s)
+            self._link_msgs.add(t_s)
         if self._log is not None:
             self._log.write(
                 "/vehicle/telemetry",
@@ -433,7 +434,7 @@ class LiveService:
         self._desk.last_result = f"{kind}: accepted: {summary}"
         records = json.dumps(selection.records, sort_keys=True)
         self._event(Event("selection", summary + "\n" + records))
-        self._show_mission()
+        self._feed.show_mission(self._view)
 
     # ---- control ---------------------------------------------------------------------------------
 
@@ -611,18 +612,8 @@ class LiveService:
         """The static scene of the mission (reference path, geofence, fan)."""
         return self._view
 
-    def _show_mission(self) -> None:
-        if self._mission_view is None:
-            return
-        try:
-            self._mission_view(self._view)
-        except Exception:  # a view must never disturb the flight
-            _log.exception("mission view update failed")
-
     def snapshot(self, now: float) -> LiveSnapshot:
         """The live state for views."""
-        for dq in (self._ev_sent, self._link_msgs):
-            _drop_older_than_1s(dq, now)
         mocap_rate = 0.0
         if self._mocap is not None:
             mocap_rate = self._mocap.status(self.s.mocap.bodies[0]).rate_hz
@@ -635,37 +626,12 @@ class LiveService:
             pose=self._last_pose,
             px4=px4,
             battery=tel.battery if tel is not None else None,
-            link_rate_hz=float(len(self._link_msgs)),
+            link_rate_hz=self._link_msgs.rate_hz(now),
             mocap_rate_hz=mocap_rate,
-            ev_rate_hz=float(len(self._ev_sent)),
+            ev_rate_hz=self._ev_sent.rate_hz(now),
             operator_client_id=self._operator,
             last_command_result=self._desk.last_result,
         )
-
-    async def _view_loop(self) -> None:
-        period = 1.0 / self.s.view_hz
-        while True:
-            await asyncio.sleep(period)
-            if not self._views:
-                continue
-            snap = self.snapshot(self._clock())
-            for view in self._views:
-                try:
-                    view(snap)
-                except Exception:  # a view must never disturb the flight
-                    _log.exception("view update failed")
-
-
-def _drop_older_than_1s(times: deque[float], now: float) -> None:
-    while times and now - times[0] > 1.0:
-        times.popleft()
-
-
-def _within_1s(times: deque[float], t_s: float) -> None:
-    """Add ``t_s`` to ``times`` and drop those more than 1 s older: trimmed here, not only by a
-    view's snapshot, since a run without views (``fly --no-dashboard``) takes none."""
-    times.append(t_s)
-    _drop_older_than_1s(times, t_s)
 
 
 __all__ = [

@@ -159,6 +159,7 @@ def test_a_completed_trial_landing_is_not_a_departure() -> None:
 
 def test_a_mocap_hold_the_vehicle_rides_out_is_not_a_departure() -> None:
     op = flying(FleetOperator(config(), NAMES))
+    assert op.step(2.1, trial()).commands == ()  # every trial started
     assert op.step(5.0, with_(trial(), "quad1", state=S.HOLD)).commands == ()
     assert op.step(5.3, trial()).commands == () and op.phase == FleetPhase.TRIAL
 
@@ -617,3 +618,14 @@ def test_a_views_sequence_command_for_one_vehicle_is_refused_a_land_goes_through
     assert fakes["quad2"].commands == []
     fleet._command("quad2", OperatorCommand(K.LAND))
     assert fakes["quad2"].commands == [K.LAND]
+
+
+def test_a_start_missed_in_a_mocap_hold_is_queued_again_soon_while_the_vehicle_is_ready() -> None:
+    op = flying(FleetOperator(config(resend_s=1.0, start_retry_s=0.1), NAMES))  # start at t = 2
+    started = with_(trial(), "quad2", state=S.HOLD)
+    assert op.step(2.05, started).commands == ()  # in the hold: commands wait
+    back = with_(trial(), "quad2", state=S.TAKEOFF, ready_for_trial=True)
+    assert op.step(2.3, back).commands == (("quad2", K.START_TRIAL),)
+    assert op.step(2.35, back).commands == ()
+    assert op.step(2.45, with_(back, "quad2", state=S.TRIAL)).commands == ()
+    assert op.out == []

@@ -24,7 +24,8 @@ mocap loss the hold did not ride out) or abort; on the way down or on the ground
 completed its trial (landed early, disarmed under us); holding position (``LOITER``) that the
 formation did not ask for (a view's hold for that vehicle: its trial has ended); its run ended
 before it completed its trial; not in its trial ``resend_s`` after the start command (it did
-not start with the others: the fleet lands it). Then the others follow the formation's rule:
+not start with the others: the fleet lands it; a start it missed while riding out a mocap
+hold is queued again every ``start_retry_s`` while it is ready). Then the others follow the formation's rule:
 ``land`` (land where they are; armed on the ground: disarm) or ``hold`` (hover where they are,
 ``LOITER``, for ``hold_timeout_s``, then land; one that is not flying, on the ground armed or
 landing on the ground, is landed instead). The vehicle that left is not commanded (but for the
@@ -133,7 +134,12 @@ class FleetConfig:
     auto: bool = True
     """Fly the sequence from start-up (``fly`` without ``--operator``)."""
     resend_s: float = 1.0
-    """A command the vehicle has not acted on is queued again after this, s."""
+    """A command the vehicle has not acted on is queued again after this, s; a vehicle not in
+    its trial this long after the start command did not start with the others."""
+    start_retry_s: float = 0.1
+    """A start the vehicle has not acted on (a mocap hold it rode out took that tick) is
+    queued again after this while it is ready, s: a few control periods, so that it starts
+    within ``resend_s`` of the others or not at all."""
 
 
 @dataclass(frozen=True)
@@ -451,6 +457,11 @@ class FleetOperator:
         if hold:
             self._held, self._land_at_s = tuple(held), now_s + self.config.hold_timeout_s
 
+    def _retry_s(self, kind: CommandKind, v: VehicleStatus) -> float:
+        if kind == CommandKind.START_TRIAL and v.ready_for_trial:
+            return self.config.start_retry_s
+        return self.config.resend_s
+
     def _send(
         self, now_s: float, name: str, kind: CommandKind, cmds: list[tuple[str, CommandKind]]
     ) -> None:
@@ -470,7 +481,7 @@ class FleetOperator:
                 w.kind = CommandKind.LAND  # nothing to hold on the ground (armed: disarm)
             if v is None or v.ended or _acted_on(w.kind, v):
                 del self._wanted[name]
-            elif now_s - w.sent_s >= self.config.resend_s:
+            elif now_s - w.sent_s >= self._retry_s(w.kind, v):
                 cmds.append((name, w.kind))
                 w.sent_s = now_s
 
@@ -504,7 +515,8 @@ def _acted_on(kind: CommandKind, v: VehicleStatus) -> bool:
     if kind == CommandKind.TAKEOFF:
         return s != FlightState.ARMED or v.ready_for_trial
     if kind == CommandKind.START_TRIAL:
-        return s != FlightState.TAKEOFF and s != FlightState.ARMED
+        # A mocap hold drops the commands it gets: the start waits for the hold to end.
+        return s not in (FlightState.TAKEOFF, FlightState.ARMED, FlightState.HOLD)
     if kind == CommandKind.HOLD:
         return s in (FlightState.LOITER, FlightState.HOLD, *GONE)
     # land, abort, stop: down or going down, or handed over.

@@ -351,12 +351,16 @@ class _FakeService:
 
     def __init__(self, state: S) -> None:
         self.tick = SimpleNamespace(
-            state=state, ready_for_trial=False, flew=False, trial_completed=False
+            state=state,
+            ready_for_trial=False,
+            flew=False,
+            trial_completed=False,
+            fallbacks_in_row=0,
         )
         self.px4 = SimpleNamespace(armed=False)
         self.preflight_ok = True
         self.last_pose: SimpleNamespace | None = None
-        self.s = SimpleNamespace(mocap_stale_s=0.1)
+        self.s = SimpleNamespace(mocap_stale_s=0.1, fsm=SimpleNamespace(max_solver_fallbacks=15))
         self.commands: list[CommandKind] = []
         self.stops: list[int | None] = []
 
@@ -629,3 +633,44 @@ def test_a_start_missed_in_a_mocap_hold_is_queued_again_soon_while_the_vehicle_i
     assert op.step(2.35, back).commands == ()
     assert op.step(2.45, with_(back, "quad2", state=S.TRIAL)).commands == ()
     assert op.out == []
+
+
+def test_a_vehicle_whose_tick_keeps_failing_in_the_air_has_left_the_formation(
+    tmp_path: Path,
+) -> None:
+    fleet, fakes = _fleet_with_fakes(tmp_path)
+    fakes["quad1"].tick.state = S.TRIAL
+    fakes["quad1"].tick.fallbacks_in_row = 15  # its state machine hands to PX4 land on this
+    assert not fleet.status("quad1", 0.0).tick_failing
+    fakes["quad1"].tick.fallbacks_in_row = 16  # ... and it has not: its tick does not complete
+    assert fleet.status("quad1", 0.0).tick_failing
+    op = flying(FleetOperator(config(rule=FormationRule.HOLD), NAMES))
+    step = op.step(5.0, with_(trial(), "quad1", tick_failing=True))
+    assert step.commands == (("quad2", K.HOLD), ("quad3", K.HOLD))
+    assert "quad1 left the formation (its control tick keeps failing)" in step.events[0].message
+
+
+def test_a_vehicles_run_that_raises_stops_every_vehicle_then_is_raised(tmp_path: Path) -> None:
+    import asyncio
+
+    fleet, fakes = _fleet_with_fakes(tmp_path)
+
+    async def crash() -> int:
+        raise RuntimeError("a bug in quad2's service")
+
+    async def until_stopped(fake: _FakeService) -> int:
+        while not fake.stops:
+            await asyncio.sleep(0.001)
+        return 130
+
+    async def fly() -> None:
+        fleet._tasks = {
+            n: asyncio.create_task(crash() if n == "quad2" else until_stopped(fakes[n]))
+            for n in NAMES
+        }
+        await fleet._until_done()
+
+    with pytest.raises(RuntimeError, match="quad2"):
+        asyncio.run(asyncio.wait_for(fly(), timeout=2.0))
+    assert all(f.stops == [None] for f in fakes.values())
+    assert fleet.operator.phase == FleetPhase.STOPPED

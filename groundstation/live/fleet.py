@@ -329,6 +329,7 @@ class FleetService:
             trial_completed=tick.trial_completed,
             ended=task is not None and task.done(),
             p_world_m=None if pose is None else _vec(pose.p_world_m),
+            tick_failing=tick.fallbacks_in_row > svc.s.fsm.max_solver_fallbacks,
         )
 
     def monitor_once(self, now: float) -> None:

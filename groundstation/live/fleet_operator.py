@@ -21,7 +21,8 @@ the same sequence: "start trial" on the ground means arm, take off, start):
 
 A vehicle **leaves the formation** when, after take-off was commanded: PX4 land (a failsafe, a
 mocap loss the hold did not ride out) or abort; on the way down or on the ground without having
-completed its trial (landed early, disarmed under us); holding position (``LOITER``) that the
+completed its trial (landed early, disarmed under us); its control tick failing in the air
+(its service hovers it open loop; no command reaches it); holding position (``LOITER``) that the
 formation did not ask for (a view's hold for that vehicle: its trial has ended); its run ended
 before it completed its trial; not in its trial ``resend_s`` after the start command (it did
 not start with the others: the fleet lands it; a start it missed while riding out a mocap
@@ -117,6 +118,9 @@ class VehicleStatus:
     """Its run is over (its service stopped)."""
     p_world_m: Vec3 | None = None
     """Its newest mocap position, world ENU, m (None before the first, or stale)."""
+    tick_failing: bool = False
+    """Its control tick keeps raising: more controller failures in a row than its state
+    machine hands to PX4 land on, and still flying (so its state machine is not running)."""
 
 
 @dataclass(frozen=True)
@@ -535,6 +539,8 @@ def _left_because(
         return ""
     if v.ended:
         return "its run ended"
+    if v.tick_failing and v.state in FLYING:
+        return "its control tick keeps failing"
     if v.state == FlightState.LOITER:
         return "holding position, out of its trial"
     if start_missed and v.state in (FlightState.TAKEOFF, FlightState.ARMED):

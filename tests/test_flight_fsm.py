@@ -6,6 +6,7 @@ import itertools
 import math
 from collections.abc import Callable
 from dataclasses import replace
+from functools import partial
 
 import pytest
 
@@ -303,14 +304,27 @@ def test_transitions(
     px4_request: str,
     refusal_part: str,
 ) -> None:
-    m, action = step(CFG, memory, inputs)
-    assert m.state == state
-    assert action.stream == stream
-    assert (action.request or "") == px4_request
+    _assert_step(CFG, memory, inputs, state, stream, px4_request, refusal_part)
+
+
+def _assert_step(
+    cfg: FsmConfig,
+    memory: FsmState,
+    inputs: FsmInputs,
+    state: str,
+    stream: str,
+    px4_request: str,
+    refusal_part: str,
+) -> str:
+    """Step ``memory`` on ``inputs``: its state, stream, PX4 request and refusal ('' = none)
+    as given; the step's event."""
+    m, action = step(cfg, memory, inputs)
+    assert (m.state, action.stream, action.request or "") == (state, stream, px4_request)
     if refusal_part:
         assert refusal_part in action.refusal
     else:
         assert action.refusal == ""
+    return action.event
 
 
 def test_full_flight_sequence_on_a_fake_clock() -> None:
@@ -720,6 +734,10 @@ def _case(
     )
 
 
+_on_cmd = partial(_case, cfg=ON_CMD)
+"""A :func:`_case` under ``start_on_command``."""
+
+
 @pytest.mark.parametrize(
     ("cfg", "memory", "inputs", "state", "stream", "px4_request", "refusal_part", "event_part"),
     [
@@ -747,41 +765,21 @@ def _case(
         _case(at("loiter"), replace(AIR, command="land"), "landing", event="land"),
         _case(at("loiter"), replace(AIR, command="hold"), "loiter"),
         _case(at("loiter"), AIR, "loiter"),
-        _case(
-            at("loiter"),
-            replace(AIR, command="abort"),
-            "px4_land",
-            "loiter",
-            "px4_land",
-            event="abort",
-        ),
-        _case(
-            at("loiter"),
-            replace(AIR, command="stop"),
-            "px4_land",
-            "loiter",
-            "px4_land",
-            event="stop",
+        *(
+            _case(at("loiter"), inputs, "px4_land", "loiter", "px4_land", event=event)
+            for inputs, event in (
+                (replace(AIR, command="abort"), "abort"),
+                (replace(AIR, command="stop"), "stop"),
+                (replace(AIR, geofence_ok=False), "geofence"),
+                (
+                    replace(AIR, solver_fallbacks_in_row=CFG.max_solver_fallbacks),
+                    "controller failing",
+                ),
+            )
         ),
         _case(at("loiter"), replace(AIR, command="start_trial"), "loiter", refusal="land"),
         _case(at("loiter"), replace(AIR, command="takeoff"), "loiter", refusal="land"),
         _case(at("loiter"), replace(AIR, mocap_fresh=False), "hold", event="mocap"),
-        _case(
-            at("loiter"),
-            replace(AIR, geofence_ok=False),
-            "px4_land",
-            "loiter",
-            "px4_land",
-            event="geofence",
-        ),
-        _case(
-            at("loiter"),
-            replace(AIR, solver_fallbacks_in_row=CFG.max_solver_fallbacks),
-            "px4_land",
-            "loiter",
-            "px4_land",
-            event="controller failing",
-        ),
         _case(at("loiter"), replace(AIR, offboard=False), "abort", "none", event="left OFFBOARD"),
         _case(at("loiter"), replace(AIR, armed=False), "landed", "none", event="disarmed"),
         _case(at("loiter"), replace(AIR, link_up=False), "abort", "none", event="link lost"),
@@ -807,111 +805,84 @@ def _case(
             event="mocap lost",
         ),
         # start on command: arriving makes the take-off ready instead of starting the trial
-        _case(
-            at("takeoff", near_since_s=5.0),
-            replace(AT_START, now_s=6.1),
-            "takeoff",
-            event="ready",
-            cfg=ON_CMD,
+        _on_cmd(
+            at("takeoff", near_since_s=5.0), replace(AT_START, now_s=6.1), "takeoff", event="ready"
         ),
-        _case(
+        _on_cmd(
             at("takeoff", near_since_s=5.0),
             replace(AT_START, now_s=6.1, command="start_trial"),
             "trial",
             event="trial start",
-            cfg=ON_CMD,
         ),
-        _case(
+        _on_cmd(
             at("takeoff", since_s=0.0, takeoff_late=True),
             replace(AIR, now_s=25.0, near_start_wide=True),
             "takeoff",
             event="ready",
-            cfg=ON_CMD,
         ),
-        _case(
+        _on_cmd(
             at("takeoff", near_since_s=None),
             replace(AIR, now_s=3.0, command="start_trial"),
             "takeoff",
             refusal="not at the start point yet",
-            cfg=ON_CMD,
         ),
-        _case(at("takeoff", **READY), replace(AT_START, now_s=9.0), "takeoff", cfg=ON_CMD),
-        _case(
+        _on_cmd(at("takeoff", **READY), replace(AT_START, now_s=9.0), "takeoff"),
+        _on_cmd(
             at("takeoff", **READY),
             replace(AT_START, now_s=9.0, command="start_trial"),
             "trial",
             event="on command",
-            cfg=ON_CMD,
         ),
-        _case(
+        _on_cmd(
             at("takeoff", **READY),
             replace(AIR, now_s=9.0, command="start_trial"),
             "takeoff",
             refusal="from the start point",
             event="drifted",
-            cfg=ON_CMD,
         ),
-        _case(
+        _on_cmd(
             at("takeoff", ready_since_s=5.0, at_start=False),
             replace(AT_START, now_s=9.0),
             "takeoff",
             event="back at the start",
-            cfg=ON_CMD,
         ),
-        _case(
-            at("takeoff", **READY),
-            replace(AT_START, command="land"),
-            "landing",
-            event="land",
-            cfg=ON_CMD,
-        ),
-        _case(
-            at("takeoff", **READY),
-            replace(AT_START, command="hold"),
-            "loiter",
-            event="hold",
-            cfg=ON_CMD,
-        ),
-        _case(
+        _on_cmd(at("takeoff", **READY), replace(AT_START, command="land"), "landing", event="land"),
+        _on_cmd(at("takeoff", **READY), replace(AT_START, command="hold"), "loiter", event="hold"),
+        _on_cmd(
             at("takeoff", **READY),
             replace(AT_START, command="abort"),
             "px4_land",
             "takeoff",
             "px4_land",
             event="abort",
-            cfg=ON_CMD,
         ),
         # waiting outlives the take-off's own timeouts: only start_wait_timeout_s applies
-        _case(
+        _on_cmd(
             at("takeoff", since_s=0.0, takeoff_late=True, ready_since_s=30.0, at_start=False),
             replace(AIR, now_s=50.0),
             "takeoff",
-            cfg=ON_CMD,
         ),
         # on the ground at a take-off trial's start: take-off makes it ready, start_trial starts
-        _case(
+        _on_cmd(
             at("armed", since_s=0.0),
             replace(GOOD, now_s=1.0, armed=True, offboard=True, near_start=True, command="takeoff"),
             "armed",
             "ground",
             event="ready on the ground",
-            cfg=ON_CMD,
         ),
-        _case(
+        _on_cmd(
             at("armed", since_s=0.0, **READY),
             replace(GOOD, now_s=6.0, armed=True, offboard=True, near_start=True),
             "armed",
             "ground",
-            cfg=ON_CMD,
         ),
-        _case(
+        _on_cmd(
             at("armed", since_s=0.0, **READY),
             replace(
                 GOOD, now_s=6.0, armed=True, offboard=True, near_start=True, command="start_trial"
             ),
             "trial",
             event="trial start",
-            cfg=ON_CMD,
         ),
         # ... and without start_on_command a take-off there starts the trial, as it always did
         _case(
@@ -932,15 +903,10 @@ def test_hold_and_start_on_command_transitions(
     refusal_part: str,
     event_part: str,
 ) -> None:
-    m, action = step(cfg, memory, inputs)
-    assert (m.state, action.stream, action.request or "") == (state, stream, px4_request)
-    if refusal_part:
-        assert refusal_part in action.refusal
-    else:
-        assert action.refusal == ""
-    assert event_part in action.event
+    event = _assert_step(cfg, memory, inputs, state, stream, px4_request, refusal_part)
+    assert event_part in event
     if not event_part:
-        assert action.event == ""
+        assert event == ""
 
 
 @pytest.mark.parametrize(

@@ -39,7 +39,7 @@ from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorComm
 from groundstation.edges.dashboard.server import DashboardConfig, DashboardError
 
 if TYPE_CHECKING:
-    from groundstation.edges.dashboard.fleet import FleetSource, FleetSubmit
+    from groundstation.edges.dashboard.fleet import FleetSource
 
 _log = logging.getLogger(__name__)
 
@@ -260,16 +260,12 @@ class FleetDashboardProcess(DashboardProcess):
     starts."""
 
     def __init__(
-        self,
-        config: DashboardConfig,
-        vehicles: Sequence[str],
-        submit: FleetSubmit,
-        *,
-        min_separation_m: float | None = None,
+        self, config: DashboardConfig, fleet: FleetSource, *, min_separation_m: float | None = None
     ) -> None:
         from groundstation.edges.dashboard.fleet_status import check_vehicle_names
 
-        names = check_vehicle_names(vehicles)
+        names = check_vehicle_names(fleet.vehicles)
+        submit = fleet.submit
 
         def submit_pair(payload: tuple[str | None, OperatorCommand]) -> None:
             submit(*payload)
@@ -281,7 +277,7 @@ class FleetDashboardProcess(DashboardProcess):
         cls, config: DashboardConfig, fleet: FleetSource, *, min_separation_m: float | None = None
     ) -> FleetDashboardProcess:
         """The dashboard of ``fleet`` (its vehicles; clicks to its ``submit``)."""
-        return cls(config, fleet.vehicles, fleet.submit, min_separation_m=min_separation_m)
+        return cls(config, fleet, min_separation_m=min_separation_m)
 
     def update_fleet(self, snapshots: Mapping[str, LiveSnapshot]) -> None:
         """Hand over every vehicle's newest snapshot (never blocks)."""

@@ -165,6 +165,16 @@ class _Wanted:
 
 
 @dataclass
+class _Io:
+    """One step: its instant, the vehicles as they show, and what the step gives."""
+
+    now_s: float
+    by_name: Mapping[str, VehicleStatus]
+    cmds: list[tuple[str, CommandKind]] = field(default_factory=list)
+    events: list[Event] = field(default_factory=list)
+
+
+@dataclass
 class FleetOperator:
     """The fleet's operator: one :meth:`step` per control period, :meth:`formation_command` for
     a view's command to the whole formation (both on the fleet's loop)."""
@@ -229,43 +239,34 @@ class FleetOperator:
         """The commands and events at ``now_s``."""
         if self.phase == FleetPhase.STOPPED:
             return FleetStep()
-        by_name = {v.name: v for v in vehicles}
-        cmds: list[tuple[str, CommandKind]] = []
-        events: list[Event] = []
+        io = _Io(now_s, {v.name: v for v in vehicles})
         for kind in self._pending:
-            self._on_formation_command(now_s, kind, by_name, cmds, events)
+            self._on_formation_command(io, kind)
         self._pending.clear()
         if self.phase in (FleetPhase.TAKEOFF, FleetPhase.TRIAL, FleetPhase.RULE):
-            self._watch(now_s, by_name, cmds, events)
+            self._watch(io)
             if not self.config.auto and all(
-                v.state in GROUND_STATES and not v.armed for v in by_name.values()
+                v.state in GROUND_STATES and not v.armed for v in io.by_name.values()
             ):
                 # Operator mode: the flight is over; the next one is the operator's.
                 self.phase, self._land_at_s = FleetPhase.WAITING, None
-                events.append(Event("formation", "every vehicle on the ground: waiting"))
+                io.events.append(Event("formation", "every vehicle on the ground: waiting"))
         give_up = False
         if self.phase == FleetPhase.ARMING:
-            give_up = self._arming(now_s, by_name, cmds, events)
+            give_up = self._arming(io)
         elif self.phase == FleetPhase.TAKEOFF:
-            self._takeoff(now_s, by_name, cmds, events)
-        self._resend(now_s, by_name, cmds)
-        return FleetStep(tuple(cmds), tuple(events), give_up=give_up)
+            self._takeoff(io)
+        self._resend(io)
+        return FleetStep(tuple(io.cmds), tuple(io.events), give_up=give_up)
 
-    def _on_formation_command(
-        self,
-        now_s: float,
-        kind: CommandKind,
-        by_name: Mapping[str, VehicleStatus],
-        cmds: list[tuple[str, CommandKind]],
-        events: list[Event],
-    ) -> None:
-        on_ground = all(v.state in GROUND_STATES and not v.armed for v in by_name.values())
+    def _on_formation_command(self, io: _Io, kind: CommandKind) -> None:
+        on_ground = all(v.state in GROUND_STATES and not v.armed for v in io.by_name.values())
         if kind in (CommandKind.ARM, CommandKind.START_TRIAL) and on_ground:
             self.phase, self._arm_t0_s, self._goal = FleetPhase.ARMING, None, kind
             self.rule_since_s, self._land_at_s, self.out = None, None, []
             self._started_s = None
             what = "arm together" if kind == CommandKind.ARM else "arm, take off, start together"
-            events.append(Event("formation", f"formation {kind}: {what}"))
+            io.events.append(Event("formation", f"formation {kind}: {what}"))
             return
         if kind in (CommandKind.TAKEOFF, CommandKind.START_TRIAL) and self.phase in (
             FleetPhase.WAITING,
@@ -274,68 +275,50 @@ class FleetOperator:
         ):
             if kind == CommandKind.START_TRIAL:
                 self._goal = kind
-            if self.phase == FleetPhase.TAKEOFF or not self._all_armed(by_name):
+            if self.phase == FleetPhase.TAKEOFF or not self._all_armed(io.by_name):
                 if self.phase == FleetPhase.WAITING:
-                    events.append(
+                    io.events.append(
                         Event("refused", f"formation {kind}: refused: not every vehicle armed", 3)
                     )
                 return
-            self._start_takeoff(now_s, cmds, events)
+            self._start_takeoff(io)
             return
         if kind in (CommandKind.TAKEOFF, CommandKind.START_TRIAL, CommandKind.ARM):
-            events.append(Event("refused", f"formation {kind}: refused in {self.phase}", 3))
+            io.events.append(Event("refused", f"formation {kind}: refused in {self.phase}", 3))
             return
         # land, abort, hold: to every vehicle at once; the sequence stops there.
-        self.rule_since_s, self._land_at_s = now_s, None
-        self._all_to(
-            now_s, FleetPhase.RULE, kind, f"formation {kind}: to every vehicle", cmds, events
-        )
+        self.rule_since_s, self._land_at_s = io.now_s, None
+        self._all_to(io, FleetPhase.RULE, kind, f"formation {kind}: to every vehicle")
 
     def _all_armed(self, by_name: Mapping[str, VehicleStatus]) -> bool:
         return all(v.state == FlightState.ARMED for v in by_name.values())
 
-    def _start_takeoff(
-        self, now_s: float, cmds: list[tuple[str, CommandKind]], events: list[Event]
-    ) -> None:
+    def _start_takeoff(self, io: _Io) -> None:
         text = "every vehicle armed: take-off"
-        self._all_to(now_s, FleetPhase.TAKEOFF, CommandKind.TAKEOFF, text, cmds, events)
+        self._all_to(io, FleetPhase.TAKEOFF, CommandKind.TAKEOFF, text)
 
-    def _all_to(
-        self,
-        now_s: float,
-        phase: FleetPhase,
-        kind: CommandKind,
-        text: str,
-        cmds: list[tuple[str, CommandKind]],
-        events: list[Event],
-    ) -> None:
+    def _all_to(self, io: _Io, phase: FleetPhase, kind: CommandKind, text: str) -> None:
         """The fleet enters ``phase`` with ``kind`` to every vehicle on the same step."""
         self.phase = phase
         self._wanted.clear()
-        events.append(Event("formation", text))
+        io.events.append(Event("formation", text))
         for name in self.names:
-            self._send(now_s, name, kind, cmds)
+            self._send(io, name, kind)
 
-    def _arming(
-        self,
-        now_s: float,
-        by_name: Mapping[str, VehicleStatus],
-        cmds: list[tuple[str, CommandKind]],
-        events: list[Event],
-    ) -> bool:
+    def _arming(self, io: _Io) -> bool:
         """True: give up (auto)."""
         if self._arm_t0_s is None:
-            self._arm_t0_s = now_s
-        if self._all_armed(by_name):
+            self._arm_t0_s = io.now_s
+        if self._all_armed(io.by_name):
             if self.config.auto or self._goal == CommandKind.START_TRIAL:
-                self._start_takeoff(now_s, cmds, events)
+                self._start_takeoff(io)
             else:
                 self.phase = FleetPhase.WAITING
-                events.append(Event("formation", "every vehicle armed"))
+                io.events.append(Event("formation", "every vehicle armed"))
             return False
-        if now_s - self._arm_t0_s > self.config.arm_timeout_s:
-            waiting = [f"{v.name} ({v.state})" for v in by_name.values() if v.state != "armed"]
-            events.append(
+        if io.now_s - self._arm_t0_s > self.config.arm_timeout_s:
+            waiting = [f"{v.name} ({v.state})" for v in io.by_name.values() if v.state != "armed"]
+            io.events.append(
                 Event(
                     "formation_gave_up",
                     f"not every vehicle armed within {self.config.arm_timeout_s:g} s "
@@ -349,47 +332,35 @@ class FleetOperator:
                 self._wanted.clear()  # every run ends now: nothing is asked again
                 return True
             self.phase = FleetPhase.WAITING
-            for v in by_name.values():
+            for v in io.by_name.values():
                 if v.state in (FlightState.PREFLIGHT, FlightState.ARMED):
-                    self._send(now_s, v.name, CommandKind.LAND, cmds)
+                    self._send(io, v.name, CommandKind.LAND)
             return False
         arming = (FlightState.PREFLIGHT, FlightState.ARMED)
-        if all(v.state in arming or v.preflight_ok for v in by_name.values()):
-            for v in by_name.values():
+        if all(v.state in arming or v.preflight_ok for v in io.by_name.values()):
+            for v in io.by_name.values():
                 w = self._wanted.get(v.name)
                 if v.state in GROUND_STATES and not v.armed and w is None:
-                    self._send(now_s, v.name, CommandKind.ARM, cmds)
+                    self._send(io, v.name, CommandKind.ARM)
         return False
 
-    def _takeoff(
-        self,
-        now_s: float,
-        by_name: Mapping[str, VehicleStatus],
-        cmds: list[tuple[str, CommandKind]],
-        events: list[Event],
-    ) -> None:
+    def _takeoff(self, io: _Io) -> None:
         started = self.config.auto or self._goal == CommandKind.START_TRIAL
-        if started and all(v.ready_for_trial for v in by_name.values()):
-            self._started_s = now_s
+        if started and all(v.ready_for_trial for v in io.by_name.values()):
+            self._started_s = io.now_s
             text = "every vehicle ready: the trials start"
-            self._all_to(now_s, FleetPhase.TRIAL, CommandKind.START_TRIAL, text, cmds, events)
+            self._all_to(io, FleetPhase.TRIAL, CommandKind.START_TRIAL, text)
 
-    def _watch(
-        self,
-        now_s: float,
-        by_name: Mapping[str, VehicleStatus],
-        cmds: list[tuple[str, CommandKind]],
-        events: list[Event],
-    ) -> None:
+    def _watch(self, io: _Io) -> None:
         ruled = self.rule_since_s is not None
         start_missed = (
             self.phase == FleetPhase.TRIAL
             and self._started_s is not None
-            and now_s - self._started_s >= self.config.resend_s
+            and io.now_s - self._started_s >= self.config.resend_s
         )
         left = [
             (v.name, why)
-            for v in by_name.values()
+            for v in io.by_name.values()
             if v.name not in self.out
             and (why := _left_because(v, self.phase, following=ruled, start_missed=start_missed))
         ]
@@ -397,25 +368,25 @@ class FleetOperator:
             self.out.extend(name for name, _ in left)
             text = "; ".join(f"{name} left the formation ({why})" for name, why in left)
             if ruled:
-                events.append(Event("formation", text, 3))
+                io.events.append(Event("formation", text, 3))
             else:
-                events.append(
+                io.events.append(
                     Event("formation_failsafe", f"{text}: the others {self.config.rule}", 4)
                 )
-                self._apply_rule(now_s, by_name, cmds)
+                self._apply_rule(io)
                 for name, why in left:
                     if why == _NOT_STARTED:
-                        self._send(now_s, name, CommandKind.LAND, cmds)
+                        self._send(io, name, CommandKind.LAND)
         if self.rule_since_s is None:
             airborne = {
                 v.name: v.p_world_m
-                for v in by_name.values()
+                for v in io.by_name.values()
                 if v.state in FLYING and v.p_world_m is not None
             }
             breaches = separation_breaches(airborne, self.config.min_separation_m)
             if breaches:
                 text = ", ".join(f"{a}-{b} {d:.2f} m" for a, b, d in breaches)
-                events.append(
+                io.events.append(
                     Event(
                         "separation_breach",
                         f"{text} < {self.config.min_separation_m:g} m: every vehicle "
@@ -423,71 +394,59 @@ class FleetOperator:
                         4,
                     )
                 )
-                self._apply_rule(now_s, by_name, cmds)
-        if self._land_at_s is not None and now_s >= self._land_at_s:
+                self._apply_rule(io)
+        if self._land_at_s is not None and io.now_s >= self._land_at_s:
             self._land_at_s = None
-            events.append(
+            io.events.append(
                 Event("formation", f"held {self.config.hold_timeout_s:g} s: the others land")
             )
             for name in self._held:
                 if name not in self.out:
-                    self._send(now_s, name, CommandKind.LAND, cmds)
+                    self._send(io, name, CommandKind.LAND)
 
-    def _apply_rule(
-        self,
-        now_s: float,
-        by_name: Mapping[str, VehicleStatus],
-        cmds: list[tuple[str, CommandKind]],
-    ) -> None:
+    def _apply_rule(self, io: _Io) -> None:
         """The formation's rule on every vehicle still in it and still ours (not out, not
         handed to PX4, not done): ``hold`` holds those flying and lands the others."""
-        self.phase, self.rule_since_s = FleetPhase.RULE, now_s
+        self.phase, self.rule_since_s = FleetPhase.RULE, io.now_s
         hold = self.config.rule == FormationRule.HOLD
         self._wanted.clear()
         targets = [
             v
             for n in self.names
             if n not in self.out
-            and not (v := by_name[n]).trial_completed
+            and not (v := io.by_name[n]).trial_completed
             and not v.ended
             and v.state not in GONE
         ]
         held = []
         for v in targets:
             holds = hold and _holds(v)
-            self._send(now_s, v.name, CommandKind.HOLD if holds else CommandKind.LAND, cmds)
+            self._send(io, v.name, CommandKind.HOLD if holds else CommandKind.LAND)
             if holds:
                 held.append(v.name)
         if hold:
-            self._held, self._land_at_s = tuple(held), now_s + self.config.hold_timeout_s
+            self._held, self._land_at_s = tuple(held), io.now_s + self.config.hold_timeout_s
 
     def _retry_s(self, kind: CommandKind, v: VehicleStatus) -> float:
         if kind == CommandKind.START_TRIAL and v.ready_for_trial:
             return self.config.start_retry_s
         return self.config.resend_s
 
-    def _send(
-        self, now_s: float, name: str, kind: CommandKind, cmds: list[tuple[str, CommandKind]]
-    ) -> None:
+    def _send(self, io: _Io, name: str, kind: CommandKind) -> None:
         """Queue now, and again every ``resend_s`` until the vehicle acts on it."""
-        cmds.append((name, kind))
-        self._wanted[name] = _Wanted(kind, now_s)
+        io.cmds.append((name, kind))
+        self._wanted[name] = _Wanted(kind, io.now_s)
 
-    def _resend(
-        self,
-        now_s: float,
-        by_name: Mapping[str, VehicleStatus],
-        cmds: list[tuple[str, CommandKind]],
-    ) -> None:
+    def _resend(self, io: _Io) -> None:
         for name, w in list(self._wanted.items()):
-            v = by_name.get(name)
+            v = io.by_name.get(name)
             if w.kind == CommandKind.HOLD and v is not None and v.state not in HOLDABLE:
                 w.kind = CommandKind.LAND  # nothing to hold on the ground (armed: disarm)
             if v is None or v.ended or _acted_on(w.kind, v):
                 del self._wanted[name]
-            elif now_s - w.sent_s >= self._retry_s(w.kind, v):
-                cmds.append((name, w.kind))
-                w.sent_s = now_s
+            elif io.now_s - w.sent_s >= self._retry_s(w.kind, v):
+                io.cmds.append((name, w.kind))
+                w.sent_s = io.now_s
 
 
 _SEQUENCE_COMMANDS = (

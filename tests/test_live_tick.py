@@ -550,3 +550,30 @@ def test_a_flight_ended_by_hold_exits_ended_early() -> None:
     )
     assert end is not None and end.code == ExitCode.ENDED_EARLY
     assert end.event is not None and "hold" in end.event.message
+
+
+def test_a_tick_that_keeps_raising_in_the_air_hands_to_px4_land_itself() -> None:
+    """A tick raising before its state machine runs never lets it count the failures: after
+    max_solver_fallbacks in a row the tick asks PX4 to land itself, again every
+    handover_retry_s, and sends nothing once PX4 is in AUTO.LAND."""
+    tick = make_tick()
+    c = settings().fsm
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    period = 1.0 / 30.0
+    requests = []
+    for k in range(c.max_solver_fallbacks + round(2.5 * c.handover_retry_s / period)):
+        t = 1.0 + k * period
+        r = tick.after_error(t, pose(t, 1.0), FLYING)
+        assert r.setpoint is not None  # hover, open loop, until PX4 has it
+        if r.request is not None:
+            requests.append((k, r.request))
+    first = c.max_solver_fallbacks - 1  # the 15th failure in a row
+    assert requests[0] == (first, Px4Request.PX4_LAND)
+    gaps = np.diff([k for k, _ in requests]) * period
+    assert len(requests) == 3 and np.all(gaps >= c.handover_retry_s - 1e-9)
+    landing = replace(FLYING, offboard=False, auto_land=True, mode="AUTO.LAND")
+    r = tick.after_error(10.0, pose(10.0, 1.0), landing)
+    assert r.setpoint is None and r.request is None
+    ground = make_tick()
+    r = ground.after_error(1.0, pose(1.0, 0.0), GROUND)
+    assert r.setpoint is None and r.request is None

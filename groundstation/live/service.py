@@ -551,10 +551,19 @@ class LiveService:
         self.stats.tick_errors += 1
         _log.error("control tick failed", exc_info=exc)
         self._event(Event("tick_error", f"control tick raised {exc!r}: hover setpoint sent", 4))
-        sp = self.tick.hover_setpoint(now, self._last_pose)
-        if sp is not None and self._link is not None:
+        r = self.tick.after_error(now, self._last_pose, self._px4_state())
+        if r.request is not None and self._requests is not None:
+            self._event(
+                Event(
+                    "tick_failing",
+                    f"{self.tick.fallbacks_in_row} control ticks in a row failed: PX4 land",
+                    4,
+                )
+            )
+            self._requests.issue(r.request)
+        if r.setpoint is not None and self._link is not None:
             with contextlib.suppress(ValueError, OSError):
-                self._send_attitude(sp)
+                self._send_attitude(r.setpoint)
 
     def _auto_command(
         self, now: float, state: FlightState, preflight: PreflightRefusal | None

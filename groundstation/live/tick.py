@@ -202,6 +202,16 @@ class TickOutput:
     """The operator command's result to show (None: unchanged)."""
 
 
+@dataclass(frozen=True)
+class ErrorResponse:
+    """What to do after a tick raised (:meth:`ControlTick.after_error`)."""
+
+    setpoint: AttitudeSetpoint | None
+    """A level hover setpoint to send (None: send nothing)."""
+    request: Px4Request | None = None
+    """Hand to PX4: the state machine has not (the tick raises before or inside it)."""
+
+
 class ControlTick:
     """The live tick's memory: the state machine, the trial clock, the take-off and landing
     moves, the touchdown loop and the controller-failure counters."""
@@ -227,6 +237,7 @@ class ControlTick:
         self.tube_violation = False
         self.tube_violations = 0
         self.fallbacks_in_row = 0
+        self._error_handover_s: float | None = None
         self._phase = ""
         self._maneuver: ReferenceSource | None = None
         self._maneuver_t0_s = 0.0
@@ -330,6 +341,24 @@ class ControlTick:
         return AttitudeSetpoint(
             now_s, euler_to_quat(0.0, 0.0, yaw), p.normalized_to_thrust_n(p.hover_throttle)
         )
+
+    def after_error(self, now_s: float, pose: MocapSample | None, px4: Px4State) -> ErrorResponse:
+        """After a tick raised: hover (:meth:`hover_setpoint`) and, once ``max_solver_fallbacks``
+        ticks in a row have failed in the air, hand to PX4 land here, repeated every
+        ``handover_retry_s`` until PX4 reports AUTO.LAND, after which nothing is sent. A tick
+        that raises before or inside the state machine never lets it see the failures, so the
+        hand-over its solver-failure rule would make is made here."""
+        sp = self.hover_setpoint(now_s, pose)
+        c = self.s.fsm
+        if sp is None or self.fallbacks_in_row < c.max_solver_fallbacks:
+            return ErrorResponse(sp)
+        if px4.auto_land:
+            return ErrorResponse(None)
+        last = self._error_handover_s
+        if last is not None and now_s - last < c.handover_retry_s:
+            return ErrorResponse(sp)
+        self._error_handover_s = now_s
+        return ErrorResponse(sp, Px4Request.PX4_LAND)
 
     def _fsm_inputs(self, i: TickInputs) -> FsmInputs:
         s, now, est = self.s, i.now_s, i.estimate

@@ -363,9 +363,13 @@ class _FakeService:
         self.s = SimpleNamespace(mocap_stale_s=0.1, fsm=SimpleNamespace(max_solver_fallbacks=15))
         self.commands: list[CommandKind] = []
         self.stops: list[int | None] = []
+        self.results: list[str] = []
 
     def command(self, cmd: OperatorCommand) -> None:
         self.commands.append(cmd.kind)
+
+    def show_result(self, text: str) -> None:
+        self.results.append(text)
 
     def request_stop(self, signum: int | None = None) -> None:
         self.stops.append(signum)
@@ -392,6 +396,17 @@ def test_the_fleet_queues_its_operators_commands_into_each_vehicle(tmp_path: Pat
     assert all(f.commands[-1] == K.LAND for f in fakes.values())
     fleet._command("quad2", OperatorCommand(K.ABORT))
     assert fakes["quad2"].commands[-1] == K.ABORT and fakes["quad1"].commands[-1] == K.LAND
+
+
+def test_a_refused_views_command_shows_on_the_vehicles_it_was_for(tmp_path: Path) -> None:
+    """A command the fleet refuses never reaches a state machine, so nothing there would show
+    it: the refusal is the vehicle's newest command result (the dashboard's row shows it)."""
+    fleet, fakes = _fleet_with_fakes(tmp_path)
+    fleet._command("quad2", OperatorCommand(K.SELECT_MISSION, arg="circle"))
+    assert fakes["quad2"].commands == [] and fakes["quad1"].results == []
+    assert fakes["quad2"].results and "refused" in fakes["quad2"].results[-1]
+    fleet._command(None, OperatorCommand(K.SELECT_CONTROLLER, arg="lqr"))
+    assert all(f.results and "refused" in f.results[-1] for f in fakes.values())
 
 
 def test_a_signal_stops_every_vehicle_and_a_second_one_again(tmp_path: Path) -> None:

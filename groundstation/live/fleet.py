@@ -203,10 +203,13 @@ class FleetService:
                 self.services[vehicle].command(cmd)
             else:
                 self._event(refusal)
+                self.services[vehicle].show_result(refusal.message)
             return
         refusal = self.operator.formation_command(cmd.kind)
         if refusal is not None:
             self._event(refusal)
+            for svc in self.services.values():
+                svc.show_result(refusal.message)
 
     # ---- life ------------------------------------------------------------------------------------
 

@@ -221,6 +221,11 @@ class LiveService:
         """The newest command result."""
         return self._desk.last_result
 
+    def show_result(self, text: str) -> None:
+        """Show ``text`` as the newest command result (a fleet's refusal of a view's command
+        for this vehicle, which never reached its state machine). On the loop thread."""
+        self._desk.last_result = text
+
     # ---- life ------------------------------------------------------------------------------------
 
     async def run(self) -> int:

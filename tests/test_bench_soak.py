@@ -12,13 +12,16 @@ import pytest
 
 from groundstation.bench.proc_watch import (
     cpu_hogs,
+    file_tail,
     least_squares_slope,
     parse_proc_net,
     proc_status,
     rss_slope_mb_per_10min,
+    wait_for_text,
 )
 from groundstation.bench.soak import circle_mission_text, set_mocap_rate
 from groundstation.config.mission_loader import load_mission
+from groundstation.errors import BenchError
 
 SLEEPER = (sys.executable, "-c", "import time; time.sleep(60)")
 
@@ -185,3 +188,25 @@ def test_fly_command_targets_the_mock_port(tmp_path: Path) -> None:
     assert cmd[cmd.index("--controller") + 1] == "lqr"
     assert "--json" in cmd and "--tag-setpoints" in cmd and "--no-dashboard" in cmd
     assert cmd[-1] == "--realtime"
+
+
+def test_wait_for_text_returns_on_the_line_and_names_an_early_exit_with_its_output(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "p.out"
+    script = "import sys, time; print('booting'); print('ready', flush=True); time.sleep(5)"
+    with out.open("wb") as f:
+        p = subprocess.Popen([sys.executable, "-c", script], stdout=f)
+    try:
+        wait_for_text(out, "ready", p, "the child", 20.0)
+    finally:
+        p.kill()
+        p.wait()
+    bad = tmp_path / "bad.out"
+    with bad.open("wb") as f:
+        q = subprocess.Popen(
+            [sys.executable, "-c", "print('no port'); raise SystemExit(2)"], stdout=f
+        )
+    with pytest.raises(BenchError, match=r"the child exited 2 at start:\nno port"):
+        wait_for_text(bad, "ready", q, "the child", 20.0)
+    assert file_tail(tmp_path / "missing.out") == ""

@@ -28,13 +28,13 @@ import random
 import socket
 import subprocess
 import sys
-import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from groundstation.bench.proc_watch import file_tail, wait_for_text
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.core.formation import MAX_VEHICLES
 from groundstation.edges.mcap_log import read_log
@@ -134,10 +134,6 @@ def _process(cmd: Sequence[str], log_file: Path) -> Iterator[subprocess.Popen[by
                     proc.wait()
 
 
-def _tail(path: Path, lines: int = 12) -> str:
-    return "\n".join(path.read_text(errors="replace").strip().splitlines()[-lines:])
-
-
 def vehicle_figures(log_path: Path, names: Sequence[str | None], rate_hz: float) -> dict[str, Any]:
     """Step latencies and missed ticks over each vehicle's trial ticks in a fleet log (a name
     None: a single-vehicle log, channels un-prefixed)."""
@@ -181,17 +177,6 @@ def hover_single_text(name: str, rate_hz: float, duration_s: float) -> str:
     return text[: text.index("[formation]")]
 
 
-def _wait_for_line(path: Path, text: str, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text(errors="replace"):
-            return
-        if proc.poll() is not None:
-            raise BenchError(f"the mock exited {proc.returncode} at start:\n{_tail(path)}")
-        time.sleep(0.2)
-    raise BenchError(f"the mock did not come up in {timeout_s:.0f} s:\n{_tail(path)}")
-
-
 def fly_fleet_once(
     count: int,
     *,
@@ -233,18 +218,18 @@ def fly_fleet_once(
     ]  # fmt: skip
     timeout_s = duration_s + 120.0
     with _process(mock_cmd, run_dir / "mock.out") as mock:
-        _wait_for_line(run_dir / "mock.out", "groundstation mock:", mock, 90.0)
+        wait_for_text(run_dir / "mock.out", "groundstation mock:", mock, "the mock", 90.0)
         fly_out = run_dir / "fly.out"
         with _process(fly_cmd, fly_out) as fly:
             try:
                 code = fly.wait(timeout_s)
             except subprocess.TimeoutExpired:
                 raise BenchError(
-                    f"{name}: fly did not finish in {timeout_s:.0f} s:\n{_tail(fly_out)}"
+                    f"{name}: fly did not finish in {timeout_s:.0f} s:\n{file_tail(fly_out)}"
                 ) from None
     text = fly_out.read_text(errors="replace")
     if code not in (0, 2) or not log_path.exists():
-        raise BenchError(f"{name}: fly exited {code}:\n{_tail(fly_out)}")
+        raise BenchError(f"{name}: fly exited {code}:\n{file_tail(fly_out)}")
     summary = _json_summary(text)
     figures = vehicle_figures(log_path, names, rate_hz)
     timing = summary.get("vehicles") or {"": summary}

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from groundstation.edges.realtime import to_normal_priority
+from groundstation.errors import BenchError
 
 HOG_ARGV = (sys.executable, "-c", "while True: pass")
 """One CPU hog: a busy loop at normal priority."""
@@ -201,3 +202,24 @@ def rss_slope_mb_per_10min(
     pts = [(t, r) for t, r in zip(t_s, rss_kb, strict=True) if mid <= t <= t_to_s]
     slope_kb_per_s = least_squares_slope([p[0] for p in pts], [p[1] for p in pts])
     return None if slope_kb_per_s is None else slope_kb_per_s * 1024.0 * 600.0 / 1e6
+
+
+def file_tail(path: Path, lines: int = 12) -> str:
+    """The last ``lines`` lines of a process's output file ('' if it has none yet)."""
+    text = path.read_text(errors="replace") if path.exists() else ""
+    return "\n".join(text.strip().splitlines()[-lines:])
+
+
+def wait_for_text(
+    path: Path, text: str, proc: subprocess.Popen[bytes], what: str, timeout_s: float
+) -> None:
+    """Wait until ``proc``'s output file ``path`` holds ``text`` (its start-up line); BenchError
+    with the output's tail if it exits first or ``timeout_s`` passes."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return
+        if proc.poll() is not None:
+            raise BenchError(f"{what} exited {proc.returncode} at start:\n{file_tail(path)}")
+        time.sleep(0.1)
+    raise BenchError(f"{what} did not come up in {timeout_s:.0f} s:\n{file_tail(path)}")

@@ -47,7 +47,7 @@ from groundstation.bench.netns import (
     netns_unavailable,
     router_calibration,
 )
-from groundstation.bench.proc_watch import cpu_seconds
+from groundstation.bench.proc_watch import cpu_seconds, file_tail, wait_for_text
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.edges.mcap_log import read_log
 from groundstation.edges.realtime import (
@@ -205,31 +205,15 @@ def _gs(*args: str) -> list[str]:
     return [sys.executable, "-m", "groundstation", *args]
 
 
-def _tail(path: Path, lines: int = 12) -> str:
-    text = path.read_text(errors="replace") if path.exists() else ""
-    return "\n".join(text.strip().splitlines()[-lines:])
-
-
-def _wait_text(path: Path, text: str, proc: subprocess.Popen[bytes], what: str) -> None:
-    deadline = time.monotonic() + 60.0
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text(errors="replace"):
-            return
-        if proc.poll() is not None:
-            raise BenchError(f"{what} exited {proc.returncode} at start:\n{_tail(path)}")
-        time.sleep(0.1)
-    raise BenchError(f"{what} did not come up in 60 s:\n{_tail(path)}")
-
-
 def _stop(p: subprocess.Popen[bytes], what: str, err: Path) -> None:
     p.send_signal(signal.SIGINT)  # a clean exit with its JSON
     try:
         code = p.wait(timeout=10.0)
     except subprocess.TimeoutExpired:
         p.kill()
-        raise BenchError(f"{what} did not stop on SIGINT:\n{_tail(err)}") from None
+        raise BenchError(f"{what} did not stop on SIGINT:\n{file_tail(err)}") from None
     if code != 0:
-        raise BenchError(f"{what} exited {code}:\n{_tail(err)}")
+        raise BenchError(f"{what} exited {code}:\n{file_tail(err)}")
 
 
 def fly_once(
@@ -263,7 +247,7 @@ def fly_once(
             "--target-host", target, "--calibration", str(cal_mock),
             "--ekf2-fusion-delay", "3", "--ev-alignment", "1", "--json", *rt,
         ))  # fmt: skip
-        _wait_text(work / "mock.err", "groundstation mock: MAVLink", mock, "the mock")
+        wait_for_text(work / "mock.err", "groundstation mock: MAVLink", mock, "the mock", 60.0)
         fly = _spawn(h, gs_role, work, "fly", _gs(
             "fly", str(mission), "--controller", CONTROLLER, "--calibration", str(cal_gs),
             "--vehicle", f"udpin://0.0.0.0:{MAVLINK_GS_PORT}", "--log", str(log_path),
@@ -273,10 +257,12 @@ def fly_once(
         try:
             code = fly.wait(timeout=trial_s + 120.0)
         except subprocess.TimeoutExpired:
-            raise BenchError(f"{kind}: fly did not finish:\n{_tail(work / 'fly.err')}") from None
+            raise BenchError(
+                f"{kind}: fly did not finish:\n{file_tail(work / 'fly.err')}"
+            ) from None
         t1, cpu1 = time.monotonic(), cpu_seconds(router.pid) if router else None
         if code != 0 or not log_path.exists():
-            raise BenchError(f"{kind}: fly exited {code}:\n{_tail(work / 'fly.err')}")
+            raise BenchError(f"{kind}: fly exited {code}:\n{file_tail(work / 'fly.err')}")
         _stop(mock, "the mock", work / "mock.err")
         sessions = None
         if router is not None:
@@ -300,7 +286,7 @@ def fly_once(
 def _start_router(h: Hosts, work: Path, realtime: bool) -> subprocess.Popen[bytes]:
     router = _spawn(h, "router", work, "router",
                     _gs("router", "--listen", f"tcp/0.0.0.0:{ROUTER_PORT}", "--json"))  # fmt: skip
-    _wait_text(work / "router.err", "listening on", router, "the router")
+    wait_for_text(work / "router.err", "listening on", router, "the router", 60.0)
     if realtime:
         # Every pose crosses it: in a lab it is a machine of its own.
         set_policy_all_threads(os.SCHED_FIFO, DEFAULT_PRIORITY, router.pid)

@@ -94,11 +94,14 @@ def hover_mission_text(name: str, rate_hz: float, duration_s: float) -> str:
     )
 
 
-def _pct(xs: Sequence[float], q: float) -> float | None:
+def percentile_or_none(xs: Sequence[float], q: float) -> float | None:
+    """The ``q``-th percentile (0..100, numpy's linear interpolation) of ``xs``, in their unit;
+    None without samples."""
     return float(np.percentile(np.asarray(xs), q)) if len(xs) else None
 
 
-def _ms(x: float | None) -> float | None:
+def ms_or_none(x: float | None) -> float | None:
+    """Seconds to milliseconds, None kept."""
     return None if x is None else 1e3 * x
 
 
@@ -446,18 +449,18 @@ def _analyze(
         "browser_connected_t_s": t_from,
         "trial_ticks": len(diags),
         "paired_setpoints": len(lat),
-        "latency_p50_ms": _ms(_pct(lat, 50)),
-        "latency_p99_ms": _ms(_pct(lat, 99)),
-        "latency_max_ms": _ms(max(lat)) if lat else None,
-        "period_jitter_p50_ms": _ms(_pct(list(jitter), 50)),
-        "period_jitter_p99_ms": _ms(_pct(list(jitter), 99)),
-        "period_jitter_max_ms": _ms(float(jitter.max())) if jitter.size else None,
+        "latency_p50_ms": ms_or_none(percentile_or_none(lat, 50)),
+        "latency_p99_ms": ms_or_none(percentile_or_none(lat, 99)),
+        "latency_max_ms": ms_or_none(max(lat)) if lat else None,
+        "period_jitter_p50_ms": ms_or_none(percentile_or_none(list(jitter), 50)),
+        "period_jitter_p99_ms": ms_or_none(percentile_or_none(list(jitter), 99)),
+        "period_jitter_max_ms": ms_or_none(float(jitter.max())) if jitter.size else None,
         "missed_ticks_in_trial": gaps_missed,
         "missed_ticks_whole_run": summary.get("missed_ticks"),
         **deadline_figures,
         "pose_triggered_fraction": (triggers.count("mocap") / len(triggers)) if triggers else None,
-        "stages_p50_ms": {k: _ms(_pct(v, 50)) for k, v in stages.items()},
-        "stages_p99_ms": {k: _ms(_pct(v, 99)) for k, v in stages.items()},
+        "stages_p50_ms": {k: ms_or_none(percentile_or_none(v, 50)) for k, v in stages.items()},
+        "stages_p99_ms": {k: ms_or_none(percentile_or_none(v, 99)) for k, v in stages.items()},
         "fly_summary": summary,
     }
 
@@ -482,9 +485,9 @@ def _deadline_figures(diags: Sequence[dict[str, Any]], period_s: float) -> dict[
         "deadlines_missed_in_trial": late + skipped,
         "deadlines_sent_late": late,
         "deadlines_skipped": skipped,
-        "sent_after_deadline_p50_ms": _ms(_pct(list(after), 50)),
-        "sent_after_deadline_p99_ms": _ms(_pct(list(after), 99)),
-        "sent_after_deadline_max_ms": _ms(float(after.max())),
+        "sent_after_deadline_p50_ms": ms_or_none(percentile_or_none(list(after), 50)),
+        "sent_after_deadline_p99_ms": ms_or_none(percentile_or_none(list(after), 99)),
+        "sent_after_deadline_max_ms": ms_or_none(float(after.max())),
     }
 
 

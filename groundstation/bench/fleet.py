@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.bench.e2e_flight import ms_or_none, percentile_or_none
 from groundstation.bench.proc_watch import file_tail, wait_for_text
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.core.formation import MAX_VEHICLES
@@ -110,14 +111,6 @@ def _text_ms(x: float | None) -> str:
     return "-" if x is None else f"{x:.3f}"
 
 
-def _pct(xs: Sequence[float], q: float) -> float | None:
-    return float(np.percentile(np.asarray(xs), q)) if len(xs) else None
-
-
-def _ms(x: float | None) -> float | None:
-    return None if x is None else 1e3 * x
-
-
 @contextlib.contextmanager
 def _process(cmd: Sequence[str], log_file: Path) -> Iterator[subprocess.Popen[bytes]]:
     with log_file.open("wb") as out:
@@ -159,13 +152,13 @@ def vehicle_figures(log_path: Path, names: Sequence[str | None], rate_hz: float)
         per_vehicle[name or "vehicle"] = {
             "trial_ticks": len(diags),
             "missed_ticks": missed,
-            "step_p99_ms": _ms(_pct(lat, 99)),
+            "step_p99_ms": ms_or_none(percentile_or_none(lat, 99)),
         }
     return {
         "ticks": len(latencies),
-        "step_p50_ms": _ms(_pct(latencies, 50)),
-        "step_p99_ms": _ms(_pct(latencies, 99)),
-        "step_max_ms": _ms(max(latencies)) if latencies else None,
+        "step_p50_ms": ms_or_none(percentile_or_none(latencies, 50)),
+        "step_p99_ms": ms_or_none(percentile_or_none(latencies, 99)),
+        "step_max_ms": ms_or_none(max(latencies)) if latencies else None,
         "missed_ticks": sum(v["missed_ticks"] for v in per_vehicle.values()),
         "per_vehicle": per_vehicle,
     }
@@ -240,7 +233,7 @@ def fly_fleet_once(
         fly_missed_ticks=sum(int(t.get("missed_ticks") or 0) for t in timing.values()),
         # The controller's own compute (fly's figure): what the step latency is beyond, it
         # waited for the loop (the other vehicles' ticks on the same poses).
-        compute_p99_ms_worst_vehicle=_ms(max(computes)) if computes else None,
+        compute_p99_ms_worst_vehicle=ms_or_none(max(computes)) if computes else None,
     )
     return figures
 

@@ -57,6 +57,8 @@ from groundstation.bench.e2e_flight import (
     bench_mission_text,
     fly_result,
     mock_and_fly,
+    ms_or_none,
+    percentile_or_none,
 )
 from groundstation.bench.proc_watch import (
     ProcSample,
@@ -319,14 +321,6 @@ def _trial_window(log_path: Path) -> tuple[float, float, list[str]]:
     return starts[0], (ends[0] if ends else math.inf), faults
 
 
-def _pct_ms(xs: Sequence[float], q: float) -> float | None:
-    return 1e3 * float(np.percentile(np.asarray(xs), q)) if len(xs) else None
-
-
-def _ms(x: float | None) -> float | None:
-    return None if x is None else 1e3 * x
-
-
 # ---- the two benches ------------------------------------------------------------------------
 
 
@@ -378,11 +372,11 @@ def bench_load(
         "missed_fraction_whole_run": fly_missed / fly_deadlines if fly_deadlines else None,
         "missed_target_fraction": MISSED_TICKS_TARGET,
         "missed_target_met": fraction is not None and fraction < MISSED_TICKS_TARGET,
-        "step_latency_p50_ms": _ms(summary.get("step_latency_p50_s")),
-        "step_latency_p99_ms": _ms(summary.get("step_latency_p99_s")),
+        "step_latency_p50_ms": ms_or_none(summary.get("step_latency_p50_s")),
+        "step_latency_p99_ms": ms_or_none(summary.get("step_latency_p99_s")),
         "e2e_publish_to_sent_samples": len(to_sent),
-        "e2e_publish_to_sent_p50_ms": _pct_ms(to_sent, 50),
-        "e2e_publish_to_sent_p99_ms": _pct_ms(to_sent, 99),
+        "e2e_publish_to_sent_p50_ms": ms_or_none(percentile_or_none(to_sent, 50)),
+        "e2e_publish_to_sent_p99_ms": ms_or_none(percentile_or_none(to_sent, 99)),
         "e2e_publish_to_mock_samples": a["paired_setpoints"],
         "e2e_publish_to_mock_p50_ms": a["latency_p50_ms"],
         "e2e_publish_to_mock_p99_ms": a["latency_p99_ms"],
@@ -455,13 +449,13 @@ def bench_soak(
         ),
         "missed_ticks_whole_run": fly_missed,
         "ticks_whole_run": summary.get("ticks"),
-        "step_latency_p50_ms": _ms(summary.get("step_latency_p50_s")),
-        "step_latency_p99_ms": _ms(summary.get("step_latency_p99_s")),
+        "step_latency_p50_ms": ms_or_none(summary.get("step_latency_p50_s")),
+        "step_latency_p99_ms": ms_or_none(summary.get("step_latency_p99_s")),
         # Whole flight (take-off and landing too), in fixed memory: the soak keeps no pose list.
         "e2e_publish_to_mock_samples": rec.latency_s.count,
         "e2e_publish_to_mock_unmatched": rec.unmatched,
-        "e2e_publish_to_mock_p50_ms": _ms(rec.latency_s.percentile(50)),
-        "e2e_publish_to_mock_p99_ms": _ms(rec.latency_s.percentile(99)),
+        "e2e_publish_to_mock_p50_ms": ms_or_none(rec.latency_s.percentile(50)),
+        "e2e_publish_to_mock_p99_ms": ms_or_none(rec.latency_s.percentile(99)),
         "samples": [asdict(s) for s in samples],
     }
 

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.bench.e2e_flight import bench_mission_text
 from groundstation.bench.netns import (
     LINKS,
     RADIO,
@@ -177,20 +178,11 @@ def circle_text(trial_s: float, rate_hz: float = 30.0) -> str:
     loader's 2 s hover; no simulated disturbance."""
     radius_m, speed_mps, ramp_s, start_s = 0.8, 0.5, 2.0, 0.5
     laps = (trial_s - start_s - 2.0 * ramp_s) * (speed_mps / radius_m) / (2.0 * np.pi)
-    return f"""[mission]
-name = "bench_router_circle"
-kind = "circle"
-rate_hz = {rate_hz}
-yaw_deg = 0.0
-
-[geofence]
-min_m = [-1.8, -1.8, 0.0]
-max_m = [1.8, 1.8, 2.0]
-
-[disturbance]
-paper_sigma = false
-
-[circle]
+    return bench_mission_text(
+        "bench_router_circle",
+        "circle",
+        rate_hz,
+        f"""[circle]
 center_m = [0.0, 0.0]
 radius_m = {radius_m}
 height_m = 1.0
@@ -198,7 +190,8 @@ speed_mps = {speed_mps}
 laps = {laps:.6f}
 ramp_s = {ramp_s}
 start_s = {start_s}
-"""
+""",
+    )
 
 
 def _gs(*args: str) -> list[str]:

@@ -66,16 +66,20 @@ class NamespacedLog:
         """Topic prefix."""
         self.frame_prefix = name + "/"
         """Prefix of the vehicle's frame ids in ``/tf`` (the world frame is shared)."""
+        self._events_topic = self.prefix + "/events"
+        # Each topic's full name, built on its first message, not on every one.
+        self._topics: dict[str, str] = {}
 
     def write(self, topic: str, t_s: float, message: Mapping[str, Any]) -> None:
         """``message`` on ``/<name><topic>``."""
         if self.writer is not None:
-            self.writer.write(self.prefix + topic, t_s, message)
+            full = self._topics.get(topic) or self._topics.setdefault(topic, self.prefix + topic)
+            self.writer.write(full, t_s, message)
 
     def event(self, t_s: float, kind: str, message: str, level: int = 2) -> None:
         """An event on ``/<name>/events``."""
         if self.writer is not None:
-            self.writer.event(t_s, kind, message, level, topic=self.prefix + "/events")
+            self.writer.event(t_s, kind, message, level, topic=self._events_topic)
 
 
 @dataclass(frozen=True)

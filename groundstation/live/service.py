@@ -154,6 +154,8 @@ class LiveService:
         self._stop: StopRequest | None = None
         self._last_pose: MocapSample | None = None
         self._last_pose_handled: float | None = None
+        # Each rigid body's pose topic, built on its first pose, not on every one.
+        self._pose_topics: dict[str, str] = {}
         self._ev_sent = RateWindow()
         self._link_msgs = RateWindow()
         self._operator = -1
@@ -368,7 +370,11 @@ class LiveService:
         if self._link is not None and send_vision(self._link, self._estimator, pose):
             self._ev_sent.add(now)
         if self._log is not None:
-            self._log.write(f"/mocap/{sample.body}/pose", now, pose_message(sample, now))
+            body = sample.body
+            topic = self._pose_topics.get(body) or self._pose_topics.setdefault(
+                body, f"/mocap/{body}/pose"
+            )
+            self._log.write(topic, now, pose_message(sample, now))
 
     def _on_mav_message(
         self, direction: str, name: str, fields: dict[str, Any], t_s: float

@@ -282,6 +282,7 @@ class TickLog:
         self.frame_prefix = frame_prefix
         """Prefix of the frame ids of ``/tf`` other than the shared world frame ("quad2/" in a
         fleet log, so each vehicle's frames are its own; "" for one vehicle)."""
+        self._child_frame = frame_prefix + body
         self._views = Decimator.for_rates(mission.rate_hz, views_rate_hz)
         self._in_trial = False
 
@@ -343,7 +344,7 @@ class TickLog:
         yield (
             "/tf",
             t,
-            frame_transforms(t, e.p_world_m, e.q_world_body, self.frame_prefix + self.body),
+            frame_transforms(t, e.p_world_m, e.q_world_body, self._child_frame),
         )
         if nominal is not None:
             yield (

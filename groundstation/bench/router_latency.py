@@ -66,6 +66,8 @@ MAVLINK_VEHICLE_PORT = 14580
 CONTROLLER = "lqr"
 """The namespace test's controller."""
 PERCENTILES = (50, 90, 99)
+RATE_HZ = 30.0
+"""The circle's control rate, Hz."""
 
 
 # ------------------------------------------------------------------------- the latency (pure)
@@ -173,7 +175,7 @@ def compare(router: Sequence[Mapping[str, Any]], loop: Sequence[Mapping[str, Any
 # ------------------------------------------------------------------------------- the flights
 
 
-def circle_text(trial_s: float, rate_hz: float = 30.0) -> str:
+def circle_text(trial_s: float, rate_hz: float = RATE_HZ) -> str:
     """A circle (r 0.8 m at 1 m, 0.5 m/s) whose trial lasts ``trial_s`` (laps to fit), then the
     loader's 2 s hover; no simulated disturbance."""
     radius_m, speed_mps, ramp_s, start_s = 0.8, 0.5, 2.0, 0.5
@@ -352,7 +354,7 @@ def bench_router_latency(
     return {
         "latency": "mock pose publish -> setpoint sent by fly, per trial setpoint",
         "trial_s": trial_s,
-        "rate_hz": 30.0,
+        "rate_hz": RATE_HZ,
         "controller": CONTROLLER,
         "repeats": repeats,
         "realtime": rt,

@@ -24,7 +24,7 @@ from groundstation.analysis.segment import (
     trial_metrics,
 )
 from groundstation.core.missions import Mission
-from groundstation.edges.fleet_log import vehicle_view, vehicles
+from groundstation.edges.fleet_log import each_vehicle
 from groundstation.edges.mcap_log import read_log
 from groundstation.errors import LogError
 
@@ -172,11 +172,7 @@ def load_log_trials(
 ) -> list[LoadedLog]:
     """Read one log once: a single-vehicle log's trials, or each vehicle's of a fleet log (one
     :class:`LoadedLog` per vehicle, in instance order)."""
-    raw = read_log(path)
-    names = vehicles(raw)
-    if not names:
-        return [trials_of(LogArrays(raw), missions)]
-    return [trials_of(LogArrays(vehicle_view(raw, n)), missions) for n in names]
+    return [trials_of(LogArrays(v), missions) for v in each_vehicle(read_log(path))]
 
 
 def trials_of(arrays: LogArrays, missions: dict[str, Mission] | None = None) -> LoadedLog:

@@ -12,7 +12,7 @@ from groundstation.config.mission_loader import parse_mission
 from groundstation.core.formation import vehicle_mission
 from groundstation.core.metrics import StepMetrics, TrackingMetrics
 from groundstation.core.missions import Mission
-from groundstation.edges.fleet_log import select_vehicle, vehicle_view, vehicles
+from groundstation.edges.fleet_log import each_vehicle, select_vehicle
 from groundstation.edges.mcap_log import read_log
 from groundstation.edges.mcap_read import LogDamage
 from groundstation.errors import LogError, MissionError
@@ -126,23 +126,18 @@ def analyze_log(path: str | Path, vehicle: str | None = None) -> LogMetrics:
 def analyze_vehicles(path: str | Path) -> dict[str, LogMetrics]:
     """Every vehicle of a fleet log, by name in instance order (the file read once), each
     exactly as ``analyze_log(path, vehicle=name)``; LogError for a single-vehicle log."""
-    raw = read_log(path)
-    names = vehicles(raw)
-    if not names:
+    views = each_vehicle(read_log(path))
+    if views[0].vehicle is None:
         raise LogError(
-            f"{raw.path}: a single-vehicle log, no vehicles: analyze_log(path) measures it"
+            f"{views[0].path}: a single-vehicle log, no vehicles: analyze_log(path) measures it"
         )
-    return {name: analyze_arrays(LogArrays(vehicle_view(raw, name))) for name in names}
+    return {str(v.vehicle): analyze_arrays(LogArrays(v)) for v in views}
 
 
 def analyze_each(path: str | Path, vehicle: str | None = None) -> list[LogMetrics]:
     """What ``analyze LOG [--vehicle NAME]`` measures: a single-vehicle log's metrics, a fleet
     log's ``vehicle``'s, or every vehicle's of a fleet log (``vehicle`` None; instance order)."""
-    raw = read_log(path)
-    names = vehicles(raw) if vehicle is None else (vehicle,)
-    if not names:
-        return [analyze_arrays(LogArrays(raw))]
-    return [analyze_arrays(LogArrays(vehicle_view(raw, name))) for name in names]
+    return [analyze_arrays(LogArrays(v)) for v in each_vehicle(read_log(path), vehicle)]
 
 
 def analyze_arrays(log: LogArrays) -> LogMetrics:

@@ -11,6 +11,7 @@ metrics, segments, report, replay) reads it unchanged::
     log = read_log(path)
     vehicles(log)                       # ("quad1", "quad2", "quad3"); () for a single vehicle
     v = vehicle_view(log, "quad2")      # v.topics["/estimate"] is /quad2/estimate's records
+    each_vehicle(log)                   # [quad1's view, quad2's, quad3's]; [log] for a single one
 
 Views share the file's records (nothing is copied or decoded twice).
 """
@@ -126,3 +127,11 @@ def select_vehicle(log: LogData, vehicle: str | None) -> LogData:
             "(analyze --vehicle NAME, vehicle=...)"
         )
     return log
+
+
+def each_vehicle(log: LogData, vehicle: str | None = None) -> list[LogData]:
+    """What a reader measures of ``log``, one entry per vehicle: ``vehicle``'s view (LogError
+    naming the log's vehicles if it has none of that name), else every vehicle's view of a fleet
+    log in instance order, else ``[log]`` for a single-vehicle log."""
+    names = vehicles(log) if vehicle is None else (vehicle,)
+    return [vehicle_view(log, name) for name in names] if names else [log]

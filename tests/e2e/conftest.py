@@ -36,6 +36,7 @@ from typing import Any
 
 import pytest
 
+from groundstation.bench.fleet import free_port_block
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.config.mission_loader import load_mission
 from groundstation.edges.mcap_log import LogData, read_log
@@ -417,27 +418,6 @@ class Lab:
                 p.stop()
         for p in self.procs:
             p.kill()
-
-
-def free_port_block(count: int) -> int:
-    """The first of ``count`` consecutive UDP ports on 127.0.0.1 that are free now."""
-    import socket
-
-    if count == 1:
-        return free_port()
-    for _ in range(100):
-        base = free_port()
-        if base + count > 65535:
-            continue
-        with contextlib.ExitStack() as stack:
-            try:
-                for port in range(base, base + count):
-                    sock = stack.enter_context(socket.socket(socket.AF_INET, socket.SOCK_DGRAM))
-                    sock.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-            return base
-    raise RuntimeError(f"no block of {count} free UDP ports found")
 
 
 @pytest.fixture

@@ -61,7 +61,12 @@ from groundstation.bench.netns import (
     netns_unavailable,
     router_calibration,
 )
-from groundstation.bench.router_latency import log_latencies_ms
+from groundstation.bench.router_latency import (
+    CONTROLLER,
+    MAVLINK_GS_PORT,
+    MAVLINK_VEHICLE_PORT,
+    log_latencies_ms,
+)
 from groundstation.config.mission_loader import load_mission
 from groundstation.config.mocap_config import ZenohSettings, parse_mocap_config
 from groundstation.edges.mcap_log import read_log
@@ -79,13 +84,10 @@ REPO = Path(__file__).resolve().parents[2]
 TOOLS = Path(__file__).with_name("netns_tools.py")
 """The relay and the dashboard viewer, run as scripts inside the namespaces."""
 RT_PRIORITY = 10
-MAVLINK_GS_PORT = 14540
-MAVLINK_VEHICLE_PORT = 14580
 DASHBOARD_PORT = 8080
 RELAY_PORT = 8081
 COM_OF_LOSS_T_S = 1.0
 """The mock's (and the lab's) offboard-loss timeout."""
-CONTROLLER = "lqr"
 
 E2E_P50_BOUND_MS = 5.0
 E2E_P99_BOUND_MS = 20.0

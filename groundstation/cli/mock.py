@@ -506,7 +506,7 @@ async def _main(
     timed: tuple[tuple[dict[str, Any], float], ...],
     fault_target: int | None,
     args: Any,
-) -> tuple[MockFleet, list[str], dict[str, Any]]:
+) -> tuple[list[str], dict[str, Any]]:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -550,7 +550,7 @@ async def _main(
                     print(line, file=sys.stderr)
         final = _status_lines(fleet)
         status = fleet.vehicles[0].status() if len(configs) == 1 else {"vehicles": fleet.status()}
-        return fleet, final, status
+        return final, status
     finally:
         await fleet.stop()
 
@@ -559,7 +559,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the mock until interrupted (or ``--duration``); print the final status."""
     configs, timed, fault_target = build_fleet(args)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    _, final, status = asyncio.run(_main(configs, timed, fault_target, args))
+    final, status = asyncio.run(_main(configs, timed, fault_target, args))
     if args.json:
         print(json.dumps(status, default=str))
     else:

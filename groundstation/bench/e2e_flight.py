@@ -110,7 +110,10 @@ class _Recorder:
     """What the mock's hooks saw (called on the mock's loop)."""
 
     published: dict[int, float] = field(default_factory=dict)
+    """Pose seq -> its publish time at the mock, CLOCK_MONOTONIC s."""
     arrivals: list[tuple[float, int]] = field(default_factory=list)
+    """(arrival at the mock, CLOCK_MONOTONIC s; the pose seq its time_boot_ms carries) per
+    setpoint (``fly --tag-setpoints``)."""
 
     def on_mocap(self, seq: int, t_pub: float, _t_source: float) -> None:
         self.published[seq] = t_pub

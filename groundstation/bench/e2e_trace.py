@@ -152,7 +152,8 @@ def build_trace(
     session: TraceSession,
 ) -> dict[str, Any]:
     """The trace (JSON-able): per-tick rows, the pose stream's gaps, stalls, and each missed
-    tick's gap beside what happened in it (see the module doc)."""
+    tick's gap beside what happened in it (see the module doc). ``published``: pose seq -> the
+    mock's publish time; ``t_start``..``t_end``: the trial; all CLOCK_MONOTONIC s, as the log."""
     period = 1.0 / rate_hz
     diags = [d for d in log.topic("/control/diagnostics") if t_start <= d["t_s"] <= t_end]
     rows: list[list[Any]] = []

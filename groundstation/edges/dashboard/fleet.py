@@ -23,12 +23,7 @@ from typing import Protocol
 
 import viser
 
-from groundstation.core.live_view import (
-    COMMAND_KINDS,
-    LiveSnapshot,
-    MissionView,
-    OperatorCommand,
-)
+from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand
 from groundstation.edges.dashboard.fleet_scene import FleetSceneView
 from groundstation.edges.dashboard.fleet_status import check_vehicle_names, fleet_markdown
 from groundstation.edges.dashboard.history import Trail
@@ -44,14 +39,12 @@ FleetSubmit = Callable[[str | None, OperatorCommand], None]
 """A fleet's thread-safe submit: (vehicle name, or None for the whole formation; command)."""
 
 
-def fleet_button_labels() -> dict[str, str]:
-    """The fleet's flight buttons: the single vehicle's, and Hold where the flight state machine
-    has it (before Abort, which stays last)."""
-    labels = {k: v for k, v in BUTTON_LABELS.items() if k != "abort"}
-    if "hold" in {k.value for k in COMMAND_KINDS}:
-        labels["hold"] = "Hold"
-    labels["abort"] = BUTTON_LABELS["abort"]
-    return labels
+FLEET_BUTTON_LABELS = {
+    **{k: v for k, v in BUTTON_LABELS.items() if k != "abort"},
+    "hold": "Hold",
+    "abort": BUTTON_LABELS["abort"],
+}
+"""The fleet's flight buttons: the single vehicle's, and Hold (before Abort, which stays last)."""
 
 
 class FleetSource(Protocol):
@@ -199,7 +192,7 @@ class FleetDashboard(Dashboard):
             on_request=request,
             is_operator=self._is_operator,
             vehicles=self._vehicles,
-            buttons=fleet_button_labels(),
+            buttons=FLEET_BUTTON_LABELS,
         )
         holder.append(controls)
         return controls

@@ -9,12 +9,14 @@ from dataclasses import replace
 from pathlib import Path
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 from groundstation.cli.fly import settings_from_args
 from groundstation.core.flight_fsm import FlightState
 from groundstation.core.formation import FormationRule
 from groundstation.core.live_view import CommandKind, OperatorCommand
+from groundstation.core.mocap_gate import MocapSample
 from groundstation.errors import UsageError
 from groundstation.live.fleet import (
     FleetService,
@@ -359,7 +361,7 @@ class _FakeService:
         )
         self.px4 = SimpleNamespace(armed=False)
         self.preflight_ok = True
-        self.last_pose: SimpleNamespace | None = None
+        self.last_pose: MocapSample | None = None
         self.s = SimpleNamespace(mocap_stale_s=0.1, fsm=SimpleNamespace(max_solver_fallbacks=15))
         self.commands: list[CommandKind] = []
         self.stops: list[int | None] = []
@@ -418,7 +420,9 @@ def test_a_signal_stops_every_vehicle_and_a_second_one_again(tmp_path: Path) -> 
 
 def test_a_stale_pose_is_no_position_to_keep_apart(tmp_path: Path) -> None:
     fleet, fakes = _fleet_with_fakes(tmp_path)
-    fakes["quad1"].last_pose = SimpleNamespace(p_world_m=(1.0, 2.0, 3.0), t_arrival_s=10.0)
+    fakes["quad1"].last_pose = MocapSample(
+        "quad1", None, 0.0, 10.0, 0.0, np.array([1.0, 2.0, 3.0]), np.array([1.0, 0.0, 0.0, 0.0])
+    )
     assert fleet.status("quad1", 10.05).p_world_m == (1.0, 2.0, 3.0)
     assert fleet.status("quad1", 10.2).p_world_m is None
 

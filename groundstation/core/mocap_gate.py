@@ -192,6 +192,10 @@ class MocapSample:
         """The instant the pose was valid, on the driver's clock: t_arrival_s - latency_s."""
         return self.t_arrival_s - self.latency_s
 
+    def fresh(self, now_s: float, stale_s: float) -> bool:
+        """Arrived less than ``stale_s`` before ``now_s`` (both on the driver's clock)."""
+        return now_s - self.t_arrival_s < stale_s
+
     @property
     def pose(self) -> PoseSample:
         """The pose as the estimator takes it (stamped on the driver's clock)."""

@@ -319,7 +319,7 @@ class FleetService:
         svc = self.services[name]
         task = self._tasks.get(name)
         pose = svc.last_pose
-        if pose is not None and now - pose.t_arrival_s >= svc.s.mocap_stale_s:
+        if pose is not None and not pose.fresh(now, svc.s.mocap_stale_s):
             pose = None
         tick = svc.tick
         return VehicleStatus(

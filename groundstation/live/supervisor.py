@@ -129,7 +129,7 @@ class Supervisor:
             armed_elsewhere=hb is not None
             and hb.armed
             and state in (FlightState.IDLE, FlightState.LANDED),
-            mocap_fresh=pose is not None and now - pose.t_arrival_s < s.mocap_stale_s,
+            mocap_fresh=pose is not None and pose.fresh(now, s.mocap_stale_s),
             mocap_window_full=st.window_full,
             mocap_rate_ok=st.rate_ok,
             mocap_rate_hz=st.rate_hz,

@@ -362,7 +362,7 @@ class ControlTick:
 
     def _fsm_inputs(self, i: TickInputs) -> FsmInputs:
         s, now, est = self.s, i.now_s, i.estimate
-        fresh = i.pose is not None and now - i.pose.t_arrival_s < s.mocap_stale_s
+        fresh = i.pose is not None and i.pose.fresh(now, s.mocap_stale_s)
         d_start = (
             float(np.linalg.norm(est.p_world_m - self.reference.start_position()))
             if est is not None

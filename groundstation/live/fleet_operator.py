@@ -76,8 +76,9 @@ FLYING = (*AIRBORNE, FlightState.HOLD, FlightState.LOITER)
 """In the air under our control (the separation is monitored between these)."""
 GONE = (FlightState.PX4_LAND, FlightState.ABORT)
 """Handed to PX4 or to nobody: out of the formation."""
-HOLDABLE = (*AIRBORNE, FlightState.HOLD, FlightState.LOITER)
-"""Where a hold command holds position (LOITER; from a mocap hold, once mocap is back)."""
+HOLDABLE = FLYING
+"""Where a hold command holds position (LOITER; from a mocap hold, once mocap is back): every
+state we fly in."""
 
 
 class FleetPhase(StrEnum):
@@ -245,9 +246,7 @@ class FleetOperator:
         self._pending.clear()
         if self.phase in (FleetPhase.TAKEOFF, FleetPhase.TRIAL, FleetPhase.RULE):
             self._watch(io)
-            if not self.config.auto and all(
-                v.state in GROUND_STATES and not v.armed for v in io.by_name.values()
-            ):
+            if not self.config.auto and _all_down(io.by_name):
                 # Operator mode: the flight is over; the next one is the operator's.
                 self.phase, self._land_at_s = FleetPhase.WAITING, None
                 io.events.append(Event("formation", "every vehicle on the ground: waiting"))
@@ -260,8 +259,7 @@ class FleetOperator:
         return FleetStep(tuple(io.cmds), tuple(io.events), give_up=give_up)
 
     def _on_formation_command(self, io: _Io, kind: CommandKind) -> None:
-        on_ground = all(v.state in GROUND_STATES and not v.armed for v in io.by_name.values())
-        if kind in (CommandKind.ARM, CommandKind.START_TRIAL) and on_ground:
+        if kind in (CommandKind.ARM, CommandKind.START_TRIAL) and _all_down(io.by_name):
             self.phase, self._arm_t0_s, self._goal = FleetPhase.ARMING, None, kind
             self.rule_since_s, self._land_at_s, self.out = None, None, []
             self._started_s = None
@@ -317,7 +315,9 @@ class FleetOperator:
                 io.events.append(Event("formation", "every vehicle armed"))
             return False
         if io.now_s - self._arm_t0_s > self.config.arm_timeout_s:
-            waiting = [f"{v.name} ({v.state})" for v in io.by_name.values() if v.state != "armed"]
+            waiting = [
+                f"{v.name} ({v.state})" for v in io.by_name.values() if v.state != FlightState.ARMED
+            ]
             io.events.append(
                 Event(
                     "formation_gave_up",
@@ -458,6 +458,11 @@ _SEQUENCE_COMMANDS = (
 """A view's commands for one vehicle that the fleet's running sequence refuses."""
 
 _NOT_STARTED = "did not start its trial with the others"
+
+
+def _all_down(by_name: Mapping[str, VehicleStatus]) -> bool:
+    """Every vehicle on the ground, disarmed, nothing in progress."""
+    return all(v.state in GROUND_STATES and not v.armed for v in by_name.values())
 
 
 def _refused(text: str) -> Event:

@@ -22,7 +22,6 @@ The verdict is the largest N with step p99 <= 5 ms and no missed tick (issue 15:
 from __future__ import annotations
 
 import contextlib
-import json
 import os
 import random
 import socket
@@ -35,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from groundstation.bench.e2e_flight import ms_or_none, percentile_or_none
-from groundstation.bench.proc_watch import file_tail, wait_for_text
+from groundstation.bench.proc_watch import file_tail, json_summary, wait_for_text
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.core.formation import MAX_VEHICLES
 from groundstation.edges.mcap_log import read_log
@@ -223,7 +222,7 @@ def fly_fleet_once(
     text = fly_out.read_text(errors="replace")
     if code not in (0, 2) or not log_path.exists():
         raise BenchError(f"{name}: fly exited {code}:\n{file_tail(fly_out)}")
-    summary = _json_summary(text)
+    summary = json_summary(text)
     figures = vehicle_figures(log_path, names, rate_hz)
     timing = summary.get("vehicles") or {"": summary}
     computes = [t["compute_p99_s"] for t in timing.values() if t.get("compute_p99_s") is not None]
@@ -236,19 +235,6 @@ def fly_fleet_once(
         compute_p99_ms_worst_vehicle=ms_or_none(max(computes)) if computes else None,
     )
     return figures
-
-
-def _json_summary(text: str) -> dict[str, Any]:
-    """``fly --json``'s summary: the last top-level JSON object of its output."""
-    decoder = json.JSONDecoder()
-    found: dict[str, Any] = {}
-    for i, c in enumerate(text):
-        if c == "{" and (i == 0 or text[i - 1] == "\n"):
-            with contextlib.suppress(json.JSONDecodeError):
-                obj, _ = decoder.raw_decode(text[i:])
-                if isinstance(obj, dict):
-                    found = obj
-    return found
 
 
 def bench_vehicle_count(

@@ -5,6 +5,7 @@ with the least-squares memory slope (:mod:`groundstation.bench.soak`)."""
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import subprocess
 import sys
@@ -12,6 +13,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -223,3 +225,17 @@ def wait_for_text(
             raise BenchError(f"{what} exited {proc.returncode} at start:\n{file_tail(path)}")
         time.sleep(0.1)
     raise BenchError(f"{what} did not come up in {timeout_s:.0f} s:\n{file_tail(path)}")
+
+
+def json_summary(text: str) -> dict[str, Any]:
+    """``fly --json``'s summary: the last JSON object starting a line of its output (progress
+    lines around it left out); {} without one."""
+    decoder = json.JSONDecoder()
+    found: dict[str, Any] = {}
+    for i, c in enumerate(text):
+        if c == "{" and (i == 0 or text[i - 1] == "\n"):
+            with contextlib.suppress(json.JSONDecodeError):
+                obj, _ = decoder.raw_decode(text[i:])
+                if isinstance(obj, dict):
+                    found = obj
+    return found

@@ -48,7 +48,7 @@ from groundstation.bench.netns import (
     netns_unavailable,
     router_calibration,
 )
-from groundstation.bench.proc_watch import cpu_seconds, file_tail, wait_for_text
+from groundstation.bench.proc_watch import cpu_seconds, file_tail, json_summary, wait_for_text
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.edges.mcap_log import read_log
 from groundstation.edges.realtime import (
@@ -291,10 +291,7 @@ def _start_router(h: Hosts, work: Path, realtime: bool) -> subprocess.Popen[byte
 def _fly_ticks(text: str) -> dict[str, int | None]:
     """fly's own counts of missed and late ticks over its flight, from its ``--json`` summary
     (None where it has none): a stall of fly's loop shows here, not in the transport."""
-    try:
-        summary = json.loads(text[text.index("{") :])
-    except ValueError:
-        summary = {}
+    summary = json_summary(text)
     return {k: summary.get(k) for k in ("missed_ticks", "late_ticks")}
 
 

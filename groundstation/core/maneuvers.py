@@ -1,7 +1,8 @@
-"""References for the parts of a flight around a trial: take-off to the start point, landing.
+"""References for the parts of a flight around a trial: take-off to the start point, landing,
+and the loiter's hover in place.
 
 Each has the same interface as :class:`groundstation.core.missions.Reference` (``sample``,
-``preview``), so the same pipeline flies them. Motion is a straight line at constant speed with
+``preview``), so the same pipeline flies them. A move is a straight line at constant speed with
 smoothstep ends (no velocity step), from ``p_from`` to ``p_to``, starting at time ``t0_s``.
 """
 
@@ -72,6 +73,31 @@ class LinearMove:
             np.array([r[1] for r in rows]),
             np.array([r[2] for r in rows]),
             np.full(steps + 1, self._yaw),
+        )
+
+
+class StationaryReference:
+    """Hovering at ``p_world_m`` (world ENU, m) with heading ``yaw_rad``: the loiter's reference
+    (a :class:`ReferenceSource`, as the take-off and landing moves are)."""
+
+    def __init__(self, p_world_m: FloatArray, yaw_rad: float) -> None:
+        self.p_world_m = np.asarray(p_world_m, dtype=np.float64).copy()
+        self._yaw = yaw_rad
+
+    def sample(self, t_s: float) -> ReferenceSample:
+        """The reference at ``t_s``: the point, at rest."""
+        zero = np.zeros(3)
+        return ReferenceSample(t_s, self.p_world_m.copy(), zero, zero.copy(), self._yaw)
+
+    def preview(self, t_s: float, period_s: float, steps: int) -> Preview:
+        """Rows i = 0..steps: the point at rest."""
+        n = steps + 1
+        return Preview(
+            np.asarray(t_s + period_s * np.arange(n), dtype=np.float64),
+            np.tile(self.p_world_m, (n, 1)),
+            np.zeros((n, 3)),
+            np.zeros((n, 3)),
+            np.full(n, self._yaw),
         )
 
 

@@ -35,7 +35,12 @@ from groundstation.core.flight_fsm import (
     Stream,
 )
 from groundstation.core.live_view import CommandKind
-from groundstation.core.maneuvers import ReferenceSource, landing_move, takeoff_move
+from groundstation.core.maneuvers import (
+    ReferenceSource,
+    StationaryReference,
+    landing_move,
+    takeoff_move,
+)
 from groundstation.core.missions import Reference
 from groundstation.core.mocap_gate import MocapSample
 from groundstation.core.pipeline import ControlPipeline, TickResult
@@ -44,7 +49,6 @@ from groundstation.core.signals import (
     AttitudeSetpoint,
     Estimate,
     FloatArray,
-    Preview,
     ReferenceSample,
 )
 from groundstation.live.events import Event
@@ -54,31 +58,6 @@ from groundstation.live.touchdown import TouchdownLaw, on_ground
 
 PREFLIGHT_STATES = (FlightState.IDLE, FlightState.LANDED, FlightState.PREFLIGHT)
 """States where the arming checks decide something (elsewhere they are not evaluated)."""
-
-
-class StationaryReference:
-    """Hovering at ``p_world_m`` (world ENU, m) with heading ``yaw_rad``: the loiter's reference
-    (same interface as the take-off and landing moves of :mod:`groundstation.core.maneuvers`)."""
-
-    def __init__(self, p_world_m: FloatArray, yaw_rad: float) -> None:
-        self.p_world_m = np.asarray(p_world_m, dtype=np.float64).copy()
-        self._yaw = yaw_rad
-
-    def sample(self, t_s: float) -> ReferenceSample:
-        """The reference at ``t_s``: the point, at rest."""
-        zero = np.zeros(3)
-        return ReferenceSample(t_s, self.p_world_m.copy(), zero, zero.copy(), self._yaw)
-
-    def preview(self, t_s: float, period_s: float, steps: int) -> Preview:
-        """Rows i = 0..steps: the point at rest."""
-        n = steps + 1
-        return Preview(
-            np.asarray(t_s + period_s * np.arange(n), dtype=np.float64),
-            np.tile(self.p_world_m, (n, 1)),
-            np.zeros((n, 3)),
-            np.zeros((n, 3)),
-            np.full(n, self._yaw),
-        )
 
 
 @dataclass(frozen=True)

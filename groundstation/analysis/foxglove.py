@@ -44,7 +44,7 @@ from groundstation.core.foxglove_views import (
     tracking_error,
 )
 from groundstation.core.missions import Mission
-from groundstation.edges.fleet_log import vehicle_view, vehicles
+from groundstation.edges.fleet_log import each_vehicle
 from groundstation.edges.mcap_log import SCHEMAS, LogData, LogWriter, read_log
 from groundstation.errors import LogError
 
@@ -349,15 +349,14 @@ def export_foxglove(src: str | Path, dst: str | Path) -> Path:
 
     raw = read_log(src)
     merged = raw.merged()
-    names = vehicles(raw)
-    if not names:
-        extra = list(foxglove_messages(raw, mission_of_log(LogArrays(raw))))
-    else:
-        extra = []
-        for name in names:
-            view = vehicle_view(raw, name)
-            own = foxglove_messages(view, mission_of_log(LogArrays(view)), f"{name}/")
-            extra += [(f"/{name}{topic}", t, m) for topic, t, m in own]
+    extra: list[tuple[str, float, dict[str, Any]]] = []
+    for view in each_vehicle(raw):
+        mission = mission_of_log(LogArrays(view))
+        if view.vehicle is None:
+            extra += foxglove_messages(view, mission)
+        else:
+            own = foxglove_messages(view, mission, f"{view.vehicle}/")
+            extra += [(f"/{view.vehicle}{topic}", t, m) for topic, t, m in own]
     regenerated = {topic for topic, _, _ in extra}
     rows = sorted(
         [(t, 0, topic, m) for t, topic, m in merged if topic not in regenerated]

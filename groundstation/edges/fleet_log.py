@@ -93,6 +93,11 @@ def vehicle_view(log: LogData, name: str) -> LogData:
     if name not in names:
         have = f"vehicles: {', '.join(names)}" if names else "a single-vehicle log: no vehicles"
         raise LogError(f"{log.path}: no vehicle {name!r} in this log ({have})")
+    return _view(log, name)
+
+
+def _view(log: LogData, name: str) -> LogData:
+    """:func:`vehicle_view` of a ``name`` known to be one of ``vehicles(log)``."""
     prefix = f"/{name}"
     n = len(prefix)
     metadata = dict(log.metadata)
@@ -133,5 +138,6 @@ def each_vehicle(log: LogData, vehicle: str | None = None) -> list[LogData]:
     """What a reader measures of ``log``, one entry per vehicle: ``vehicle``'s view (LogError
     naming the log's vehicles if it has none of that name), else every vehicle's view of a fleet
     log in instance order, else ``[log]`` for a single-vehicle log."""
-    names = vehicles(log) if vehicle is None else (vehicle,)
-    return [vehicle_view(log, name) for name in names] if names else [log]
+    if vehicle is not None:
+        return [vehicle_view(log, vehicle)]
+    return [_view(log, name) for name in vehicles(log)] or [log]

@@ -105,6 +105,13 @@ def ms_or_none(x: float | None) -> float | None:
     return None if x is None else 1e3 * x
 
 
+def periods_skipped(t_s: Sequence[float] | np.ndarray, period_s: float) -> int:
+    """Grid points skipped between consecutive times ``t_s`` (s, one clock): each gap rounded
+    to whole periods, less the one it should be."""
+    gaps = np.diff(np.asarray(t_s, dtype=float)) / period_s
+    return int(np.sum(np.maximum(np.round(gaps) - 1.0, 0.0)))
+
+
 @dataclass
 class _Recorder:
     """What the mock's hooks saw (called on the mock's loop)."""
@@ -419,7 +426,7 @@ def _analyze(
     period = 1.0 / spec.rate_hz
     periods = np.diff(t_tick)
     jitter = np.abs(periods - period)
-    gaps_missed = int(np.sum(np.maximum(np.round(periods / period) - 1.0, 0.0)))
+    gaps_missed = periods_skipped(t_tick, period)
     deadline_figures = _deadline_figures(diags, period)
     arrival_by_seq: dict[int, float] = {}
     for t_arr, tag in rec.arrivals:
@@ -483,7 +490,7 @@ def _deadline_figures(diags: Sequence[dict[str, Any]], period_s: float) -> dict[
     deadline, sent = np.array(rows).T
     after = sent - deadline
     late = int(np.sum(after > period_s))
-    skipped = int(np.sum(np.maximum(np.round(np.diff(deadline) / period_s) - 1.0, 0.0)))
+    skipped = periods_skipped(deadline, period_s)
     return {
         "deadlines_missed_in_trial": late + skipped,
         "deadlines_sent_late": late,

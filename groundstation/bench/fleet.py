@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.bench.e2e_flight import ms_or_none, percentile_or_none
+from groundstation.bench.e2e_flight import ms_or_none, percentile_or_none, periods_skipped
 from groundstation.bench.proc_watch import file_tail, json_summary, wait_for_text
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.core.formation import MAX_VEHICLES
@@ -144,9 +144,7 @@ def vehicle_figures(log_path: Path, names: Sequence[str | None], rate_hz: float)
         t1 = ends[0] if ends else float(log.end_t_s or t0)
         diags = [d for d in log.topic(f"{prefix}/control/diagnostics") if t0 <= d["t_s"] <= t1]
         lat = [float(d["step_latency_s"]) for d in diags if d.get("step_latency_s") is not None]
-        t = np.array([d["t_s"] for d in diags])
-        gaps = np.diff(t) / period if t.size > 1 else np.zeros(0)
-        missed = int(np.sum(np.maximum(np.round(gaps) - 1.0, 0.0)))
+        missed = periods_skipped([d["t_s"] for d in diags], period)
         latencies += lat
         per_vehicle[name or "vehicle"] = {
             "trial_ticks": len(diags),

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.bench.e2e_flight import Progress, RunSpec, fly_specs
+from groundstation.bench.e2e_flight import Progress, RunSpec, fly_specs, ms_or_none
 from groundstation.bench.e2e_trace import write_trace
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.edges.ports import free_port
@@ -263,8 +263,7 @@ def format_end_to_end(result: dict[str, Any]) -> str:
 
 def _step_ms(run: dict[str, Any], q: int) -> float | None:
     """The flight's controller step latency percentile (fly's summary, whole run), ms."""
-    v = run.get("fly_summary", {}).get(f"step_latency_p{q}_s")
-    return None if v is None else 1e3 * float(v)
+    return ms_or_none(run.get("fly_summary", {}).get(f"step_latency_p{q}_s"))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -59,6 +59,7 @@ from groundstation.live.fleet_operator import (
 from groundstation.live.records import NamespacedLog, live_metadata
 from groundstation.live.service import LiveService
 from groundstation.live.settings import LiveSettings
+from groundstation.live.view_feed import call_every
 
 _log = logging.getLogger(__name__)
 
@@ -250,7 +251,10 @@ class FleetService:
             }
             helpers = [
                 asyncio.create_task(self._monitor(), name="formation"),
-                asyncio.create_task(self._view_loop(), name="fleet views"),
+                asyncio.create_task(
+                    call_every(1.0 / s.view_hz, self.pumps, self._clock, "fleet view update"),
+                    name="fleet views",
+                ),
             ]
             await self._until_done()
         finally:
@@ -382,17 +386,6 @@ class FleetService:
         )
         if self._stops == 0:
             self.request_stop()
-
-    async def _view_loop(self) -> None:
-        period = 1.0 / self.s.view_hz
-        while True:
-            await asyncio.sleep(period)
-            now = self._clock()
-            for pump in self.pumps:
-                try:
-                    pump(now)
-                except Exception:  # a view must never disturb the flight
-                    _log.exception("fleet view update failed")
 
     def _event(self, e: Event) -> None:
         _log.info("formation: %s: %s", e.kind, e.message)

@@ -7,11 +7,14 @@ from __future__ import annotations
 import asyncio
 import logging
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import TypeVar
 
 from groundstation.core.live_view import LiveSnapshot, MissionView
 
 _log = logging.getLogger(__name__)
+
+_T = TypeVar("_T")
 
 
 class RateWindow:
@@ -65,13 +68,22 @@ class ViewFeed:
     async def run(self, period_s: float, snapshot: Callable[[], LiveSnapshot]) -> None:
         """Every ``period_s`` until cancelled: one ``snapshot()`` to every view (none taken
         without views)."""
-        while True:
-            await asyncio.sleep(period_s)
-            if not self._views:
-                continue
-            snap = snapshot()
-            for view in self._views:
-                try:
-                    view(snap)
-                except Exception:  # a view must never disturb the flight
-                    _log.exception("view update failed")
+        await call_every(period_s, self._views, snapshot, "view update")
+
+
+async def call_every(
+    period_s: float, targets: Sequence[Callable[[_T], None]], arg: Callable[[], _T], what: str
+) -> None:
+    """Every ``period_s`` until cancelled: one ``arg()`` to every target of ``targets`` (read
+    each time: it may grow; no ``arg()`` while it is empty), each behind a guard (one that
+    raises is logged as ``what`` failing)."""
+    while True:
+        await asyncio.sleep(period_s)
+        if not targets:
+            continue
+        x = arg()
+        for target in targets:
+            try:
+                target(x)
+            except Exception:  # a view must never disturb the flight
+                _log.exception("%s failed", what)

@@ -294,7 +294,7 @@ def _run_fleet(args: argparse.Namespace, settings: LiveSettings) -> int:
         from groundstation.edges.dashboard.process import FleetDashboardProcess
         from groundstation.edges.dashboard.server import DashboardConfig
 
-        dashboard = FleetDashboardProcess.for_fleet(
+        dashboard = FleetDashboardProcess(
             DashboardConfig(port=args.dashboard_port),
             fleet,
             min_separation_m=fleet.formation.min_separation_m,

@@ -114,9 +114,7 @@ class FakeFleet:
 def fleet_dashboard() -> Iterator[tuple[FakeFleet, FleetDashboardProcess]]:
     """The fake fleet, its dashboard in a child process, and a pump feeding it at 15 Hz."""
     fleet = FakeFleet()
-    dash = FleetDashboardProcess.for_fleet(
-        DashboardConfig(port=0), fleet, min_separation_m=MIN_SEPARATION_M
-    )
+    dash = FleetDashboardProcess(DashboardConfig(port=0), fleet, min_separation_m=MIN_SEPARATION_M)
     dash.start()
     pump = FleetPump(fleet, dash)
     stop = threading.Event()

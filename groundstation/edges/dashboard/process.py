@@ -272,13 +272,6 @@ class FleetDashboardProcess(DashboardProcess):
 
         self._init(config, submit_pair, [], [], _FleetSpec(names, min_separation_m))
 
-    @classmethod
-    def for_fleet(
-        cls, config: DashboardConfig, fleet: FleetSource, *, min_separation_m: float | None = None
-    ) -> FleetDashboardProcess:
-        """The dashboard of ``fleet`` (its vehicles; clicks to its ``submit``)."""
-        return cls(config, fleet, min_separation_m=min_separation_m)
-
     def update_fleet(self, snapshots: Mapping[str, LiveSnapshot]) -> None:
         """Hand over every vehicle's newest snapshot (never blocks)."""
         self._send("update", dict(snapshots))

@@ -15,6 +15,7 @@ from groundstation.config.mocap_config import MocapConfig
 from groundstation.core import limits as lim
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.disturbance import Fan, PaperSigma
+from groundstation.core.formation import MAX_VEHICLES, MIN_VEHICLES
 from groundstation.core.missions import CircleTrial, Mission, PointToPointTrial, Reference
 from groundstation.core.params import VehicleParams
 from groundstation.core.tube import DisturbanceSet
@@ -126,11 +127,12 @@ def check_mission(m: Mission) -> str | None:
 
 def _check_formation(m: Mission, ref: Reference, tol: float) -> str | None:
     """Every vehicle's path (the shared reference plus its offset) inside the geofence, every
-    pair at least the minimum apart in the air and on the floor, names unique, 2..10 vehicles."""
+    pair at least the minimum apart in the air and on the floor, names unique, MIN_VEHICLES..
+    MAX_VEHICLES of them."""
     f = m.formation
     assert f is not None
     names = [v.name for v in f.vehicles]
-    if not 2 <= len(names) <= 10 or len(set(names)) != len(names):
+    if not MIN_VEHICLES <= len(names) <= MAX_VEHICLES or len(set(names)) != len(names):
         return f"formation vehicles {names}"
     if not f.min_separation_m > 0.0 or not f.hold_timeout_s > 0.0:
         return f"formation min_separation_m {f.min_separation_m}, hold {f.hold_timeout_s}"

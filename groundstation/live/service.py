@@ -480,8 +480,9 @@ class LiveService:
         t0 = time.perf_counter()
         tick = self.tick
         state = tick.state
-        refusal = self._preflight_check(now) if state in PREFLIGHT_STATES else None
+        refusal = None
         if state in PREFLIGHT_STATES:
+            refusal = self._preflight_check(now)
             self._preflight, self._preflight_ok = refusal, refusal is None
         self._auto_command(now, state, refusal)
         assert self._requests is not None

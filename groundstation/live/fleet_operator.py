@@ -26,12 +26,12 @@ completed its trial (landed early, disarmed under us); its control tick failing 
 formation did not ask for (a view's hold for that vehicle: its trial has ended); its run ended
 before it completed its trial; not in its trial ``resend_s`` after the start command (it did
 not start with the others: the fleet lands it; a start it missed while riding out a mocap
-hold is queued again every ``start_retry_s`` while it is ready). Then the others follow the formation's rule:
-``land`` (land where they are; armed on the ground: disarm) or ``hold`` (hover where they are,
-``LOITER``, for ``hold_timeout_s``, then land; one that is not flying, on the ground armed or
-landing on the ground, is landed instead). The vehicle that left is not commanded (but for the
-one that did not start): its own state machine (or PX4) has it. Vehicles that leave at the same
-instant are one departure: one event, the rule for the rest.
+hold is queued again every ``start_retry_s`` while it is ready). Then the others follow the
+formation's rule: ``land`` (land where they are; armed on the ground: disarm) or ``hold`` (hover
+where they are, ``LOITER``, for ``hold_timeout_s``, then land; one that is not flying, on the
+ground armed or landing on the ground, is landed instead). The vehicle that left is not
+commanded (but for the one that did not start): its own state machine (or PX4) has it. Vehicles
+that leave at the same instant are one departure: one event, the rule for the rest.
 
 A **view's command for one vehicle** while the fleet's sequence runs (every phase but waiting):
 land, abort, stop and hold reach it (a safety command always gets through; the vehicle then

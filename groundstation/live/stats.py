@@ -181,7 +181,8 @@ class LiveStats:
         self._last_tick = (t_s, period_s)
 
     def tick_done(self, done_s: float, period_s: float, deadline_s: float) -> None:
-        """The tick for ``deadline_s`` on a grid of ``period_s`` ended at ``done_s``."""
+        """The tick for ``deadline_s`` on a grid of ``period_s`` ended at ``done_s`` (the
+        scheduler's clock, s)."""
         if done_s - deadline_s > period_s:
             self.late_ticks += 1
 
@@ -220,8 +221,8 @@ def timing_text(stats: LiveStats) -> str:
     t = timing_summary(stats)
     return (
         f"ticks {t['ticks']} ({t['mocap_ticks']} on a pose, {t['clock_ticks']} on the "
-        f"clock), missed {t['missed_ticks']}, late {t['late_ticks']}, errors {t['tick_errors']}, stale setpoints "
-        f"refused {t['setpoints_refused']}, period jitter "
+        f"clock), missed {t['missed_ticks']}, late {t['late_ticks']}, errors "
+        f"{t['tick_errors']}, stale setpoints refused {t['setpoints_refused']}, period jitter "
         f"p50/p99 {ms_text(t['period_jitter_p50_s'])}/{ms_text(t['period_jitter_p99_s'])} ms, "
         f"step latency p50/p99 {ms_text(t['step_latency_p50_s'])}/"
         f"{ms_text(t['step_latency_p99_s'])} ms"

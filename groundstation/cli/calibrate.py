@@ -30,7 +30,7 @@ from datetime import date
 from pathlib import Path
 from typing import Any
 
-from groundstation.analysis.arrays import LogArrays, load_log, log_vehicles
+from groundstation.analysis.arrays import LogArrays
 from groundstation.analysis.calibrate import (
     INPUTS,
     estimate_disturbance,
@@ -39,6 +39,8 @@ from groundstation.analysis.calibrate import (
     params_from_log,
 )
 from groundstation.config.calibration_loader import load_vehicle
+from groundstation.edges.fleet_log import vehicle_view, vehicles
+from groundstation.edges.mcap_log import read_log
 from groundstation.errors import CalibrationError, ConfigError, UsageError
 
 
@@ -217,13 +219,15 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _load(args: argparse.Namespace) -> LogArrays:
-    """The log's arrays: a fleet log's --vehicle (required there: each vehicle differs)."""
-    names = log_vehicles(args.log)
+    """The log's arrays (the file read once): a fleet log's --vehicle (required there: each
+    vehicle differs)."""
+    raw = read_log(args.log)
+    names = vehicles(raw)
     if names and args.vehicle is None:
         raise UsageError(
             f"{args.log}: a fleet log: give --vehicle NAME (vehicles: {', '.join(names)})"
         )
-    return load_log(args.log, args.vehicle)
+    return LogArrays(raw if args.vehicle is None else vehicle_view(raw, args.vehicle))
 
 
 def _hover(args: argparse.Namespace) -> int:

@@ -31,7 +31,7 @@ import os
 import socket
 import sys
 import time
-from collections.abc import AsyncIterator, Callable, Sequence
+from collections.abc import AsyncIterator, Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -110,6 +110,18 @@ def periods_skipped(t_s: Sequence[float] | np.ndarray, period_s: float) -> int:
     to whole periods, less the one it should be."""
     gaps = np.diff(np.asarray(t_s, dtype=float)) / period_s
     return int(np.sum(np.maximum(np.round(gaps) - 1.0, 0.0)))
+
+
+def trial_window(
+    events: Iterable[Mapping[str, Any]], end_t_s: float | None
+) -> tuple[float, float] | None:
+    """The first trial of a log's ``/events``: its ``trial_start`` to its ``trial_end``, or to
+    the log's end ``end_t_s`` without one (log clock, s); None without a ``trial_start``."""
+    ev = list(events)
+    t0 = next((e["t_s"] for e in ev if e["kind"] == "trial_start"), None)
+    if t0 is None:
+        return None
+    return t0, next((e["t_s"] for e in ev if e["kind"] == "trial_end"), float(end_t_s or t0))
 
 
 @dataclass

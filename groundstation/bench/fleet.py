@@ -33,7 +33,12 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.bench.e2e_flight import ms_or_none, percentile_or_none, periods_skipped
+from groundstation.bench.e2e_flight import (
+    ms_or_none,
+    percentile_or_none,
+    periods_skipped,
+    trial_window,
+)
 from groundstation.bench.proc_watch import file_tail, json_summary, wait_for_text
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.core.formation import MAX_VEHICLES
@@ -135,13 +140,10 @@ def vehicle_figures(log_path: Path, names: Sequence[str | None], rate_hz: float)
     per_vehicle: dict[str, dict[str, Any]] = {}
     for name in names:
         prefix = "" if name is None else f"/{name}"
-        events = log.topic(f"{prefix}/events")
-        starts = [e["t_s"] for e in events if e["kind"] == "trial_start"]
-        ends = [e["t_s"] for e in events if e["kind"] == "trial_end"]
-        if not starts:
+        window = trial_window(log.topic(f"{prefix}/events"), log.end_t_s)
+        if window is None:
             raise BenchError(f"{log_path}: {name} never started its trial")
-        t0 = starts[0]
-        t1 = ends[0] if ends else float(log.end_t_s or t0)
+        t0, t1 = window
         diags = [d for d in log.topic(f"{prefix}/control/diagnostics") if t0 <= d["t_s"] <= t1]
         lat = [float(d["step_latency_s"]) for d in diags if d.get("step_latency_s") is not None]
         missed = periods_skipped([d["t_s"] for d in diags], period)

@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.bench.e2e_flight import bench_mission_text
+from groundstation.bench.e2e_flight import bench_mission_text, trial_window
 from groundstation.bench.netns import (
     LINKS,
     RADIO,
@@ -87,11 +87,10 @@ def trial_latencies_ms(
     ``arrival_t_s``), ``diagnostics`` its ``/control/diagnostics`` (``t_s``, ``pose_seq``,
     ``sent_t_s``); a setpoint whose pose was not logged is left out. BenchError without a
     ``trial_start``."""
-    ev = list(events)
-    t0 = next((e["t_s"] for e in ev if e["kind"] == "trial_start"), None)
-    if t0 is None:
+    window = trial_window(events, end_t_s)
+    if window is None:
         raise BenchError("the log has no trial_start: the trial was never flown")
-    t1 = next((e["t_s"] for e in ev if e["kind"] == "trial_end"), float(end_t_s or t0))
+    t0, t1 = window
     by_seq = {int(m["seq"]): m for m in poses if m.get("seq") is not None}
     e2e, hop = [], []
     for d in diagnostics:

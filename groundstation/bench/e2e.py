@@ -22,8 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.bench.e2e_flight import Progress, RunSpec, fly_specs, ms_or_none
+from groundstation.bench.e2e_flight import Progress, RunSpec, fly_specs
 from groundstation.bench.e2e_trace import write_trace
+from groundstation.bench.figures import ms_or_none
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.edges.ports import free_port
 from groundstation.edges.realtime import DEFAULT_PRIORITY, realtime_permitted

@@ -31,7 +31,7 @@ import os
 import socket
 import sys
 import time
-from collections.abc import AsyncIterator, Callable, Iterable, Mapping, Sequence
+from collections.abc import AsyncIterator, Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from groundstation.bench.e2e_trace import build_trace, tracing
+from groundstation.bench.figures import ms_or_none, percentile_or_none, periods_skipped
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mocap_config import load_mocap_config
 from groundstation.edges.mavlink.px4_vehicle_side import AttitudeTargetIn, VehicleLinkConfig
@@ -92,36 +93,6 @@ def hover_mission_text(name: str, rate_hz: float, duration_s: float) -> str:
     return bench_mission_text(
         name, "fan", rate_hz, "[fan]\nhover_m = [0.0, 0.0, 1.0]\n", duration_s=duration_s
     )
-
-
-def percentile_or_none(xs: Sequence[float], q: float) -> float | None:
-    """The ``q``-th percentile (0..100, numpy's linear interpolation) of ``xs``, in their unit;
-    None without samples."""
-    return float(np.percentile(np.asarray(xs), q)) if len(xs) else None
-
-
-def ms_or_none(x: float | None) -> float | None:
-    """Seconds to milliseconds, None kept."""
-    return None if x is None else 1e3 * x
-
-
-def periods_skipped(t_s: Sequence[float] | np.ndarray, period_s: float) -> int:
-    """Grid points skipped between consecutive times ``t_s`` (s, one clock): each gap rounded
-    to whole periods, less the one it should be."""
-    gaps = np.diff(np.asarray(t_s, dtype=float)) / period_s
-    return int(np.sum(np.maximum(np.round(gaps) - 1.0, 0.0)))
-
-
-def trial_window(
-    events: Iterable[Mapping[str, Any]], end_t_s: float | None
-) -> tuple[float, float] | None:
-    """The first trial of a log's ``/events``: its ``trial_start`` to its ``trial_end``, or to
-    the log's end ``end_t_s`` without one (log clock, s); None without a ``trial_start``."""
-    ev = list(events)
-    t0 = next((e["t_s"] for e in ev if e["kind"] == "trial_start"), None)
-    if t0 is None:
-        return None
-    return t0, next((e["t_s"] for e in ev if e["kind"] == "trial_end"), float(end_t_s or t0))
 
 
 @dataclass

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.bench.e2e_flight import (
+from groundstation.bench.figures import (
     ms_or_none,
     percentile_or_none,
     periods_skipped,

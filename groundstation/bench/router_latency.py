@@ -38,7 +38,8 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.bench.e2e_flight import bench_mission_text, trial_window
+from groundstation.bench.e2e_flight import bench_mission_text
+from groundstation.bench.figures import trial_window
 from groundstation.bench.netns import (
     LINKS,
     RADIO,

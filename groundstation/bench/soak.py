@@ -57,9 +57,8 @@ from groundstation.bench.e2e_flight import (
     bench_mission_text,
     fly_result,
     mock_and_fly,
-    ms_or_none,
-    percentile_or_none,
 )
+from groundstation.bench.figures import ms_or_none, percentile_or_none
 from groundstation.bench.proc_watch import (
     ProcSample,
     cpu_hogs,

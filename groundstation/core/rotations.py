@@ -18,6 +18,11 @@ Quat = tuple[float, float, float, float]
 Vec3 = tuple[float, float, float]
 
 
+def as_vec3(a: Sequence[float] | FloatArray) -> Vec3:
+    """The first three entries of ``a`` as a tuple of floats (frame and unit as ``a``'s)."""
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
 def euler_to_matrix(phi: float, theta: float, psi: float) -> FloatArray:
     """The paper's R_b^e for roll phi, pitch theta, yaw psi (rad)."""
     sf, cf = math.sin(phi), math.cos(phi)

@@ -43,6 +43,7 @@ from typing import Any
 
 from groundstation.core.formation import Formation, FormationVehicle, vehicle_mission
 from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand
+from groundstation.core.rotations import as_vec3
 from groundstation.edges.mavlink.link_config import parse_link_url
 from groundstation.edges.mcap_log import LogWriter
 from groundstation.edges.mocap_zenoh import open_session
@@ -335,7 +336,7 @@ class FleetService:
             flew=tick.flew,
             trial_completed=tick.trial_completed,
             ended=task is not None and task.done(),
-            p_world_m=None if pose is None else _vec(pose.p_world_m),
+            p_world_m=None if pose is None else as_vec3(pose.p_world_m),
             tick_failing=tick.fallbacks_in_row > svc.s.fsm.max_solver_fallbacks,
         )
 
@@ -395,7 +396,3 @@ class FleetService:
 
 def _returned(t: asyncio.Task[int]) -> bool:
     return t.done() and not t.cancelled() and t.exception() is None
-
-
-def _vec(p: Any) -> tuple[float, float, float]:
-    return (float(p[0]), float(p[1]), float(p[2]))

@@ -6,6 +6,7 @@ from typing import Any
 
 from groundstation.core.live_view import LiveSnapshot
 from groundstation.core.mocap_gate import MocapSample
+from groundstation.core.rotations import as_vec3
 from groundstation.edges.mavlink.telemetry import BatteryTelemetry
 from groundstation.live.settings import LiveSettings
 from groundstation.live.tick import ControlTick, Px4State
@@ -34,18 +35,18 @@ def live_snapshot(
         flight_state=tick.state,
         mission_name=s.mission.name,
         controller=s.controller,
-        p_world_m=_vec(pose.p_world_m) if pose is not None else None,
+        p_world_m=as_vec3(pose.p_world_m) if pose is not None else None,
         q_world_body=_quat(pose.q_world_body) if pose is not None else None,
-        reference_p_world_m=_vec(ref_p) if ref_p is not None else None,
-        nominal_p_world_m=tuple(_vec(r) for r in d.nominal_p_world_m)
+        reference_p_world_m=as_vec3(ref_p) if ref_p is not None else None,
+        nominal_p_world_m=tuple(as_vec3(r) for r in d.nominal_p_world_m)
         if d is not None and d.nominal_p_world_m is not None
         else (),
-        tube_halfwidth_m=_vec(d.tube_halfwidth_m)
+        tube_halfwidth_m=as_vec3(d.tube_halfwidth_m)
         if d is not None and d.tube_halfwidth_m is not None
         else None,
         tube_violation=tick.tube_violation,
         tube_violations=tick.tube_violations,
-        position_error_m=_vec(pose.p_world_m - ref_p)
+        position_error_m=as_vec3(pose.p_world_m - ref_p)
         if pose is not None and ref_p is not None
         else None,
         thrust_n=res.setpoint.thrust_n if res is not None else None,
@@ -64,10 +65,6 @@ def live_snapshot(
         mission_source=s.mission.source,
         ready_for_trial=tick.ready_for_trial,
     )
-
-
-def _vec(a: Any) -> tuple[float, float, float]:
-    return (float(a[0]), float(a[1]), float(a[2]))
 
 
 def _quat(a: Any) -> tuple[float, float, float, float]:

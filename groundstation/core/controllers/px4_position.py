@@ -27,8 +27,8 @@ from groundstation.core.controllers.base import ControlDiagnostics, ControlOutpu
 from groundstation.core.missions import Reference
 from groundstation.core.params import GRAVITY_MPS2, VehicleParams
 from groundstation.core.pipeline import TickResult
-from groundstation.core.rotations import Quat, Vec3, rows_to_quat
-from groundstation.core.signals import AttitudeSetpoint, Estimate, FloatArray, Preview
+from groundstation.core.rotations import Quat, Vec3, as_vec3, rows_to_quat
+from groundstation.core.signals import AttitudeSetpoint, Estimate, Preview
 from groundstation.core.vehicle import VehicleCommand
 
 PX4_POSITION_RATE_HZ = 50.0
@@ -283,16 +283,12 @@ class Px4OnEstimate:
         self._last_t_s = t_s
         command = self.cascade.update(
             dt,
-            _vec3(estimate.p_world_m),
-            _vec3(estimate.v_world_mps),
-            _vec3(r.p_world_m),
-            _vec3(r.v_world_mps),
-            _vec3(r.a_world_mps2),
+            as_vec3(estimate.p_world_m),
+            as_vec3(estimate.v_world_mps),
+            as_vec3(r.p_world_m),
+            as_vec3(r.v_world_mps),
+            as_vec3(r.a_world_mps2),
             r.yaw_rad,
             self.gains,
         )
         return px4_tick_result(t_s, estimate, preview, self.cascade, command, self.params)
-
-
-def _vec3(a: FloatArray) -> Vec3:
-    return (float(a[0]), float(a[1]), float(a[2]))

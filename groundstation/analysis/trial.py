@@ -14,7 +14,7 @@ from groundstation.core.metrics import StepMetrics, TrackingMetrics
 from groundstation.core.missions import Mission
 from groundstation.edges.fleet_log import each_vehicle, select_vehicle
 from groundstation.edges.mcap_log import read_log
-from groundstation.edges.mcap_read import LogDamage
+from groundstation.edges.mcap_read import LogDamage, LogData
 from groundstation.errors import LogError, MissionError
 
 
@@ -120,7 +120,13 @@ def analyze_log(path: str | Path, vehicle: str | None = None) -> LogMetrics:
     vehicle); None: a single-vehicle log (a fleet log then raises LogError naming its vehicles:
     :func:`analyze_vehicles` measures them all).
     """
-    return analyze_arrays(LogArrays(select_vehicle(read_log(path), vehicle)))
+    return analyze_read(read_log(path), vehicle)
+
+
+def analyze_read(raw: LogData, vehicle: str | None = None) -> LogMetrics:
+    """:func:`analyze_log` of a log already read (a caller that reads it for more than metrics
+    reads it once)."""
+    return analyze_arrays(LogArrays(select_vehicle(raw, vehicle)))
 
 
 def analyze_vehicles(path: str | Path) -> dict[str, LogMetrics]:

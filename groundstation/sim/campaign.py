@@ -25,13 +25,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from groundstation.analysis.trial import analyze_log
+from groundstation.analysis.trial import analyze_read
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.controllers.registry import PX4_CONTROLLER
 from groundstation.core.controllers.suite import ControllersConfig
 from groundstation.core.params import DEFAULT_AIRFRAME
-from groundstation.edges.mcap_log import read_log
+from groundstation.edges.mcap_log import LogData, read_log
 from groundstation.sim.fast_sim import SimSetup, run_sim
 from groundstation.sim.pool import run_in_processes
 
@@ -192,23 +192,24 @@ def _run_one(spec: RunSpec) -> dict[str, Any]:
         attitude=spec.attitude,
     )
     res = run_sim(setup, Path(spec.log_path))
-    m = analyze_log(spec.log_path).as_json()
+    log = read_log(spec.log_path)
+    m = analyze_read(log).as_json()
     m["trial"] = mission.name
     m["controller"] = variant_label(spec.controller, spec.variant)
     m["variant"] = spec.variant
     m["airframe"] = cal.params.airframe
     m["fallbacks"] = res.fallback_count
     if spec.controller.startswith("tube-mpc"):  # with -dob and -adaptive
-        m.update(_tube_counts(spec.log_path))
+        m.update(_tube_counts(log))
     m["wall_time_s"] = res.wall_time_s
     m["realtime_factor"] = res.realtime_factor
     return m
 
 
-def _tube_counts(log_path: str) -> dict[str, float]:
+def _tube_counts(log: LogData) -> dict[str, float]:
     """Share of ticks whose error left the tube's bounding box (the disturbance left W, or the
     model is wrong) and the integrator holds (anti-windup) of a Tube-MPC run, from its log."""
-    diag = read_log(log_path).topic("/control/diagnostics")
+    diag = log.topic("/control/diagnostics")
     if not diag:
         return {}
     outside = sum(1 for d in diag if d.get("tube_box_excess", 0.0) > 0.0)

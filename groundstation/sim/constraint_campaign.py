@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from groundstation.analysis.trial import analyze_log
+from groundstation.analysis.trial import analyze_read
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.core.axis_model import discretize_axis
@@ -189,7 +189,7 @@ def run_one(spec: ConstraintRunSpec) -> dict[str, Any]:
         "sigma_eff_min_mps2": float(eff.sigma_min_mps2[ax]),
         "sigma_eff_max_mps2": float(eff.sigma_max_mps2[ax]),
         "sigma_eff_outside_pct": 100.0 * eff.outside_share,
-        "rmse_m": analyze_log(spec.log_path).as_json()["rmse_m"],
+        "rmse_m": analyze_read(log).as_json()["rmse_m"],
         "log": spec.log_path,
     }
 

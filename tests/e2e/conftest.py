@@ -41,11 +41,16 @@ from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.config.mission_loader import load_mission
 from groundstation.edges.mcap_log import LogData, read_log
 from groundstation.edges.ports import free_port
-from groundstation.edges.realtime import realtime_permitted, set_policy_all_threads
+from groundstation.edges.realtime import (
+    DEFAULT_PRIORITY,
+    realtime_permitted,
+    set_policy_all_threads,
+)
 from groundstation.mock.service import control_request
 
 REPO = Path(__file__).resolve().parents[2]
-RT_PRIORITY = 10
+RT_PRIORITY = DEFAULT_PRIORITY
+"""SCHED_FIFO priority of the processes a test starts: fly --realtime's."""
 
 
 def _realtime_wanted() -> bool:

@@ -72,7 +72,11 @@ from groundstation.config.mocap_config import ZenohSettings, parse_mocap_config
 from groundstation.edges.mcap_log import read_log
 from groundstation.edges.mocap_zenoh import MocapPublisher, MocapSubscriber
 from groundstation.edges.ports import free_port
-from groundstation.edges.realtime import realtime_permitted, set_policy_all_threads
+from groundstation.edges.realtime import (
+    DEFAULT_PRIORITY,
+    realtime_permitted,
+    set_policy_all_threads,
+)
 from groundstation.mock.service import MockMocapConfig
 
 if TYPE_CHECKING:
@@ -83,7 +87,8 @@ pytestmark = [pytest.mark.e2e, pytest.mark.timeout(180)]
 REPO = Path(__file__).resolve().parents[2]
 TOOLS = Path(__file__).with_name("netns_tools.py")
 """The relay and the dashboard viewer, run as scripts inside the namespaces."""
-RT_PRIORITY = 10
+RT_PRIORITY = DEFAULT_PRIORITY
+"""SCHED_FIFO priority of the processes a test starts: fly --realtime's."""
 DASHBOARD_PORT = 8080
 RELAY_PORT = 8081
 COM_OF_LOSS_T_S = 1.0

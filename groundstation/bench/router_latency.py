@@ -58,6 +58,7 @@ from groundstation.edges.realtime import (
     set_policy_all_threads,
 )
 from groundstation.errors import BenchError, UsageError
+from groundstation.mock.service import MockMocapConfig
 
 Progress = Callable[[str], None]
 
@@ -325,8 +326,6 @@ def bench_router_latency(
         raise UsageError(f"--router-s {trial_s:g}: must be in 10..600 s")
     if not 1 <= repeats <= 20:
         raise UsageError(f"--router-repeats {repeats}: must be in 1..20")
-    from groundstation.mock.service import MockMocapConfig
-
     rt = realtime_permitted() if realtime is None else realtime
     cal = Path(calibration if calibration is not None else "calibration").resolve()
     mission = work / "circle.toml"

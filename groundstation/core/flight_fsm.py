@@ -73,6 +73,7 @@ from groundstation.core.live_view import CommandKind
 __all__ = [
     "AIRBORNE",
     "GROUND_STATES",
+    "HOLDABLE",
     "RESTING_STATES",
     "STATES",
     "STATE_TIMEOUTS",

@@ -64,7 +64,7 @@ from enum import StrEnum
 
 import numpy as np
 
-from groundstation.core.flight_fsm import AIRBORNE, GROUND_STATES, FlightState
+from groundstation.core.flight_fsm import GROUND_STATES, HOLDABLE, FlightState
 from groundstation.core.formation import FormationRule, separation_breaches
 from groundstation.core.live_view import CommandKind
 from groundstation.live.events import Event
@@ -72,13 +72,11 @@ from groundstation.live.settings import ExitCode
 
 Vec3 = tuple[float, float, float]
 
-FLYING = (*AIRBORNE, FlightState.HOLD, FlightState.LOITER)
-"""In the air under our control (the separation is monitored between these)."""
+FLYING = HOLDABLE
+"""In the air under our control (the separation is monitored between these); a hold command
+holds position in each (LOITER; from a mocap hold, once mocap is back)."""
 GONE = (FlightState.PX4_LAND, FlightState.ABORT)
 """Handed to PX4 or to nobody: out of the formation."""
-HOLDABLE = FLYING
-"""Where a hold command holds position (LOITER; from a mocap hold, once mocap is back): every
-state we fly in."""
 
 
 class FleetPhase(StrEnum):

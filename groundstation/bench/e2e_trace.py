@@ -305,5 +305,6 @@ def _gc_summary(spans: Sequence[Sequence[float]], t0: float, t1: float) -> dict[
 
 
 def write_trace(path: Path, traces: Sequence[dict[str, Any]]) -> None:
-    """The traces of a bench's flights to ``path`` (JSON)."""
+    """The traces of a bench's flights to ``path`` (JSON; ``written``: when, UNIX time s, the
+    traces' own times being CLOCK_MONOTONIC)."""
     path.write_text(json.dumps({"written": time.time(), "flights": list(traces)}))

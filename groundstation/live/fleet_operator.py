@@ -66,7 +66,7 @@ import numpy as np
 
 from groundstation.core.flight_fsm import GROUND_STATES, HOLDABLE, FlightState
 from groundstation.core.formation import FormationRule, separation_breaches
-from groundstation.core.live_view import CommandKind
+from groundstation.core.live_view import SELECT_KINDS, CommandKind
 from groundstation.live.events import Event
 from groundstation.live.settings import ExitCode
 
@@ -204,7 +204,7 @@ class FleetOperator:
     def formation_command(self, kind: CommandKind) -> Event | None:
         """A view's command for every vehicle, acted on at the next :meth:`step`; the refusal
         to log (None: accepted)."""
-        if kind in (CommandKind.SELECT_MISSION, CommandKind.SELECT_CONTROLLER):
+        if kind in SELECT_KINDS:
             return _refused(
                 f"{kind}: refused for a formation: it flies its formation mission "
                 "(fly another mission file to change it)"

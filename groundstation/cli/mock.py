@@ -425,7 +425,7 @@ def build_fleet(
     layout = _fleet_layout(args)
     if layout is None:
         configs: tuple[MockConfig, ...] = (base,)
-        names: tuple[str, ...] = (base.mocap.body or _first_body(base),)
+        names: tuple[str, ...] = (base.body,)
     else:
         names, starts = layout
         configs = fleet_configs(base, names, starts)
@@ -441,10 +441,6 @@ def build_fleet(
             c if i == target else replace(c, faults=MockFaults()) for i, c in enumerate(configs)
         )
     return configs, tuple(timed), target
-
-
-def _first_body(config: MockConfig) -> str:
-    return config.mocap_config.bodies[0] if config.mocap_config is not None else "quad"
 
 
 def _signing_text(key_id: str | None) -> str:

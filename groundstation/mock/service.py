@@ -140,6 +140,13 @@ class MockConfig:
         if not 1.0 <= self.mocap.rate_hz <= 1000.0:
             raise UsageError(f"mocap rate_hz = {self.mocap.rate_hz}: must be in [1, 1000]")
 
+    @property
+    def body(self) -> str:
+        """The rigid body it publishes: ``mocap.body``, else the calibration's first body."""
+        if self.mocap.body:
+            return self.mocap.body
+        return self.mocap_config.bodies[0] if self.mocap_config is not None else "quad"
+
 
 @dataclass(frozen=True)
 class MockHooks:
@@ -262,9 +269,7 @@ class MockVehicleService:
             from groundstation.edges.mocap_zenoh import MocapPublisher
 
             self._mocap_sink = MocapPublisher(config.mocap_config)
-        self._body = config.mocap.body or (
-            config.mocap_config.bodies[0] if config.mocap_config is not None else "quad"
-        )
+        self._body = config.body
         self._faults = MockFaults()
         self._fault_timers: list[asyncio.TimerHandle] = []
         self._t0 = 0.0

@@ -18,7 +18,8 @@ _T = TypeVar("_T")
 
 
 class RateWindow:
-    """Times of the last second's messages (vision sent, MAVLink received): their rate, Hz."""
+    """Times of the last second's messages (vision sent, MAVLink received): their rate, Hz.
+    Every time given is on one clock, the service's (s)."""
 
     def __init__(self) -> None:
         self._times: deque[float] = deque()
@@ -33,14 +34,14 @@ class RateWindow:
         """Messages held now: at most the last second's since the newest."""
         return len(self._times)
 
-    def rate_hz(self, now: float) -> float:
-        """Messages in the second up to ``now``."""
-        self._drop_older_than_1s(now)
+    def rate_hz(self, now_s: float) -> float:
+        """Messages in the second up to ``now_s``."""
+        self._drop_older_than_1s(now_s)
         return float(len(self._times))
 
-    def _drop_older_than_1s(self, now: float) -> None:
+    def _drop_older_than_1s(self, now_s: float) -> None:
         times = self._times
-        while times and now - times[0] > 1.0:
+        while times and now_s - times[0] > 1.0:
             times.popleft()
 
 

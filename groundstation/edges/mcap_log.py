@@ -235,6 +235,8 @@ SCHEMAS: dict[str, dict[str, Any]] = {
             "e_norm_m": _NUM,
         },
     },
+    # A formation's closest pair at t_s: min_m their distance (world ENU positions, m), a < b
+    # their names.
     "groundstation.Separation": {
         "type": "object",
         "properties": {

@@ -318,13 +318,13 @@ class FleetService:
 
     # ---- the formation ---------------------------------------------------------------------------
 
-    def status(self, name: str, now: float) -> VehicleStatus:
-        """Vehicle ``name`` as the fleet's operator sees it at ``now`` (a stale pose is none:
-        a vehicle whose mocap is lost has no position to keep apart)."""
+    def status(self, name: str, now_s: float) -> VehicleStatus:
+        """Vehicle ``name`` as the fleet's operator sees it at ``now_s`` (service clock; a stale
+        pose is none: a vehicle whose mocap is lost has no position to keep apart)."""
         svc = self.services[name]
         task = self._tasks.get(name)
         pose = svc.last_pose
-        if pose is not None and not pose.fresh(now, svc.s.mocap_stale_s):
+        if pose is not None and not pose.fresh(now_s, svc.s.mocap_stale_s):
             pose = None
         tick = svc.tick
         return VehicleStatus(
@@ -340,10 +340,11 @@ class FleetService:
             tick_failing=tick.fallbacks_in_row > svc.s.fsm.max_solver_fallbacks,
         )
 
-    def monitor_once(self, now: float) -> None:
-        """One step of the formation: the operator's commands, its events, the separation."""
-        statuses = [self.status(n, now) for n in self.vehicles]
-        step = self.operator.step(now, statuses)
+    def monitor_once(self, now_s: float) -> None:
+        """One step of the formation at ``now_s`` (service clock): the operator's commands, its
+        events, the separation."""
+        statuses = [self.status(n, now_s) for n in self.vehicles]
+        step = self.operator.step(now_s, statuses)
         for e in step.events:
             self._event(e)
         for name, kind in step.commands:
@@ -359,7 +360,7 @@ class FleetService:
         if pair is not None and self._writer is not None:
             a, b, d = pair
             self._writer.write(
-                "/formation/separation", now, {"t_s": now, "min_m": d, "a": a, "b": b}
+                "/formation/separation", now_s, {"t_s": now_s, "min_m": d, "a": a, "b": b}
             )
 
     async def _monitor(self) -> None:

@@ -14,7 +14,7 @@ import pytest
 
 from groundstation.cli.fly import settings_from_args
 from groundstation.core.flight_fsm import FlightState
-from groundstation.core.formation import FormationRule
+from groundstation.core.formation import FormationRule, closest_pair
 from groundstation.core.live_view import CommandKind, OperatorCommand
 from groundstation.core.mocap_gate import MocapSample
 from groundstation.errors import UsageError
@@ -30,7 +30,6 @@ from groundstation.live.fleet_operator import (
     FleetPhase,
     FleetStep,
     VehicleStatus,
-    closest_pair,
     fleet_exit_code,
 )
 from groundstation.live.settings import ExitCode, LiveSettings

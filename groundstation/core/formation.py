@@ -196,3 +196,10 @@ def separation_breaches(
             if d < min_separation_m:
                 out.append((a, names[j], d))
     return out
+
+
+def closest_pair(p_world_m: Mapping[str, FloatArray | Vec3]) -> tuple[str, str, float] | None:
+    """The two vehicles closest to each other (a < b) and their distance, m (None: fewer than
+    two positions); ``p_world_m`` as for :func:`separation_breaches`."""
+    found = separation_breaches(p_world_m, math.inf)
+    return min(found, key=lambda x: x[2]) if found else None

@@ -41,7 +41,12 @@ from collections.abc import Callable
 from dataclasses import replace
 from typing import Any
 
-from groundstation.core.formation import Formation, FormationVehicle, vehicle_mission
+from groundstation.core.formation import (
+    Formation,
+    FormationVehicle,
+    closest_pair,
+    vehicle_mission,
+)
 from groundstation.core.live_view import LiveSnapshot, MissionView, OperatorCommand
 from groundstation.core.rotations import as_vec3
 from groundstation.edges.mavlink.link_config import parse_link_url
@@ -54,7 +59,6 @@ from groundstation.live.fleet_operator import (
     FleetConfig,
     FleetOperator,
     VehicleStatus,
-    closest_pair,
     fleet_exit_code,
 )
 from groundstation.live.records import NamespacedLog, live_metadata

@@ -62,8 +62,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import StrEnum
 
-import numpy as np
-
 from groundstation.core.flight_fsm import GROUND_STATES, HOLDABLE, FlightState
 from groundstation.core.formation import FormationRule, separation_breaches
 from groundstation.core.live_view import SELECT_KINDS, CommandKind
@@ -529,10 +527,3 @@ def fleet_exit_code(
         if code != ExitCode.OK:
             return code
     return ExitCode.ENDED_EARLY if monitor_failed else ExitCode.OK
-
-
-def closest_pair(p_world_m: Mapping[str, Vec3]) -> tuple[str, str, float] | None:
-    """The two vehicles closest to each other (a < b) and their distance, m (None: fewer than
-    two positions)."""
-    found = separation_breaches(p_world_m, np.inf)
-    return min(found, key=lambda x: x[2]) if found else None

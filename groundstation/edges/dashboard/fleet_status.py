@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 
-from groundstation.core.formation import NAME_RULE, separation_breaches, valid_vehicle_name
+from groundstation.core.formation import NAME_RULE, closest_pair, valid_vehicle_name
 from groundstation.core.live_view import LiveSnapshot, Vec3
 from groundstation.errors import UsageError
 
@@ -57,10 +57,10 @@ def min_separation(
 ) -> tuple[float, str, str] | None:
     """The closest pair of vehicles with a position (distance m, a, b; a < b), or None with
     fewer than two positions."""
-    pairs = separation_breaches({n: p for n, p in p_world_m.items() if p is not None}, math.inf)
-    if not pairs:
+    pair = closest_pair({n: p for n, p in p_world_m.items() if p is not None})
+    if pair is None:
         return None
-    a, b, d = min(pairs, key=lambda pair: pair[2])
+    a, b, d = pair
     return (d, a, b)
 
 

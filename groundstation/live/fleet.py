@@ -68,6 +68,11 @@ from groundstation.live.view_feed import call_every
 
 _log = logging.getLogger(__name__)
 
+LOITER_MARGIN_S = 5.0
+"""A vehicle's own loiter timeout is at least the formation's hold this much longer, s: the
+fleet's land after the hold (queued at its next monitor step, taken at the vehicle's next tick,
+again every resend_s if not acted on) must reach it before its state machine lands by itself."""
+
 
 def instance_url(url: str, index: int) -> str:
     """Vehicle ``index``'s link URL: ``url``'s port + index (PX4 SITL's instance ports)."""
@@ -100,7 +105,7 @@ def vehicle_settings(s: LiveSettings, vehicle: FormationVehicle) -> LiveSettings
         fsm=replace(
             s.fsm,
             start_on_command=True,
-            loiter_timeout_s=max(s.fsm.loiter_timeout_s, hold_s + 5.0),
+            loiter_timeout_s=max(s.fsm.loiter_timeout_s, hold_s + LOITER_MARGIN_S),
         ),
     )
 

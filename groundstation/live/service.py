@@ -562,8 +562,9 @@ class LiveService:
     def _on_tick_error(self, now: float, exc: Exception) -> None:
         self.stats.tick_errors += 1
         _log.error("control tick failed", exc_info=exc)
-        self._event(Event("tick_error", f"control tick raised {exc!r}: hover setpoint sent", 4))
         r = self.tick.after_error(now, self._last_pose, self._px4_state())
+        sent = "hover setpoint sent" if r.setpoint is not None else "nothing sent"
+        self._event(Event("tick_error", f"control tick raised {exc!r}: {sent}", 4))
         if r.request is not None and self._requests is not None:
             self._event(
                 Event(

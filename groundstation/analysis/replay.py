@@ -87,13 +87,13 @@ ARMED_STATES = frozenset(
 """States in which the replayed vehicle is shown armed."""
 
 
+FLIGHT_STATE_NAMES = frozenset(str(s) for s in FlightState)
+
+
 def _named_state(kind: str, state: str) -> str:
     """The flight state a live log's ``state:<name>`` event names (else ``state``)."""
     name = kind.removeprefix("state:")
     return name if kind.startswith("state:") and name in FLIGHT_STATE_NAMES else state
-
-
-FLIGHT_STATE_NAMES = frozenset(str(s) for s in FlightState)
 
 
 class LiveView(Protocol):

@@ -324,9 +324,21 @@ def test_link_loss_each_way_and_latency(
             lab.faults({"delay": 0.05}) if name == "latency_50ms" else None
         ),
     )
-    wait_trials(rows)
-    rows["to_vehicle"].lab.faults({"link-loss-to-vehicle": True}, for_s=3.0)
-    rows["to_ground"].lab.faults({"link-loss-to-ground": True}, for_s=4.0)
+    # Each cut 1 s into its own flight's trial: the three labs arm and take off at their own
+    # pace, and a cut that waited for the slowest could fall after a short trial had ended.
+    cuts = {"to_vehicle": ("link-loss-to-vehicle", 3.0), "to_ground": ("link-loss-to-ground", 4.0)}
+    started: dict[str, float] = {}
+    deadline = time.monotonic() + 80.0
+    while cuts and time.monotonic() < deadline:
+        now = time.monotonic()
+        for name in list(cuts):
+            if name not in started and rows[name].flight.trial_started():
+                started[name] = now
+            if name in started and now - started[name] >= 1.0:
+                fault, for_s = cuts.pop(name)
+                rows[name].lab.faults({fault: True}, for_s=for_s)
+        time.sleep(0.02)
+    assert not cuts, f"no trial start in 80 s for {sorted(cuts)}"
     codes = {name: row.flight.wait(90.0) for name, row in rows.items()}
     logs = {name: check_pass(r.lab, r.flight, r.rec, r.mission) for name, r in rows.items()}
     landed_events = {

@@ -12,6 +12,7 @@ import itertools
 import logging
 import os
 import socket
+import time
 from pathlib import Path
 from typing import Any
 
@@ -339,6 +340,149 @@ def test_ground_accepts_vehicle_traffic_signed_with_its_key() -> None:
         ground.receive(f, ("127.0.0.1", 14580))
     assert got == [("HEARTBEAT", True), ("ATTITUDE_QUATERNION", True)]
     assert ground.counts.signing_rejected == 0
+
+
+# Ids outside the dialect: pymavlink's parser returns them before its signature check, so the
+# endpoint checks their raw frames itself, by the same rules, on both ends.
+
+VEHICLE = ("127.0.0.1", 14580)
+FOREIGN = [link_node_status(1000, 5, 6), time_estimate_to_target(), current_event_sequence(3)]
+
+
+def _foreign_frames(
+    key: SigningKey | None, *, unix_s: float = UNIX_NOW, sysid: int = 1
+) -> list[bytes]:
+    """LINK_NODE_STATUS, TIME_ESTIMATE_TO_TARGET, CURRENT_EVENT_SEQUENCE framed by a pymavlink
+    encoder as ``sysid`` with ``key`` (None: unsigned)."""
+    mav = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+    if key is not None:
+        mav.signing.secret_key = key.secret
+        mav.signing.link_id = 1
+        mav.signing.timestamp = timestamp_at(unix_s)
+        mav.signing.sign_outgoing = True
+    return [bytes(ForeignMavlinkMessage(m).pack(mav)) for m in FOREIGN]
+
+
+def _signing_ground(key: SigningKey | None = KEY) -> MavlinkUdpEndpoint:
+    return MavlinkUdpEndpoint(
+        system_id=245,
+        component_id=190,
+        on_messages=lambda *_: None,
+        clock=lambda: 0.0,
+        signing_key=key,
+        unix_clock=lambda: UNIX_NOW,
+    )
+
+
+@pytest.mark.parametrize("sender_key", [None, OTHER_KEY], ids=["unsigned", "other_key"])
+def test_ground_drops_foreign_ids_not_signed_with_its_key(
+    sender_key: SigningKey | None, caplog: pytest.LogCaptureFixture
+) -> None:
+    ground = _signing_ground()
+    frames = _foreign_frames(sender_key)
+    assert [_msg_id(f) for f in frames] == FOREIGN_IDS
+    with caplog.at_level(logging.WARNING):
+        for f in frames:
+            ground.receive(f, VEHICLE)
+    assert ground.counts.signing_rejected == 3
+    assert ground.counts.unknown_messages == 0 and ground.counts.bad_data == 0
+    kind = "unsigned" if sender_key is None else "bad signature"
+    lines = [r.getMessage() for r in caplog.records if "MAVLink signing" in r.getMessage()]
+    assert len(lines) == 1 and "message id 8" in lines[0] and kind in lines[0], lines
+
+
+def test_ground_accepts_foreign_ids_signed_with_its_key_as_unknown_ids() -> None:
+    ground = _signing_ground()
+    for f in _foreign_frames(KEY):
+        ground.receive(f, VEHICLE)
+    assert ground.counts.signing_rejected == 0
+    assert ground.counts.unknown_messages == 3
+
+
+def test_ground_without_a_key_counts_foreign_ids_as_unknown_whether_signed_or_not() -> None:
+    ground = _signing_ground(None)
+    for f in [*_foreign_frames(None), *_foreign_frames(OTHER_KEY)]:
+        ground.receive(f, VEHICLE)
+    assert ground.counts.unknown_messages == 6 and ground.counts.signing_rejected == 0
+
+
+def test_foreign_id_replayed_or_stale_is_dropped() -> None:
+    ground = _signing_ground()
+    genuine = _foreign_frames(KEY)[0]
+    ground.receive(genuine, VEHICLE)
+    ground.receive(genuine, VEHICLE)  # the same timestamp again
+    assert (ground.counts.unknown_messages, ground.counts.signing_rejected) == (1, 1)
+    # A new stream (another sysid) more than a minute behind our clock.
+    ground.receive(_foreign_frames(KEY, unix_s=UNIX_NOW - 3600.0, sysid=7)[0], VEHICLE)
+    assert (ground.counts.unknown_messages, ground.counts.signing_rejected) == (1, 2)
+
+
+def test_foreign_id_with_a_forged_future_timestamp_does_not_lock_out_the_stream() -> None:
+    ground = _signing_ground()
+    ground.receive(_foreign_frames(OTHER_KEY, unix_s=UNIX_NOW + 10 * 365 * 86400.0)[0], VEHICLE)
+    ground.receive(_foreign_frames(KEY)[0], VEHICLE)
+    assert (ground.counts.unknown_messages, ground.counts.signing_rejected) == (1, 1)
+
+
+def test_a_signed_foreign_id_and_a_known_one_share_the_streams_replay_window() -> None:
+    # One stream, one timestamp sequence: a known frame signed after a foreign one moves the
+    # window past it, so replaying the foreign frame afterwards is refused.
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    mav.signing.secret_key = KEY.secret
+    mav.signing.link_id = 1
+    mav.signing.timestamp = timestamp_at(UNIX_NOW)
+    mav.signing.sign_outgoing = True
+    foreign = bytes(ForeignMavlinkMessage(FOREIGN[0]).pack(mav))
+    att = bytes(mav.attitude_quaternion_encode(1000, 1.0, 0.0, 0.0, 0.0, 0, 0, 0).pack(mav))
+    ground = _signing_ground()
+    for f in (foreign, att, foreign):
+        ground.receive(f, VEHICLE)
+    c = ground.counts
+    assert (c.unknown_messages, c.messages_in, c.signing_rejected) == (1, 1, 1)
+
+
+def test_one_datagram_with_refused_known_and_foreign_frames_logs_each_by_name(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    ground = _signing_ground()
+    unsigned_foreign = _foreign_frames(None)[2]
+    _, wrongly_signed_att = _vehicle_frames(OTHER_KEY)
+    with caplog.at_level(logging.WARNING):
+        ground.receive(unsigned_foreign + wrongly_signed_att, VEHICLE)
+    assert ground.counts.signing_rejected == 2
+    lines = sorted(r.getMessage() for r in caplog.records if "MAVLink signing" in r.getMessage())
+    assert len(lines) == 2
+    assert "ATTITUDE_QUATERNION" in lines[0] and "bad signature" in lines[0]
+    assert "message id 411" in lines[1] and "unsigned" in lines[1]
+
+
+def test_px4_link_drops_unsigned_foreign_ids_before_counting_them() -> None:
+    # The ground station's own endpoint (its owner counts unknown ids: on_unknown).
+    link = Px4Link(Px4LinkConfig(url="udpin://127.0.0.1:0", signing_key=KEY))
+    counts = link._endpoint.counts
+    for f in _foreign_frames(None):
+        link._endpoint.receive(f, VEHICLE)
+    assert counts.signing_rejected == 3
+    for f in _foreign_frames(KEY, unix_s=time.time()):  # the link signs by the wall clock
+        link._endpoint.receive(f, VEHICLE)
+    assert counts.signing_rejected == 3
+    assert counts.unknown_messages + link._counts.undecoded_messages == 3
+
+
+@pytest.mark.parametrize("sender_key", [None, OTHER_KEY], ids=["unsigned", "other_key"])
+def test_the_vehicle_drops_foreign_ids_not_signed_with_its_key(
+    sender_key: SigningKey | None,
+) -> None:
+    v = Vehicle()
+    for f in _foreign_frames(sender_key, sysid=255):
+        v.feed(f)
+    stats = v.link.stats()
+    assert (stats.signing_rejected, stats.unknown_messages) == (3, 0)
+    for f in _foreign_frames(KEY, sysid=255):
+        v.feed(f)
+    stats = v.link.stats()
+    assert (stats.signing_rejected, stats.unknown_messages) == (3, 3)
+    assert v.received == []
 
 
 def test_px4_link_signs_with_the_configured_key() -> None:

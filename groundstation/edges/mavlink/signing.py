@@ -15,6 +15,11 @@ unless ``allow_unsigned_callback`` accepts its id (robust parsing then returns i
   timestamp would make every genuine frame of that stream look replayed; here the signature is
   checked first, then the timestamp (MAVLink's C library's order, ``mavlink_signature_check``).
 * The allow-list of ids accepted unsigned, PX4's (:data:`UNSIGNED_ALLOWED`).
+* :meth:`SignatureVerifier.check_frame`: pymavlink's parser returns a frame whose id is outside
+  the dialect (``MAVLink_unknown``: PX4's 8, 380, 411) *before* its signature check, so it
+  would pass unsigned or wrongly signed. The endpoint runs the same rules on its raw bytes (the
+  signature covers header, payload, CRC, link id and timestamp as sent, and needs no
+  CRC_EXTRA).
 
 The key never leaves this module in a printable form: :class:`SigningKey`'s ``repr`` and ``str``
 show only a key id (a hash prefix, to check that two ends hold the same key).
@@ -200,12 +205,33 @@ class SignatureVerifier:
     def allow_unsigned(self, _mav: Any, msg_id: int) -> bool:
         """pymavlink's ``allow_unsigned_callback``: called for every frame that is unsigned or
         failed :meth:`check_signature`."""
-        kind = self._failure or "unsigned"
-        self._failure = None
-        if msg_id in self._allowed:
+        kind = self._refusal(msg_id)
+        if kind is None:
             return True
         self.rejections.append((kind, msg_id))
         return False
+
+    def check_frame(self, frame: bytes) -> str | None:
+        """The rules pymavlink applies to a frame of a known id, applied to a raw frame it did
+        not check (an id outside the dialect): None if accepted, else the rejection kind
+        (``unsigned``, ``bad_signature``, ``replayed``, ``stale``). ``frame`` is one whole
+        frame, its length already checked by the parser."""
+        if frame[0] == mavlink2.PROTOCOL_MARKER_V2:
+            msg_id = int.from_bytes(frame[7:10], "little")
+            if frame[2] & mavlink2.MAVLINK_IFLAG_SIGNED and self.check_signature(
+                bytearray(frame), frame[5], frame[6]
+            ):
+                return None
+        else:  # MAVLink 1 has no signature
+            msg_id = frame[5]
+        return self._refusal(msg_id)
+
+    def _refusal(self, msg_id: int) -> str | None:
+        """A frame unsigned or failing :meth:`check_signature`: None if ``msg_id`` is on the
+        allow-list, else why it is refused."""
+        kind = self._failure or "unsigned"
+        self._failure = None
+        return None if msg_id in self._allowed else kind
 
 
 def signing_state(key: SigningKey, *, link_id: int, unix_s: float) -> tuple[Any, SignatureVerifier]:

@@ -8,9 +8,10 @@ and arrival time. An exception from a callback is counted and logged, never rais
 event loop.
 
 With a :class:`~groundstation.edges.mavlink.signing.SigningKey` the endpoint speaks MAVLink 2
-signing (``signing.py``): every frame it packs is signed, and a received frame that is unsigned
-or wrongly signed is dropped unless its id is on PX4's allow-list; each drop is counted
-(``signing_rejected``) and the first of each kind logged.
+signing (``signing.py``): every frame it packs is signed, and a received frame that is unsigned,
+wrongly signed, replayed or stale is dropped unless its id is on PX4's allow-list, whether the
+dialect knows its id or not; each drop is counted (``signing_rejected``) and the first of each
+kind logged.
 """
 
 from __future__ import annotations
@@ -228,16 +229,24 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
             self._bad("truncated", bytes(self._parser.buf[self._parser.buf_index :]), source)
             self._parser = self._new_parser()
         valid: list[Any] = []
+        verifier = self._verifier
         for msg in parsed:
             if isinstance(msg, mavlink2.MAVLink_bad_data) and msg.reason == REJECTED_REASON:
-                self._signing_rejected(source)
+                kind, rejected_id = (
+                    verifier.rejections.popleft() if verifier and verifier.rejections else ("?", -1)
+                )
+                self._signing_rejected(source, kind, rejected_id)
             elif isinstance(msg, mavlink2.MAVLink_bad_data):
                 c.bad_data += 1
                 self.log_bad("bad_data", "bad MAVLink data from %s: %s", source, msg.reason)
                 self._bad(str(msg.reason), bytes(msg.data), source)
             elif isinstance(msg, mavlink2.MAVLink_unknown):
                 msg_id = unknown_message_id(msg)
-                if self._on_unknown is not None:
+                # The parser returns an unknown id before its signature check: ours, here.
+                refused = verifier.check_frame(bytes(msg.get_msgbuf())) if verifier else None
+                if refused is not None:
+                    self._signing_rejected(source, refused, msg_id)
+                elif self._on_unknown is not None:
                     # The owner counts it: it knows whether the sender is its peer.
                     sysid = frame_sender(bytes(msg.get_msgbuf()))[0]
                     self.guarded("on_unknown", self._on_unknown, msg_id, sysid, source)
@@ -263,12 +272,8 @@ class MavlinkUdpEndpoint(asyncio.DatagramProtocol):
             self.counts.callback_errors += 1
             self.log_bad("callback", "%s raised %r", what, exc)
 
-    def _signing_rejected(self, source: Address) -> None:
+    def _signing_rejected(self, source: Address, kind: str, msg_id: int) -> None:
         self.counts.signing_rejected += 1
-        verifier = self._verifier
-        kind, msg_id = (
-            verifier.rejections.popleft() if verifier and verifier.rejections else ("?", -1)
-        )
         self._log_signing(
             f"signing_{kind}",
             "MAVLink signing: dropped %s from %s: %s (logged once per kind; every drop counts "

@@ -29,8 +29,8 @@ BOUNDS = (np.array([-2.0, -2.0, 0.0]), np.array([2.0, 2.0, 2.5]))
 TUBE = TubeMpcConfig(mpc=MpcConfig(input_reference="model"))
 
 
-def _ab() -> tuple[np.ndarray, np.ndarray]:
-    ms = [discretize_axis(d, TS) for d in DRAG]
+def _ab(ts: float = TS) -> tuple[np.ndarray, np.ndarray]:
+    ms = [discretize_axis(d, ts) for d in DRAG]
     return np.array([m.A for m in ms]), np.array([m.B.reshape(2) for m in ms])
 
 
@@ -40,8 +40,9 @@ def test_estimated_w_covers_the_true_w(steps: int) -> None:
     full, W_est contains [lo, hi] (for n = 1, the n-step mean's range for n > 1) and exceeds it
     by no more than the margin."""
     a, b = _ab()
-    cfg = AdaptiveTubeConfig(window_s=20.0, residual_average_steps=steps)
-    win = ResidualWindow(a, b, cfg)
+    cfg = AdaptiveTubeConfig(window_s=20.0, residual_average_s=steps * TS)
+    win = ResidualWindow(a, b, cfg, TS)
+    assert win.average_steps == steps
     lo, hi = np.array([-0.5, -0.3, 0.0]), np.array([0.6, 0.2, 0.4])
     rng = np.random.default_rng(2)
     x = np.zeros((3, 2))
@@ -65,6 +66,44 @@ def test_estimated_w_covers_the_true_w(steps: int) -> None:
     w_lo, w_hi = np.array(w.sigma_lower_mps2), np.array(w.sigma_upper_mps2)
     assert (w_lo <= t_lo - margin + 1e-6).all() and (w_hi >= t_hi + margin - 1e-6).all()
     assert (w_lo >= t_lo - margin - 0.05).all() and (w_hi <= t_hi + margin + 0.05).all()
+
+
+def _sine_w_range(rate_hz: float, cfg: AdaptiveTubeConfig) -> float:
+    """W_est's range on x, margins taken off, for sigma = sin(2 pi 2 t) on the design model."""
+    ts = 1.0 / rate_hz
+    a, b = _ab(ts)
+    win = ResidualWindow(a, b, cfg, ts)
+    rng = np.random.default_rng(5)
+    x = np.zeros((3, 2))
+    for k in range(round(8.0 * rate_hz)):
+        win.update(k * ts, x)
+        u = rng.uniform(-1.0, 1.0, 3)
+        win.applied(u)
+        sigma = np.full(3, np.sin(2.0 * np.pi * 2.0 * k * ts))
+        x = np.einsum("aij,aj->ai", a, x) + b * (u + sigma)[:, None]
+    w = win.estimate()
+    assert w is not None
+    width = w.sigma_upper_mps2[0] - w.sigma_lower_mps2[0]
+    return (width - 2.0 * cfg.margin_mps2) / (1.0 + 2.0 * cfg.margin_fraction)
+
+
+def test_the_residual_mean_spans_the_same_time_at_every_rate() -> None:
+    """A 2 Hz sine residual averaged over 1/3 s keeps sin(2 pi / 3) / (2 pi / 3) = 0.41 of its
+    amplitude whatever the control rate (10 steps at 30 Hz, 40 at 120 Hz); 10 steps at 120 Hz
+    (1/12 s) would keep 0.95 of it."""
+    cfg = AdaptiveTubeConfig(window_s=4.0)
+    assert cfg.average_steps_at(1.0 / 30.0) == 10
+    assert cfg.average_steps_at(1.0 / 120.0) == 40
+    assert AdaptiveTubeConfig(residual_average_s=0.0).average_steps_at(1.0 / 30.0) == 1
+    slow, fast = _sine_w_range(30.0, cfg), _sine_w_range(120.0, cfg)
+    expected = 2.0 * np.sin(2.0 * np.pi / 3.0) / (2.0 * np.pi / 3.0)
+    assert (
+        abs(slow - expected) < 0.02 and abs(fast - expected) < 0.02
+    )  # discrete sums: 0.829, 0.826
+    ten_steps_fast = _sine_w_range(
+        120.0, AdaptiveTubeConfig(window_s=4.0, residual_average_s=10 / 120)
+    )
+    assert ten_steps_fast > 1.8
 
 
 def test_switch_refusal_matches_the_sets() -> None:
@@ -172,7 +211,26 @@ def test_a_tube_that_does_not_fit_is_an_event_not_a_switch() -> None:
 def test_config_errors_are_one_line() -> None:
     for text, field in (
         ("[tube_mpc_adaptive]\nwindow_s = 0\n", "window_s"),
-        ("[tube_mpc_adaptive]\nresidual_average_steps = 0\n", "residual_average_steps"),
+        (
+            "[tube_mpc_adaptive]\nresidual_average_s = -0.1\n",
+            r"residual_average_s = -0.1: must be in \[0, 10\] s",
+        ),
+        (
+            "[tube_mpc_adaptive]\nresidual_average_s = 11\n",
+            r"residual_average_s = 11: must be in \[0, 10\] s",
+        ),
+        (
+            '[tube_mpc_adaptive]\nresidual_average_s = "1"\n',
+            "residual_average_s = '1': must be a number",
+        ),
+        (
+            "[tube_mpc_adaptive]\nresidual_average_steps = 10\n",
+            r"residual_average_steps = 10: .*write residual_average_s = 0\.3333",
+        ),
+        (
+            "[tube_mpc_adaptive]\nresidual_average_steps = true\n",
+            "write residual_average_s = n / 30",
+        ),
         ("[tube_mpc_adaptive]\nmargin = 0.1\n", "margin"),
     ):
         with pytest.raises(ControllerConfigError, match=field) as e:

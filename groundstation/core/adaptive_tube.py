@@ -3,12 +3,13 @@ the control path, and a switch-over only where it is safe. Pure: time is an argu
 
 Residual per axis (the tube's own model, ``x+ = A_d x + B_d (u + sigma)``):
 ``m(k) = B_d^+ (x(k) - A_d x(k-1) - B_d u(k-1))``, u the input applied; on the design model
-m(k) = sigma(k-1) exactly. With ``residual_average_steps = n > 1`` the mean of the last n
-residuals is used instead: the one-step residual of the *estimated* state is dominated by
-estimator noise and attitude-loop lag (on the fast sim's circle, 30 Hz: +-4 m/s^2 at p1/p99,
-against a sigma of +-0.6), so n = 1 gives a W that no tube fits in |u| <= u_max; the n-step
-mean estimates the disturbance the closed loop actually meets over n Ts. The tube's per-step
-guarantee covers the estimate only with n = 1 (stated, not hidden).
+m(k) = sigma(k-1) exactly. With ``residual_average_s`` longer than one control period the
+mean of the residuals over that span is used instead (n = round(residual_average_s / Ts) >= 1
+of them, so the span in time is the same at every control rate): the one-step residual of the
+*estimated* state is dominated by estimator noise and attitude-loop lag (on the fast sim's
+circle, 30 Hz: +-4 m/s^2 at p1/p99, against a sigma of +-0.6), so n = 1 gives a W that no tube
+fits in |u| <= u_max; the mean estimates the disturbance the closed loop actually meets over
+n Ts. The tube's per-step guarantee covers the estimate only with n = 1 (stated, not hidden).
 
 ``W_est = [min m - margin, max m + margin]`` over the last ``window_s`` seconds, margin =
 ``margin_fraction * (max - min) + margin_mps2``. Every ``recompute_every_s`` the controller
@@ -32,6 +33,7 @@ from typing import Protocol
 import numpy as np
 from scipy.optimize import linprog
 
+from groundstation.core.limits import RESIDUAL_AVERAGE_S
 from groundstation.core.sets import Zonotope
 from groundstation.core.signals import FloatArray
 from groundstation.core.tube import DisturbanceSet, TubeDesign
@@ -50,8 +52,9 @@ class AdaptiveTubeConfig:
     """Margin added on each side, m/s^2."""
     recompute_every_s: float = 2.0
     """Cadence of redesign requests, s."""
-    residual_average_steps: int = 10
-    """n: residuals averaged over the last n control periods (1 = the one-step residual)."""
+    residual_average_s: float = 10.0 / 30.0
+    """Span of the residual mean, s: n = round(residual_average_s / Ts) >= 1 control periods
+    (10 at 30 Hz, 40 at 120 Hz); under 1.5 periods, the one-step residual."""
     source: str = "AdaptiveTubeConfig: "
     """Prefix naming the file and table, for messages."""
 
@@ -65,28 +68,47 @@ class AdaptiveTubeConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0.0):
                 raise ControllerConfigError(f"{s}{name} = {v!r}: must be a finite number >= 0")
-        n = self.residual_average_steps
-        if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        v = self.residual_average_s
+        if (
+            isinstance(v, bool)
+            or not isinstance(v, int | float)
+            or not RESIDUAL_AVERAGE_S.contains(v)
+        ):
             raise ControllerConfigError(
-                f"{s}residual_average_steps = {n!r}: must be an integer >= 1"
+                f"{s}residual_average_s = {v!r}: {RESIDUAL_AVERAGE_S.allowed}"
             )
+
+    def average_steps_at(self, period_s: float) -> int:
+        """n, the residuals averaged at control period ``period_s``: the nearest whole number
+        of periods in ``residual_average_s``, at least 1."""
+        if not (math.isfinite(period_s) and period_s > 0.0):
+            raise ControllerConfigError(
+                f"{self.source}period_s = {period_s!r}: must be a finite number > 0"
+            )
+        return max(1, round(self.residual_average_s / period_s))
 
 
 class ResidualWindow:
-    """One-step residuals of the per-axis model (3 axes) over a sliding window of time."""
+    """Residuals of the per-axis model (3 axes), A_d and B_d discretized at ``period_s``, each
+    averaged over ``residual_average_s``, over a sliding window of time."""
 
-    def __init__(self, a: FloatArray, b: FloatArray, config: AdaptiveTubeConfig) -> None:
+    def __init__(
+        self, a: FloatArray, b: FloatArray, config: AdaptiveTubeConfig, period_s: float
+    ) -> None:
         self._a = np.asarray(a, dtype=np.float64)
         self._b = np.asarray(b, dtype=np.float64)
         self._pinv = self._b / np.sum(self._b * self._b, axis=1, keepdims=True)
         self.config = config
+        self.period_s = period_s
+        self.average_steps = config.average_steps_at(period_s)
+        """n: residuals in each mean at this control period."""
         self.reset()
 
     def reset(self) -> None:
         """Forget every residual and the previous step."""
         self._prev_x: FloatArray | None = None
         self._prev_u: FloatArray | None = None
-        self._recent: deque[FloatArray] = deque(maxlen=self.config.residual_average_steps)
+        self._recent: deque[FloatArray] = deque(maxlen=self.average_steps)
         self._samples: deque[tuple[float, FloatArray]] = deque()
         self._first_t: float | None = None
 
@@ -125,7 +147,8 @@ class ResidualWindow:
             sigma_lower_mps2=(float(lo[0]), float(lo[1]), float(lo[2])),
             sigma_upper_mps2=(float(hi[0]), float(hi[1]), float(hi[2])),
             note=f"residuals over {self.config.window_s:g} s, "
-            f"{self.config.residual_average_steps}-step mean, with margin",
+            f"each the mean over {self.average_steps * self.period_s:.3g} s "
+            f"({self.average_steps} steps), with margin",
             origin=origin,
         )
 

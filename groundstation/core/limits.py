@@ -119,6 +119,7 @@ SOLVER_RHO = Bound(1e-9, 1e6)
 SOLVER_MAX_ITER = (1, 1_000_000)
 SOLVER_TIME_S = Bound(0.0, 10.0, "s", "0 = no limit")
 SIGMA_BOUND_MPS2 = Bound(-50.0, 50.0, "m/s^2", "the disturbance bound")
+RESIDUAL_AVERAGE_S = Bound(0.0, 10.0, "s", "under 1.5 control periods: the one-step residual")
 
 
 def divides_physics_rate(rate_hz: float) -> bool:

@@ -74,7 +74,7 @@ class AdaptiveTubeMpcController:
         self._designer: TubeDesigner = designer if designer is not None else InlineDesigner(build)
         self.period_s = initial.period_s
         self.horizon_steps = initial.horizon_steps
-        self.window = ResidualWindow(initial._a, initial._b, config)
+        self.window = ResidualWindow(initial._a, initial._b, config, initial.period_s)
         self.events: list[ControllerEvent] = []
         """Events not yet taken by the driver."""
         self.reset()

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from groundstation.cli.fly import settings_from_args
-from groundstation.core.flight_fsm import FlightState
+from groundstation.core.flight_fsm import FlightState, FsmState, Px4Request
 from groundstation.core.formation import FormationRule, closest_pair
 from groundstation.core.live_view import CommandKind, OperatorCommand
 from groundstation.core.mocap_gate import MocapSample
@@ -33,6 +33,7 @@ from groundstation.live.fleet_operator import (
     fleet_exit_code,
 )
 from groundstation.live.settings import ExitCode, LiveSettings
+from groundstation.live.tick import Px4State
 
 REPO = Path(__file__).resolve().parents[1]
 NAMES = ("quad1", "quad2", "quad3")
@@ -356,12 +357,12 @@ class _FakeService:
             ready_for_trial=False,
             flew=False,
             trial_completed=False,
-            fallbacks_in_row=0,
+            controller_failing=False,
         )
         self.px4 = SimpleNamespace(armed=False)
         self.preflight_ok = True
         self.last_pose: MocapSample | None = None
-        self.s = SimpleNamespace(mocap_stale_s=0.1, fsm=SimpleNamespace(max_solver_fallbacks=15))
+        self.s = SimpleNamespace(mocap_stale_s=0.1)
         self.commands: list[CommandKind] = []
         self.stops: list[int | None] = []
         self.results: list[str] = []
@@ -658,14 +659,42 @@ def test_a_vehicle_whose_tick_keeps_failing_in_the_air_has_left_the_formation(
 ) -> None:
     fleet, fakes = _fleet_with_fakes(tmp_path)
     fakes["quad1"].tick.state = S.TRIAL
-    fakes["quad1"].tick.fallbacks_in_row = 15  # its state machine hands to PX4 land on this
     assert not fleet.status("quad1", 0.0).tick_failing
-    fakes["quad1"].tick.fallbacks_in_row = 16  # ... and it has not: its tick does not complete
+    fakes["quad1"].tick.controller_failing = True
     assert fleet.status("quad1", 0.0).tick_failing
     op = flying(FleetOperator(config(rule=FormationRule.HOLD), NAMES))
     step = op.step(5.0, with_(trial(), "quad1", tick_failing=True))
     assert step.commands == (("quad2", K.HOLD), ("quad3", K.HOLD))
     assert "quad1 left the formation (its control tick keeps failing)" in step.events[0].message
+
+
+def test_the_fleet_sees_a_vehicle_failing_on_the_tick_it_hands_to_px4_land(
+    tmp_path: Path,
+) -> None:
+    # quad1's real control tick, raising every tick in its trial (fake clock, no sockets): the
+    # tick that asks PX4 to land is the first the fleet sees as failing, and the departure.
+    fleet = FleetService(_formation_settings(tmp_path))
+    tick = fleet.services["quad1"].tick
+    tick.fsm.memory = FsmState(state=S.TRIAL)
+    op = flying(FleetOperator(config(rule=FormationRule.HOLD), NAMES))
+    air = Px4State(link_up=True, armed=True, offboard=True, mode="OFFBOARD")
+    period_s = 1.0 / 30.0
+    seen: list[tuple[int, bool, bool]] = []  # (tick, handed over on it, the fleet sees failing)
+    departures: list[int] = []
+    for k in range(2 * tick.s.fsm.max_solver_fallbacks):
+        t_s = 5.0 + k * period_s
+        r = tick.after_error(t_s, None, air)
+        status = fleet.status("quad1", t_s)
+        seen.append((k, r.request == Px4Request.PX4_LAND, status.tick_failing))
+        step = op.step(t_s, [status if v.name == "quad1" else v for v in trial()])
+        if any("quad1 left the formation" in e.message for e in step.events):
+            departures.append(k)
+    first_handover = next(k for k, handed, _ in seen if handed)
+    first_failing = next(k for k, _, failing in seen if failing)
+    assert first_handover == tick.s.fsm.max_solver_fallbacks - 1  # the 15th failure in a row
+    assert first_failing == first_handover
+    assert all(failing for k, _, failing in seen if k >= first_handover)
+    assert departures == [first_handover]
 
 
 def test_a_vehicles_run_that_raises_stops_every_vehicle_then_is_raised(tmp_path: Path) -> None:

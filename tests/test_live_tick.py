@@ -357,6 +357,19 @@ def test_controller_fallbacks_in_a_row_hand_to_px4_land() -> None:
     assert out.state == FlightState.PX4_LAND and out.request == Px4Request.PX4_LAND
 
 
+@pytest.mark.parametrize("offset", [-1, 0, 1])
+def test_controller_failing_is_the_count_the_state_machine_hands_over_on(offset: int) -> None:
+    # One fact: the property the fleet and after_error read says true on exactly the counts the
+    # state machine's own solver-failure rule hands to PX4 land on.
+    tick = make_tick()
+    tick.fsm.memory = FsmState(state=FlightState.TRIAL)
+    tick.fallbacks_in_row = settings().fsm.max_solver_fallbacks + offset
+    failing = tick.controller_failing
+    assert failing == (offset >= 0)
+    out = tick.step(inputs(1.0, 1.0, FLYING))
+    assert (out.request == Px4Request.PX4_LAND) == failing
+
+
 def test_streams_and_requests_are_closed_types() -> None:
     with pytest.raises(ValueError):
         Stream("tkeoff")

@@ -346,7 +346,7 @@ class FleetService:
             trial_completed=tick.trial_completed,
             ended=task is not None and task.done(),
             p_world_m=None if pose is None else as_vec3(pose.p_world_m),
-            tick_failing=tick.fallbacks_in_row > svc.s.fsm.max_solver_fallbacks,
+            tick_failing=tick.controller_failing,
         )
 
     def monitor_once(self, now_s: float) -> None:

@@ -116,8 +116,9 @@ class VehicleStatus:
     p_world_m: Vec3 | None = None
     """Its newest mocap position, world ENU, m (None before the first, or stale)."""
     tick_failing: bool = False
-    """Its control tick keeps raising: more controller failures in a row than its state
-    machine hands to PX4 land on, and still flying (so its state machine is not running)."""
+    """Its controller keeps failing: as many failures in a row as hand it to PX4 land
+    (``ControlTick.controller_failing``), true from the tick it hands over (a tick that keeps
+    raising stays in its flying state: its state machine is not running)."""
 
 
 @dataclass(frozen=True)

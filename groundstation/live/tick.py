@@ -249,6 +249,15 @@ class ControlTick:
         return self.fsm.state
 
     @property
+    def controller_failing(self) -> bool:
+        """As many controller failures in a row (fallbacks, or ticks that raised) as hand the
+        vehicle to PX4 land (``FsmConfig.max_solver_fallbacks``): on the tick that makes it
+        true, :meth:`after_error` hands over (a tick that raised), or the state machine does on
+        the next one (its solver-failure rule, on the same count). The fleet reads it as the
+        vehicle leaving the formation."""
+        return self.fallbacks_in_row >= self.s.fsm.max_solver_fallbacks
+
+    @property
     def ready_for_trial(self) -> bool:
         """Waiting at the start point for ``start_trial`` (``FsmConfig.start_on_command``): in
         take-off hovering there, or armed on the ground at a take-off trial's start."""
@@ -329,7 +338,7 @@ class ControlTick:
         hand-over its solver-failure rule would make is made here."""
         sp = self.hover_setpoint(now_s, pose)
         c = self.s.fsm
-        if sp is None or self.fallbacks_in_row < c.max_solver_fallbacks:
+        if sp is None or not self.controller_failing:
             return ErrorResponse(sp)
         if px4.auto_land:
             return ErrorResponse(None)

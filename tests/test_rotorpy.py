@@ -12,7 +12,13 @@ import numpy as np
 import pytest
 
 from groundstation.config.mission_loader import load_mission
-from groundstation.core.missions import CircleTrial, Mission, PointToPointTrial, Waypoint
+from groundstation.core.missions import (
+    CircleTrial,
+    FanTrial,
+    Mission,
+    PointToPointTrial,
+    Waypoint,
+)
 from groundstation.core.params import GRAVITY_MPS2
 from groundstation.sim.rotorpy_sim import (
     ROTORPY_CONTROLLERS,
@@ -141,3 +147,68 @@ def test_campaign_notes_compare_every_row_with_se3() -> None:
         "RotorPy circle: RMSE vs SE3Control 12.0 mm: tube-mpc 4.0 mm (0.33x), lqr 6.0 mm (0.50x)."
     )
     assert "rotorpy:tube-mpc 4.0 mm (by hand 3.7)" in notes[1]
+
+
+def test_the_tube_mpc_hover_transient_in_rotorpy_is_the_design_models() -> None:
+    """Tube-MPC's integral law starts by cancelling the centre of W (0.05 m/s^2 per axis for
+    the paper's W); RotorPy's nominal vehicle has no disturbance, so a perfect hover drifts
+    (9.3 mm at 1.0 s after the first tick, every other controller 0). The same controller on
+    its own design model with sigma = 0 drifts 8.1 mm at 1.1 s: RotorPy's peak within 30 % of
+    the model's (its attitude and motor lags add ~15 %), while MPC, without the integrator's
+    start, holds the hover to 0.1 mm."""
+    from groundstation.core.controllers.tube_mpc import build_tube_mpc
+    from groundstation.core.signals import Estimate, Preview
+    from groundstation.sim.rotorpy_sim import crazyflie_calibration
+
+    m = load_mission(MISSIONS / "fan.toml")  # a hover at the trial's start
+    preroll_s, duration_s = 0.5, 1.0
+    flown = {
+        c: run_rotorpy(RotorPySetup(m, c, CALIBRATION, preroll_s=preroll_s, duration_s=duration_s))
+        for c in ("tube-mpc", "mpc")
+    }
+    assert flown["mpc"].tracking.max_error_m < 1e-4
+
+    cal = crazyflie_calibration(CALIBRATION, rotorpy_crazyflie())
+    ts = 1.0 / m.rate_hz
+    fence = (np.array(m.geofence.min_m), np.array(m.geofence.max_m))
+    ctl = build_tube_mpc(
+        cal.controllers.tube_mpc, cal.params, ts, cal.controllers.disturbance, fence
+    )
+    a = np.array([ax.model.A for ax in ctl.design.axes])
+    b = np.array([ax.model.B.reshape(2) for ax in ctl.design.axes])
+    assert isinstance(m.trial, FanTrial)
+    hover = np.array(m.trial.hover_m)
+    n = ctl.horizon_steps + 1
+    x = np.column_stack([hover, np.zeros(3)])
+    model_peak = 0.0
+    for k in range(round((preroll_s + duration_s) * m.rate_hz) + 1):
+        t = k * ts
+        if t >= preroll_s - 1e-9:  # the trial window RotorPy's figure is taken over
+            model_peak = max(model_peak, float(np.linalg.norm(x[:, 0] - hover)))
+        est = Estimate(t, x[:, 0].copy(), x[:, 1].copy(), np.array([1.0, 0.0, 0.0, 0.0]))
+        z = np.zeros((n, 3))
+        pre = Preview(t + ts * np.arange(n), np.tile(hover, (n, 1)), z, z.copy(), np.zeros(n))
+        u = ctl.step(t, est, pre).a_world_mps2  # sigma = 0: RotorPy's nominal vehicle
+        x = np.einsum("aij,aj->ai", a, x) + b * u[:, None]
+    rotorpy_peak = flown["tube-mpc"].tracking.max_error_m
+    assert model_peak > 5e-3
+    assert 0.7 * model_peak <= rotorpy_peak <= 1.3 * model_peak
+
+
+def test_campaign_notes_say_what_the_integral_start_costs() -> None:
+    """With the calibration, the integral Tube-MPC rows get a note on their start (the centre of
+    the calibration's W, here the paper's: 0.05 m/s^2); rows without that law get none."""
+    from groundstation.config.calibration_dir import load_calibration
+    from groundstation.sim.rotorpy_campaign import rotorpy_notes, row_label
+
+    cal = load_calibration(CALIBRATION)
+    rows = [
+        {"trial": "fan", "controller": row_label(c), "rmse_m": 0.007, "wall_time_s": 1.0}
+        for c in ("tube-mpc", "lqr", SE3_CONTROLLER)
+    ]
+    start = [n for n in rotorpy_notes(rows, cal) if "centre of W" in n]
+    assert len(start) == 1 and start[0].startswith("rotorpy:tube-mpc: ")
+    assert "((0.05, 0.05, 0.05) m/s^2 on x, y, z)" in start[0]
+    assert not [n for n in rotorpy_notes(rows) if "centre of W" in n]
+    others = [r for r in rows if r["controller"] != row_label("tube-mpc")]
+    assert not [n for n in rotorpy_notes(others, cal) if "centre of W" in n]

@@ -435,3 +435,41 @@ def test_integral_form_survives_solver_failure() -> None:
 def test_integral_form_rejects_the_optimized_initial_state() -> None:
     with pytest.raises(ControllerConfigError, match="propagate"):
         TubeMpcConfig(ancillary="integral", initial_nominal="optimize")
+
+
+def test_the_integral_start_cancels_the_centre_of_w() -> None:
+    """From reset the integral law cancels sigma = centre of W ((lo + hi) / 2 = 0.05 m/s^2 for
+    the paper's W): a perfect hover under exactly that sigma stays exact; under any other
+    constant sigma the drift is the integral loop's answer to the difference, linear in it
+    (sigma = 0 and sigma = 0.1 drift as mirror images), inside the tube, and it dies out. This
+    is the RotorPy campaign's nominal-hover transient (sigma = 0 there)."""
+    ctl = build_tube_mpc(INTEGRAL, PAPER_VEHICLE, TS, PAPER_DISTURBANCE, FENCE)
+    axes = ctl.design.axes
+    a = np.array([ax.model.A for ax in axes])
+    b = np.array([ax.model.B.reshape(2) for ax in axes])
+    centre = (np.array(PAPER_DISTURBANCE.sigma_lower_mps2) + PAPER_DISTURBANCE.sigma_upper_mps2) / 2
+    np.testing.assert_allclose(ctl.K_z * ctl.integrator_state, centre, rtol=1e-9)
+    hover = np.array([0.0, 0.0, 1.0])
+
+    def drift(sigma: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        ctl.reset()
+        x = np.column_stack([hover, np.zeros(3)])
+        errors, first_u, excess = [], None, 0.0
+        for k in range(300):
+            out = ctl.step(k * TS, estimate(k * TS, x), hold_preview(k * TS, hover))
+            first_u = out.a_world_mps2 if first_u is None else first_u
+            excess = max(excess, out.diagnostics.extra["tube_box_excess"])
+            x = np.einsum("aij,aj->ai", a, x) + b * (out.a_world_mps2 + sigma)[:, None]
+            errors.append(x[:, 0] - hover)
+        assert first_u is not None
+        return np.array(errors), first_u, excess
+
+    e_centre, u_centre, _ = drift(centre)
+    np.testing.assert_allclose(u_centre, -centre, atol=1e-4)  # u_bar ~ 0: the integrator's term
+    assert np.max(np.abs(e_centre)) < 1e-9
+    e_zero, _, excess_zero = drift(np.zeros(3))
+    e_twice, _, excess_twice = drift(2.0 * centre)
+    np.testing.assert_allclose(e_zero, -e_twice, rtol=0.0, atol=1e-9)
+    peak = np.max(np.abs(e_zero), axis=0)
+    assert np.all(peak > 1e-3) and excess_zero <= 1e-12 and excess_twice <= 1e-12
+    assert np.all(np.abs(e_zero[-1]) < 0.1 * peak)

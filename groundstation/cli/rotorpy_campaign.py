@@ -54,7 +54,11 @@ def run(args: argparse.Namespace, jobs: int) -> int:
         png = plot_run(log, out / "plots" / f"{log.stem}.png")
         plots.setdefault(r["trial"], []).append(str(png.relative_to(out)))
     report = write_report(
-        results, out, rotorpy_header(len(specs), jobs, wall), rotorpy_notes(results), plots
+        results,
+        out,
+        rotorpy_header(len(specs), jobs, wall),
+        rotorpy_notes(results, specs[0].calibration if specs else None),
+        plots,
     )
     if args.json:
         print(json.dumps({"simulator": "rotorpy", "wall_time_s": wall, "runs": results}, indent=2))

@@ -129,9 +129,16 @@ def rotorpy_header(n_runs: int, jobs: int, wall_s: float) -> str:
     )
 
 
-def rotorpy_notes(results: list[dict[str, Any]]) -> list[str]:
+INTEGRAL_START_ROWS = ("tube-mpc", "tube-mpc-adaptive")
+"""Controllers whose integral ancillary law starts by cancelling the centre of W."""
+
+
+def rotorpy_notes(
+    results: list[dict[str, Any]], calibration: Calibration | None = None
+) -> list[str]:
     """Each controller's RMSE against SE3Control per trial, and the circle against the issue's
-    figures tried by hand (where they differ, the note says by how much)."""
+    figures tried by hand (where they differ, the note says by how much); with the campaign's
+    ``calibration``, what the integral Tube-MPC rows' start costs in these nominal runs."""
     rmse: dict[tuple[str, str], float] = {}
     for r in results:
         if r.get("rmse_m") is not None:
@@ -155,6 +162,9 @@ def rotorpy_notes(results: list[dict[str, Any]]) -> list[str]:
             hand.append(f"{row_label(c)} {1e3 * v:.1f} mm (by hand {1e3 * h:.1f})")
     if hand:
         notes.append("RotorPy circle against issue 14's hand-wired trial: " + ", ".join(hand) + ".")
+    start = _integral_start_note(results, calibration)
+    if start:
+        notes.append(start)
     walls = [float(r["wall_time_s"]) for r in results if r.get("wall_time_s")]
     if walls:
         notes.append(
@@ -162,6 +172,27 @@ def rotorpy_notes(results: list[dict[str, Any]]) -> list[str]:
             f"{max(walls):.1f} s per run (RotorPy's solve_ivp step dominates)."
         )
     return notes
+
+
+def _integral_start_note(results: list[dict[str, Any]], calibration: Calibration | None) -> str:
+    """Why the integral Tube-MPC rows drift from a hover in RotorPy ("" if none flew)."""
+    if calibration is None or calibration.controllers.tube_mpc.ancillary != "integral":
+        return ""
+    flown = {r["controller"] for r in results}
+    rows = [row_label(c) for c in INTEGRAL_START_ROWS if row_label(c) in flown]
+    if not rows:
+        return ""
+    w = calibration.controllers.disturbance
+    centre = ", ".join(
+        f"{(lo + hi) / 2:g}" for lo, hi in zip(w.sigma_lower_mps2, w.sigma_upper_mps2, strict=True)
+    )
+    return (
+        f"{', '.join(rows)}: the integral ancillary law starts by cancelling the centre of W "
+        f"(({centre}) m/s^2 on x, y, z), a disturbance RotorPy's nominal vehicle does not have: "
+        "from a perfect hover that start alone drifts the vehicle by the integral loop's "
+        "transient (about 9 mm, peaking 1 s after the first tick, with the paper's W), part of "
+        "these rows' max error and RMSE on every trial (core/controllers/tube_mpc.py)."
+    )
 
 
 def _version() -> str:

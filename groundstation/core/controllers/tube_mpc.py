@@ -24,7 +24,14 @@ subtracted from u, and the tube was built for sigma - d_hat (see ``core/tube.py`
 
 Integral ancillary (``TubeMpcConfig.ancillary = "integral"``, "propagate" only): per axis
 ``u = u_bar - K_x (x - x_bar) - K_z z`` with ``z(k+1) = z(k) + Ts (p(k) - p_bar(k))``, z = c_S,z
-at reset (the augmented error starts at the centre of S). While the augmented error stays in
+at reset (the augmented error starts at the centre of S). That start is the steady state under
+sigma at the centre of W (K_z c_S,z = (lo + hi) / 2 per axis), so the law cancels that centre
+from the first tick: the start that is closest, in the worst case over W, to the integrator's
+final value. A sigma elsewhere in W (0 is in S as well, so the guarantee holds) leaves the
+integral loop's transient to the difference: with the paper's W ([-0.5, 0.6] m/s^2, centre
+0.05) and no disturbance at all, a perfect hover drifts by 4.4 mm per axis at 1.1 s on the
+design model and is back within 0.4 mm at 10 s (RotorPy's nominal hover on its Crazyflie: 9.3
+mm at 1.0 s; tests/test_tube_mpc.py, tests/test_rotorpy.py). While the augmented error stays in
 S (sigma in W), u is in U by the tightening and nothing saturates. Anti-windup: when the law
 asks for more than U (only possible once e_aug has left S: a disturbance outside W, a model
 mismatch, a clipped reset), u is clamped and that axis' integrator holds for the tick

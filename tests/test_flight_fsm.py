@@ -7,11 +7,20 @@ import math
 from collections.abc import Callable
 from dataclasses import replace
 from functools import partial
+from pathlib import Path
 
+import numpy as np
 import pytest
 
+from groundstation.config.calibration_dir import load_calibration
+from groundstation.config.mission_loader import load_mission
+from groundstation.core.controllers.registry import make_controller
 from groundstation.core.flight_fsm import FlightStateMachine, FsmConfig, FsmInputs, FsmState, step
 from groundstation.core.live_view import CommandKind
+from groundstation.core.maneuvers import start_distance_m, takeoff_target
+from groundstation.core.missions import Reference
+
+REPO = Path(__file__).resolve().parents[1]
 
 CFG = FsmConfig()
 
@@ -324,7 +333,7 @@ def _assert_step(
         assert refusal_part in action.refusal
     else:
         assert action.refusal == ""
-    return action.event
+    return "; ".join(action.events)
 
 
 def test_full_flight_sequence_on_a_fake_clock() -> None:
@@ -912,9 +921,7 @@ def test_hold_and_start_on_command_transitions(
 @pytest.mark.parametrize(
     ("cfg", "memory", "inputs", "limit_s", "event_part"),
     [
-        (CFG, at("loiter", since_s=0.0, loiter_since_s=0.0), AIR, CFG.loiter_timeout_s, "held"),
-        # a mocap hold inside the loiter does not restart its timeout
-        (CFG, at("loiter", since_s=20.0, loiter_since_s=0.0), AIR, CFG.loiter_timeout_s, "held"),
+        (CFG, at("loiter", since_s=0.0), AIR, CFG.loiter_timeout_s, "held"),
         (
             ON_CMD,
             at("takeoff", since_s=0.0, ready_since_s=0.0, at_start=True),
@@ -977,3 +984,173 @@ def test_start_on_command_off_keeps_todays_take_off() -> None:
     assert a.refusal == "" and a.stream == "takeoff"
     m, a = step(CFG, at("takeoff", near_since_s=0.0), replace(AT_START, now_s=CFG.takeoff_hold_s))
     assert m.state == "trial" and a.start_trial
+
+
+DT_S = 1.0 / 30.0
+"""The live tick's period."""
+
+
+def _flicker(stale_s: float, period_s: float) -> Callable[[float], bool]:
+    """Mocap fresh except for ``stale_s`` at the end of every ``period_s`` (from t = 0.5 s)."""
+    return lambda t: t < 0.5 or (t - 0.5) % period_s < period_s - stale_s
+
+
+def _tick_flicker(t: float) -> bool:
+    """Mocap fresh on every other tick only: every hold is short, none reaches mocap_hold_s."""
+    return round(t / DT_S) % 2 == 0
+
+
+def _flight_run(
+    memory: FsmState,
+    distance_at: Callable[[float], float],
+    fresh_at: Callable[[float], bool],
+    until_s: float,
+    on_ground_at: Callable[[float], bool] = lambda t: False,
+) -> tuple[FlightStateMachine, list[tuple[float, str]]]:
+    """From ``memory`` at t = 0 on a fake clock at the tick's rate: the distance to the start
+    point, mocap's freshness and the touchdown detector given by time; every event of every
+    tick, in order, until the machine leaves ``memory``'s state and the holds inside it."""
+    fsm = FlightStateMachine(CFG)
+    fsm.memory = memory
+    k, events = 0, []
+    while k * DT_S <= until_s and fsm.state in (memory.state, "hold"):
+        t = k * DT_S
+        d = distance_at(t)
+        a = fsm.update(
+            replace(
+                AIR,
+                now_s=t,
+                mocap_fresh=fresh_at(t),
+                near_start=d < CFG.arrive_tolerance_m,
+                near_start_wide=d < CFG.takeoff_wide_tolerance_m,
+                on_ground=on_ground_at(t),
+            )
+        )
+        events += [(t, e) for e in a.events]
+        k += 1
+    return fsm, events
+
+
+FLICKERS = pytest.mark.parametrize(
+    "fresh_at",
+    [_flicker(0.2, 1.0), _flicker(0.4, 0.5), _tick_flicker],
+    ids=["0.2s-stale-every-1s", "0.4s-stale-every-0.5s", "every-other-tick"],
+)
+
+
+@FLICKERS
+def test_a_flickering_mocap_does_not_stretch_a_take_off_that_never_arrives(
+    fresh_at: Callable[[float], bool],
+) -> None:
+    """Take-off time counts from the take-off's start through every mocap hold: one never near
+    the start lands at takeoff_land_timeout_s, at the latest one hold later, however mocap
+    flickers (each hold shorter than mocap_hold_s, so none ends the flight by itself)."""
+    fsm, events = _flight_run(at("takeoff", since_s=0.0), lambda t: 0.5, fresh_at, 120.0)
+    assert fsm.state == "landing"
+    land = [t for t, e in events if e.startswith("fault: take-off not within")]
+    assert len(land) == 1
+    assert CFG.takeoff_land_timeout_s <= land[0] <= CFG.takeoff_land_timeout_s + CFG.mocap_hold_s
+    warn = [t for t, e in events if e.startswith("warning: take-off")]
+    assert len(warn) == 1
+    assert CFG.takeoff_timeout_s <= warn[0] <= CFG.takeoff_timeout_s + CFG.mocap_hold_s
+
+
+@FLICKERS
+def test_a_flickering_mocap_does_not_stretch_a_take_off_that_arrives_late(
+    fresh_at: Callable[[float], bool],
+) -> None:
+    """Hovering 0.2 m from the start (inside the wider band, never within 0.10 m): the late
+    trial starts at takeoff_timeout_s, at the latest one hold later, with its warning."""
+    fsm, events = _flight_run(at("takeoff", since_s=0.0), lambda t: 0.2, fresh_at, 120.0)
+    assert fsm.state == "trial"
+    start = [t for t, e in events if e.startswith("trial start (late")]
+    assert len(start) == 1
+    assert CFG.takeoff_timeout_s <= start[0] <= CFG.takeoff_timeout_s + CFG.mocap_hold_s
+    assert any(e.startswith("warning: take-off") for t, e in events if t == start[0])
+
+
+@FLICKERS
+def test_a_flickering_mocap_does_not_stretch_a_loiter(fresh_at: Callable[[float], bool]) -> None:
+    fsm, events = _flight_run(at("loiter", since_s=0.0), lambda t: 1.0, fresh_at, 120.0)
+    assert fsm.state == "landing"
+    held = [t for t, e in events if e.startswith("held")]
+    assert len(held) == 1
+    assert CFG.loiter_timeout_s <= held[0] <= CFG.loiter_timeout_s + CFG.mocap_hold_s
+
+
+@FLICKERS
+def test_a_flickering_mocap_does_not_stretch_a_landing_that_never_touches_down(
+    fresh_at: Callable[[float], bool],
+) -> None:
+    fsm, events = _flight_run(at("landing", since_s=0.0), lambda t: 1.0, fresh_at, 120.0)
+    assert fsm.state == "px4_land"
+    fault = [t for t, e in events if e.startswith("fault: not on the ground")]
+    assert len(fault) == 1
+    assert CFG.landing_timeout_s <= fault[0] <= CFG.landing_timeout_s + CFG.mocap_hold_s
+
+
+def test_time_near_the_start_before_a_mocap_hold_does_not_count_towards_arrival() -> None:
+    """Within 0.10 m from t = 0, mocap lost over 0.8-1.1 s: the hold time (no position seen)
+    must be seen again in full after the hold, not completed by the time before it."""
+    fsm, events = _flight_run(
+        at("takeoff", since_s=0.0), lambda t: 0.05, lambda t: not 0.8 <= t < 1.1, 10.0
+    )
+    start = [t for t, e in events if e.startswith("trial start")]
+    assert fsm.state == "trial" and len(start) == 1
+    assert 1.1 + CFG.takeoff_hold_s - DT_S <= start[0] <= 1.1 + CFG.takeoff_hold_s + DT_S
+
+
+def test_the_late_take_off_warning_is_there_on_the_tick_the_late_trial_starts() -> None:
+    """Within the wider band at takeoff_timeout_s: that one tick both warns that the take-off
+    was late and starts the trial; both events are in its action, the warning first."""
+    m = at("takeoff", since_s=0.0)
+    late = replace(AIR, now_s=CFG.takeoff_timeout_s, near_start_wide=True)
+    m2, a = step(CFG, m, late)
+    assert m2.state == "trial" and a.start_trial
+    assert len(a.events) == 2
+    assert a.events[0].startswith("warning: take-off not")
+    assert a.events[1].startswith("trial start (late")
+    # start_on_command: the tick that warns makes it ready instead; the warning stays
+    m3, a3 = step(ON_CMD, m, late)
+    assert m3.ready_for_trial
+    assert a3.events[0].startswith("warning: take-off not") and "ready" in a3.events[1]
+
+
+def test_a_take_off_to_a_start_point_on_the_floor_arrives_where_tube_mpc_can_hold() -> None:
+    """The take-off trial's start point is on the floor; Tube-MPC hovers no lower than its
+    tightened set's floor (a tube half-width up, more than the arrive tolerance). Taking off
+    from 0.2 m beside the start, it arrives at the start point clipped into what it holds: the
+    trial starts one hold time after it gets there, not late after takeoff_timeout_s."""
+    mission = load_mission(REPO / "missions" / "takeoff.toml")
+    cal = load_calibration(str(REPO / "calibration"))
+    box = make_controller("tube-mpc", cal.controllers, cal.params, mission).holdable_box_m
+    start = Reference(mission).start_position()
+    floor_m = float(box[0][2])
+    assert start[2] == 0.0 and floor_m > CFG.arrive_tolerance_m  # the raw start: unreachable
+    target = takeoff_target(start, box)
+    np.testing.assert_allclose(target, [start[0], start[1], floor_m], atol=1e-12)
+    # on the ground at the start itself it is still there (the trial starts from the ground) ...
+    assert start_distance_m(start, start, box) < 1e-12
+    # ... and 0.2 m beside it, it is not: it takes off
+    beside = start + np.array([0.2, 0.0, 0.0])
+    assert start_distance_m(beside, start, box) > CFG.arrive_tolerance_m
+
+    def p_at(t: float) -> np.ndarray:
+        """Up to the floor of X_bar in 1.5 s, across to the target in 1.5 s, then hovering
+        there within 2 cm, no lower."""
+        up, across = min(t / 1.5, 1.0), min(max(t - 1.5, 0.0) / 1.5, 1.0)
+        p = beside + np.array([across * (target[0] - beside[0]), 0.0, up * floor_m])
+        wobble = np.array([0.02 * math.sin(3.0 * t), 0.0, 0.005 * (1.0 + math.cos(2.0 * t))])
+        return p + (wobble if t >= 3.0 else 0.0)
+
+    always = lambda t: True  # noqa: E731
+    fsm, events = _flight_run(
+        at("takeoff", since_s=0.0), lambda t: start_distance_m(p_at(t), start, box), always, 30.0
+    )
+    assert fsm.state == "trial" and [e for _, e in events] == ["trial start"]
+    near_s = next(k * DT_S for k in range(900) if np.linalg.norm(p_at(k * DT_S) - target) < 0.1)
+    assert abs(events[0][0] - (near_s + CFG.takeoff_hold_s)) <= 1.5 * DT_S
+    # measured to the raw start point instead, the same flight arrives only late
+    raw = lambda t: float(np.linalg.norm(p_at(t) - start))  # noqa: E731
+    _, late = _flight_run(at("takeoff", since_s=0.0), raw, always, 30.0)
+    assert [e.split(":")[0] for _, e in late] == ["warning", "trial start (late, within 0.3 m)"]

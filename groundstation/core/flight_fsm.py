@@ -22,7 +22,15 @@ thrust, within ``armed_timeout_s`` of the arm (PX4 disarms by itself after COM_D
 A ``hold`` ends a trial without completing it; where nothing of ours flies it is refused.
 
 Every state that waits for something has a timeout and a response (:data:`STATE_TIMEOUTS`, the
-table in the README is made from it).
+table in the README is made from it). A mocap hold pauses none of them: a state's time counts
+from its start through every hold inside it, and the state resumed on fresh mocap takes its step
+on that same tick, so a take-off (landing, loiter) under a flickering mocap still ends by its
+timeout, at the latest one hold (``mocap_hold_s``) later.
+
+Arrival at the start point (``near_start``, ``near_start_wide``) is measured by the driver to
+the start point as near as the controller can hold it (``core.maneuvers.start_distance_m``):
+Tube-MPC hovers no lower than its tightened set's floor, a tube half-width above a take-off
+trial's start on the floor.
 
 Disarming: after a touchdown the machine never forces a disarm. PX4 denies a normal disarm
 ("Disarming denied: not landed") until its land detector reports landed (EXTENDED_SYS_STATE
@@ -55,10 +63,12 @@ not leave the vehicle with us for ever). A disarm that PX4 did not carry out is 
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, replace
+from dataclasses import replace
 
 from groundstation.core.flight_states import (
     AIRBORNE,
+    RESTING_STATES,
+    STATE_TIMEOUTS,
     STATES,
     Action,
     FlightState,
@@ -66,7 +76,9 @@ from groundstation.core.flight_states import (
     FsmInputs,
     FsmState,
     Px4Request,
+    StateTimeout,
     Stream,
+    timeout_rows,
 )
 from groundstation.core.live_view import CommandKind
 
@@ -90,101 +102,6 @@ __all__ = [
     "step",
     "timeout_rows",
 ]
-
-
-@dataclass(frozen=True)
-class StateTimeout:
-    """How long a state may wait for what it waits for, and what happens then."""
-
-    states: tuple[FlightState, ...]
-    """The state(s) the row is about."""
-    waits_for: str
-    """What ends the state normally (``{field}`` placeholders: :class:`FsmConfig` values)."""
-    limit: str
-    """The :class:`FsmConfig` field holding the timeout ('' for the trial: the mission's
-    duration)."""
-    response: str
-    """What the machine does when the time is up (placeholders as in ``waits_for``)."""
-
-
-STATE_TIMEOUTS = (
-    StateTimeout(
-        (FlightState.PREFLIGHT,),
-        "armed in OFFBOARD (stream, OFFBOARD, arm ACK)",
-        "preflight_timeout_s",
-        "back to idle, arm refused with the reason (disarm if PX4 armed)",
-    ),
-    StateTimeout(
-        (FlightState.ARMED,),
-        "a take-off command (`start_on_command`, on the ground at a take-off trial's start: "
-        "`start_trial`)",
-        "armed_timeout_s",
-        "disarm, back to idle",
-    ),
-    StateTimeout(
-        (FlightState.TAKEOFF,),
-        "{takeoff_hold_s:g} s within {arrive_tolerance_m:g} m of the start point",
-        "takeoff_timeout_s",
-        "warning; the trial starts at the first tick within {takeoff_wide_tolerance_m:g} m",
-    ),
-    StateTimeout(
-        (FlightState.TAKEOFF,),
-        "(late take-off) within {takeoff_wide_tolerance_m:g} m",
-        "takeoff_land_timeout_s",
-        "land (our landing, no trial)",
-    ),
-    StateTimeout(
-        (FlightState.TAKEOFF,),
-        "(`start_on_command`, ready at the start point) `start_trial`",
-        "start_wait_timeout_s",
-        "land (our landing, no trial)",
-    ),
-    StateTimeout((FlightState.TRIAL,), "the mission's end", "", "land"),
-    StateTimeout(
-        (FlightState.LANDING,),
-        "{touchdown_hold_s:g} s on the ground",
-        "landing_timeout_s",
-        "hand to PX4 land",
-    ),
-    StateTimeout(
-        (FlightState.LOITER,),
-        "a land (or abort) command",
-        "loiter_timeout_s",
-        "land (our landing, from where it holds)",
-    ),
-    StateTimeout(
-        (FlightState.LANDED, FlightState.IDLE),
-        "PX4 disarmed (by COM_DISARM_LAND, or our normal disarm once PX4 reports landed)",
-        "disarm_timeout_s",
-        "hand to PX4 land (its land detector disarms); never a forced disarm",
-    ),
-    StateTimeout((FlightState.HOLD,), "fresh mocap", "mocap_hold_s", "hand to PX4 land"),
-    StateTimeout(
-        (FlightState.PX4_LAND,),
-        "PX4 disarmed after its landing",
-        "px4_land_timeout_s",
-        "abort: stop asking, PX4 keeps the vehicle",
-    ),
-)
-"""Every state that waits, its timeout and its response (the README's table is made from this)."""
-
-RESTING_STATES = (FlightState.IDLE, FlightState.LANDED, FlightState.ABORT)
-"""States that wait for nothing: on the ground disarmed (idle, landed), or handed to PX4 for good
-(abort: nothing is commanded; PX4's own failsafes fly). Idle and landed have a row above only
-while a disarm is pending."""
-
-
-def timeout_rows(c: FsmConfig) -> list[tuple[str, str, str, str]]:
-    """(states, waits for, timeout, response) of :data:`STATE_TIMEOUTS` with ``c``'s values."""
-    rows = []
-    for t in STATE_TIMEOUTS:
-        limit = f"{getattr(c, t.limit):g} s (`{t.limit}`)" if t.limit else "the mission's duration"
-        states = ", ".join(str(s) for s in t.states)
-        if set(t.states) <= set(RESTING_STATES):
-            states += " (PX4 still armed)"
-        values = asdict(c)
-        rows.append((states, t.waits_for.format(**values), limit, t.response.format(**values)))
-    return rows
 
 
 HOLDABLE = (*AIRBORNE, FlightState.HOLD)
@@ -278,7 +195,19 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                 _stream_of(s, m), Px4Request.PX4_LAND, event="fault: controller failing: PX4 land"
             )
     if s in AIRBORNE and not i.mocap_fresh:
-        return _enter(m, FlightState.HOLD, now, mocap_lost_s=now, resume_state=s), Action(
+        # What was seen before the hold (near the start, on the ground) must be seen again
+        # after it: nothing is known of the position while it lasts.
+        held = _enter(
+            m,
+            FlightState.HOLD,
+            now,
+            mocap_lost_s=now,
+            resume_state=s,
+            resume_since_s=m.since_s,
+            near_since_s=None,
+            ground_since_s=None,
+        )
+        return held, Action(
             Stream.HOLD, event="fault: mocap stale: holding attitude and hover thrust"
         )
     if s == "hold":
@@ -287,11 +216,16 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                 Stream.NONE, event="PX4 left OFFBOARD during a mocap hold: stopped streaming"
             )
         if cmd == CommandKind.HOLD and m.resume_state != FlightState.LOITER:
-            m = replace(m, resume_state=FlightState.LOITER, loiter_since_s=now)
+            m = replace(m, resume_state=FlightState.LOITER, resume_since_s=now)
         if i.mocap_fresh:
-            return _enter(m, m.resume_state, now, mocap_lost_s=None), Action(
-                _stream_of(m.resume_state, m), event="mocap back: resuming"
+            # Back in the state the hold interrupted, with its start time (its timeouts ran on
+            # through the hold), and that state's step on this same tick: a timeout due during
+            # the hold fires now, even if mocap is lost again on the next tick.
+            back = replace(
+                m, state=m.resume_state, since_s=m.resume_since_s, request_s=None, mocap_lost_s=None
             )
+            m2, action = _step(c, back, i)
+            return m2, _after("mocap back: resuming", action)
         if m.mocap_lost_s is not None and now - m.mocap_lost_s >= c.mocap_hold_s:
             return _enter(m, FlightState.PX4_LAND, now), Action(
                 Stream.HOLD, Px4Request.PX4_LAND, event="fault: mocap lost: PX4 land"
@@ -477,15 +411,20 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
                 f"{c.takeoff_wide_tolerance_m:g} m"
             )
         if m.takeoff_late:
+            # The warning is this tick's too when the late trial starts (or it lands) on it.
             if i.near_start_wide:
-                return _arrive(
+                m2, arrived = _arrive(
                     c, m, i, f"trial start (late, within {c.takeoff_wide_tolerance_m:g} m)"
                 )
+                return m2, _after(event, arrived)
             if flown >= c.takeoff_land_timeout_s:
-                return _enter(m, FlightState.LANDING, now, ground_since_s=None), Action(
-                    Stream.LANDING,
-                    event=f"fault: take-off not within {c.takeoff_wide_tolerance_m:g} m of the "
-                    f"start after {c.takeoff_land_timeout_s:g} s: landing",
+                return _enter(m, FlightState.LANDING, now, ground_since_s=None), _after(
+                    event,
+                    Action(
+                        Stream.LANDING,
+                        event=f"fault: take-off not within {c.takeoff_wide_tolerance_m:g} m of "
+                        f"the start after {c.takeoff_land_timeout_s:g} s: landing",
+                    ),
                 )
         refusal = ""
         if cmd in (CommandKind.ARM, CommandKind.TAKEOFF):
@@ -538,8 +477,7 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
         return replace(m, ground_since_s=g), Action(Stream.LANDING)
 
     if s == "loiter":
-        since = m.loiter_since_s if m.loiter_since_s is not None else m.since_s
-        if cmd == CommandKind.LAND or now - since >= c.loiter_timeout_s:
+        if cmd == CommandKind.LAND or now - m.since_s >= c.loiter_timeout_s:
             why = (
                 "land requested"
                 if cmd == CommandKind.LAND
@@ -605,7 +543,14 @@ def _step(c: FsmConfig, m: FsmState, i: FsmInputs) -> tuple[FsmState, Action]:
 
 
 def _loiter(m: FsmState, now: float) -> FsmState:
-    return _enter(m, FlightState.LOITER, now, loiter_since_s=now)
+    return _enter(m, FlightState.LOITER, now)
+
+
+def _after(event: str, action: Action) -> Action:
+    """``action`` with ``event`` ('' = none) logged before its own events."""
+    if not event:
+        return action
+    return replace(action, prior_events=(event, *action.prior_events))
 
 
 def _arrive(c: FsmConfig, m: FsmState, i: FsmInputs, event: str) -> tuple[FsmState, Action]:

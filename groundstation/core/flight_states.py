@@ -1,9 +1,10 @@
-"""The flight state machine's vocabulary (pure): its states, streams, PX4 requests, timings, inputs,
-actions and memory. The transitions are in :mod:`groundstation.core.flight_fsm`."""
+"""The flight state machine's vocabulary (pure): its states, streams, PX4 requests, timings and
+their timeout table, inputs, actions and memory. The transitions are in
+:mod:`groundstation.core.flight_fsm`."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from enum import StrEnum
 
 from groundstation.core.live_view import CommandKind
@@ -162,9 +163,17 @@ class Action:
     start_trial: bool = False
     """Start the mission clock now."""
     event: str = ""
-    """A state change or fault to log ("" if none)."""
+    """A state change or fault to log ("" if none): the last of this instant's (``events``)."""
     refusal: str = ""
     """Why the operator's command was refused ("" if it was not)."""
+    prior_events: tuple[str, ...] = ()
+    """Events of this instant before ``event``, in order: a late take-off's warning on the tick
+    its trial starts, "mocap back" before what the resumed state did on that tick."""
+
+    @property
+    def events(self) -> tuple[str, ...]:
+        """Every event of this instant to log, in order."""
+        return (*self.prior_events, self.event) if self.event else self.prior_events
 
 
 @dataclass(frozen=True)
@@ -174,7 +183,8 @@ class FsmState:
     state: FlightState = FlightState.IDLE
     """The current state."""
     since_s: float = 0.0
-    """When the state was entered, s."""
+    """When the state was entered, s; a mocap hold inside it does not restart it (resuming
+    restores it), so the state's timeouts run on through holds."""
     streaming_since_s: float | None = None
     """When ground setpoints started streaming (preflight), s."""
     offboard_requested: bool = False
@@ -191,6 +201,9 @@ class FsmState:
     """When the touchdown detector first said on ground, s."""
     resume_state: FlightState = FlightState.TAKEOFF
     """Where a mocap hold returns to (set on entering ``hold``)."""
+    resume_since_s: float = 0.0
+    """The ``since_s`` the hold's ``resume_state`` gets back when mocap returns (that state's
+    start: the hold pauses none of its timeouts), s."""
     request_s: float | None = None
     """When the pending PX4 request (land hand-over, disarm) was last issued, s."""
     disarm_wanted: bool = False
@@ -205,8 +218,6 @@ class FsmState:
     ready for the trial (None: not yet), s."""
     at_start: bool = False
     """``start_on_command``, once ready: still at the start point on the last update."""
-    loiter_since_s: float | None = None
-    """When the loiter began (a mocap hold inside it does not restart its timeout), s."""
 
     @property
     def ready_for_trial(self) -> bool:
@@ -218,3 +229,105 @@ class FsmState:
 
 AIRBORNE = (FlightState.TAKEOFF, FlightState.TRIAL, FlightState.LANDING, FlightState.LOITER)
 """States where our controller flies the vehicle (the air faults and the mocap hold apply)."""
+
+
+@dataclass(frozen=True)
+class StateTimeout:
+    """How long a state may wait for what it waits for, and what happens then."""
+
+    states: tuple[FlightState, ...]
+    """The state(s) the row is about."""
+    waits_for: str
+    """What ends the state normally (``{field}`` placeholders: :class:`FsmConfig` values)."""
+    limit: str
+    """The :class:`FsmConfig` field holding the timeout ('' for the trial: the mission's
+    duration)."""
+    response: str
+    """What the machine does when the time is up (placeholders as in ``waits_for``)."""
+
+
+STATE_TIMEOUTS = (
+    StateTimeout(
+        (FlightState.PREFLIGHT,),
+        "armed in OFFBOARD (stream, OFFBOARD, arm ACK)",
+        "preflight_timeout_s",
+        "back to idle, arm refused with the reason (disarm if PX4 armed)",
+    ),
+    StateTimeout(
+        (FlightState.ARMED,),
+        "a take-off command (`start_on_command`, on the ground at a take-off trial's start: "
+        "`start_trial`)",
+        "armed_timeout_s",
+        "disarm, back to idle",
+    ),
+    StateTimeout(
+        (FlightState.TAKEOFF,),
+        "{takeoff_hold_s:g} s within {arrive_tolerance_m:g} m of the start point, as near it as "
+        "the controller holds (Tube-MPC: clipped into X_bar, a tube half-width above a floor)",
+        "takeoff_timeout_s",
+        "warning; the trial starts at the first tick within {takeoff_wide_tolerance_m:g} m",
+    ),
+    StateTimeout(
+        (FlightState.TAKEOFF,),
+        "(late take-off) within {takeoff_wide_tolerance_m:g} m",
+        "takeoff_land_timeout_s",
+        "land (our landing, no trial)",
+    ),
+    StateTimeout(
+        (FlightState.TAKEOFF,),
+        "(`start_on_command`, ready at the start point) `start_trial`",
+        "start_wait_timeout_s",
+        "land (our landing, no trial)",
+    ),
+    StateTimeout((FlightState.TRIAL,), "the mission's end", "", "land"),
+    StateTimeout(
+        (FlightState.LANDING,),
+        "{touchdown_hold_s:g} s on the ground",
+        "landing_timeout_s",
+        "hand to PX4 land",
+    ),
+    StateTimeout(
+        (FlightState.LOITER,),
+        "a land (or abort) command",
+        "loiter_timeout_s",
+        "land (our landing, from where it holds)",
+    ),
+    StateTimeout(
+        (FlightState.LANDED, FlightState.IDLE),
+        "PX4 disarmed (by COM_DISARM_LAND, or our normal disarm once PX4 reports landed)",
+        "disarm_timeout_s",
+        "hand to PX4 land (its land detector disarms); never a forced disarm",
+    ),
+    StateTimeout(
+        (FlightState.HOLD,),
+        "fresh mocap: back to the state it interrupted, whose timeouts ran on through the hold "
+        "(counted from that state's start: a flickering mocap stretches none of them)",
+        "mocap_hold_s",
+        "hand to PX4 land",
+    ),
+    StateTimeout(
+        (FlightState.PX4_LAND,),
+        "PX4 disarmed after its landing",
+        "px4_land_timeout_s",
+        "abort: stop asking, PX4 keeps the vehicle",
+    ),
+)
+"""Every state that waits, its timeout and its response (the README's table is made from this)."""
+
+RESTING_STATES = (FlightState.IDLE, FlightState.LANDED, FlightState.ABORT)
+"""States that wait for nothing: on the ground disarmed (idle, landed), or handed to PX4 for good
+(abort: nothing is commanded; PX4's own failsafes fly). Idle and landed have a row above only
+while a disarm is pending."""
+
+
+def timeout_rows(c: FsmConfig) -> list[tuple[str, str, str, str]]:
+    """(states, waits for, timeout, response) of :data:`STATE_TIMEOUTS` with ``c``'s values."""
+    rows = []
+    for t in STATE_TIMEOUTS:
+        limit = f"{getattr(c, t.limit):g} s (`{t.limit}`)" if t.limit else "the mission's duration"
+        states = ", ".join(str(s) for s in t.states)
+        if set(t.states) <= set(RESTING_STATES):
+            states += " (PX4 still armed)"
+        values = asdict(c)
+        rows.append((states, t.waits_for.format(**values), limit, t.response.format(**values)))
+    return rows

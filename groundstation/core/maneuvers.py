@@ -107,11 +107,48 @@ def landing_move(p_now: FloatArray, speed_mps: float, yaw_rad: float, t0_s: floa
     return LinearMove(p_now, target, speed_mps, yaw_rad, t0_s)
 
 
+HoldableBox = tuple[FloatArray, FloatArray]
+"""(lo, hi) per axis, world ENU, m: the positions a controller can hold the vehicle at."""
+
+
+def takeoff_target(p_start: FloatArray, holdable_m: HoldableBox | None) -> FloatArray:
+    """Where a take-off to the trial's start point ``p_start`` ends (world ENU, m): the start
+    point clipped into ``holdable_m`` (None: anywhere). Tube-MPC holds its nominal inside its
+    tightened set X_bar, a tube half-width inside the geofence: a start point on the floor (a
+    take-off trial's) becomes the point that half-width above it, where it can hover."""
+    start = np.asarray(p_start, dtype=np.float64)
+    if holdable_m is None:
+        return start.copy()
+    return np.clip(start, holdable_m[0], holdable_m[1])
+
+
+def start_distance_m(
+    p_world_m: FloatArray, p_start: FloatArray, holdable_m: HoldableBox | None
+) -> float:
+    """How far ``p_world_m`` is from the trial's start point for arriving there (m): the nearer
+    of the start point itself (on the ground at a take-off trial's start: the trial starts from
+    there) and the take-off's :func:`takeoff_target` (hovering as near it as the controller
+    can hold)."""
+    p = np.asarray(p_world_m, dtype=np.float64)
+    return float(
+        min(
+            np.linalg.norm(p - np.asarray(p_start, dtype=np.float64)),
+            np.linalg.norm(p - takeoff_target(p_start, holdable_m)),
+        )
+    )
+
+
 def takeoff_move(
-    p_now: FloatArray, p_start: FloatArray, speed_mps: float, yaw_rad: float, t0_s: float
+    p_now: FloatArray,
+    p_start: FloatArray,
+    speed_mps: float,
+    yaw_rad: float,
+    t0_s: float,
+    holdable_m: HoldableBox | None = None,
 ) -> LinearMove:
-    """From where the vehicle sits to the trial's start point."""
-    start = np.asarray(p_start, dtype=float)
+    """From where the vehicle sits to the trial's start point (its :func:`takeoff_target`
+    within ``holdable_m``)."""
+    start = takeoff_target(p_start, holdable_m)
     if math.isclose(float(np.linalg.norm(start - p_now)), 0.0):
         start = start + np.array([0.0, 0.0, 1e-3])
     return LinearMove(p_now, start, speed_mps, yaw_rad, t0_s)

@@ -36,9 +36,11 @@ from groundstation.core.flight_fsm import (
 )
 from groundstation.core.live_view import CommandKind
 from groundstation.core.maneuvers import (
+    HoldableBox,
     ReferenceSource,
     StationaryReference,
     landing_move,
+    start_distance_m,
     takeoff_move,
 )
 from groundstation.core.missions import Reference
@@ -285,9 +287,9 @@ class ControlTick:
             if state in early and not self.ended_by:
                 self.ended_by = action.event or state
             self.abort_t_s = now if state == FlightState.ABORT else None
-        if action.event:
-            serious = action.event.startswith(("fault", "warning"))
-            events.append(Event("fsm", action.event, 3 if serious else 2))
+        for message in action.events:
+            serious = message.startswith(("fault", "warning"))
+            events.append(Event("fsm", message, 3 if serious else 2))
         result: str | None = None
         if action.refusal:
             result = action.refusal
@@ -352,7 +354,7 @@ class ControlTick:
         s, now, est = self.s, i.now_s, i.estimate
         fresh = i.pose is not None and i.pose.fresh(now, s.mocap_stale_s)
         d_start = (
-            float(np.linalg.norm(est.p_world_m - self.reference.start_position()))
+            start_distance_m(est.p_world_m, self.reference.start_position(), self._holdable_m())
             if est is not None
             else float("inf")
         )
@@ -477,6 +479,7 @@ class ControlTick:
                     s.takeoff_speed_mps,
                     s.mission.yaw_rad,
                     0.0,
+                    self._holdable_m(),
                 )
             else:
                 self._maneuver = landing_move(p_now, s.landing_speed_mps, s.mission.yaw_rad, 0.0)
@@ -484,6 +487,11 @@ class ControlTick:
                 self.controller.reset()
         self._phase = kind
         return self._maneuver, now - self._maneuver_t0_s
+
+    def _holdable_m(self) -> HoldableBox | None:
+        # Tube-MPC holds only inside its tightened set (holdable_box_m); other controllers
+        # any point they are given.
+        return getattr(self.controller, "holdable_box_m", None)
 
     def _check_tube(self, res: TickResult, pose: MocapSample | None) -> None:
         d = res.output.diagnostics

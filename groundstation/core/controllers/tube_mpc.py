@@ -214,6 +214,13 @@ class TubeMpcController:
         """x_bar for the next tick (3, 2) in "propagate" mode (None before the first step)."""
         return None if self._nominal is None else self._nominal.copy()
 
+    @property
+    def holdable_box_m(self) -> tuple[FloatArray, FloatArray]:
+        """X_bar's position bounds (lo, hi) per axis, world ENU, m: where the nominal may hover
+        (a reference outside is clipped into it, so a point outside is held at the nearest one
+        inside)."""
+        return self._xbar_lo[:, 0].copy(), self._xbar_hi[:, 0].copy()
+
     def step(self, t_s: float, estimate: Estimate, preview: Preview) -> ControlOutput:
         """Plan the nominal inputs, apply u = u_bar - K (x - x_bar), clamp to U."""
         mpc = self.config.mpc

@@ -84,6 +84,11 @@ class AdaptiveTubeMpcController:
         """The Tube-MPC running now."""
         return self._active
 
+    @property
+    def holdable_box_m(self) -> tuple[FloatArray, FloatArray]:
+        """The active Tube-MPC's (:attr:`TubeMpcController.holdable_box_m`)."""
+        return self._active.holdable_box_m
+
     def reset(self) -> None:
         """Back to the calibration's tube; forget residuals, counters and pending events."""
         self._initial.reset()

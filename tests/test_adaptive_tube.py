@@ -106,6 +106,23 @@ def test_the_residual_mean_spans_the_same_time_at_every_rate() -> None:
     assert ten_steps_fast > 1.8
 
 
+def test_the_adaptive_controller_averages_over_its_own_period() -> None:
+    """The controller hands its own control period to the residual window: the calibration's
+    1/3 s is 10 residuals at 30 Hz and 40 at 120 Hz, the same span in time."""
+    from groundstation.core.controllers.tube_mpc_adaptive import build_tube_mpc_adaptive
+    from groundstation.core.params import PAPER_VEHICLE
+
+    spans = {}
+    for rate_hz, steps in ((30.0, 10), (120.0, 40)):
+        ctl = build_tube_mpc_adaptive(
+            AdaptiveTubeConfig(), TUBE, PAPER_VEHICLE, 1.0 / rate_hz, PAPER_DISTURBANCE
+        )
+        assert ctl.window.average_steps == steps
+        spans[rate_hz] = ctl.window.average_steps * ctl.window.period_s
+    assert abs(spans[30.0] - spans[120.0]) < 1e-12
+    assert abs(spans[30.0] - AdaptiveTubeConfig().residual_average_s) < 1e-12
+
+
 def test_switch_refusal_matches_the_sets() -> None:
     """Random nominal states and errors: refused iff x_bar is outside X_bar or e outside S
     (checked here on S's exact H-representation, the function under test uses an LP)."""

@@ -152,7 +152,7 @@ def test_campaign_notes_compare_every_row_with_se3() -> None:
 def test_the_tube_mpc_hover_transient_in_rotorpy_is_the_design_models() -> None:
     """Tube-MPC's integral law starts by cancelling the centre of W (0.05 m/s^2 per axis for
     the paper's W); RotorPy's nominal vehicle has no disturbance, so a perfect hover drifts
-    (9.3 mm at 1.0 s after the first tick, every other controller 0). The same controller on
+    (9.3 mm at 1.0 s after the first tick; 0 for every controller without that start). The same controller on
     its own design model with sigma = 0 drifts 8.1 mm at 1.1 s: RotorPy's peak within 30 % of
     the model's (its attitude and motor lags add ~15 %), while MPC, without the integrator's
     start, holds the hover to 0.1 mm."""

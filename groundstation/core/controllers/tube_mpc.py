@@ -29,9 +29,10 @@ sigma at the centre of W (K_z c_S,z = (lo + hi) / 2 per axis), so the law cancel
 from the first tick: the start that is closest, in the worst case over W, to the integrator's
 final value. A sigma elsewhere in W (0 is in S as well, so the guarantee holds) leaves the
 integral loop's transient to the difference: with the paper's W ([-0.5, 0.6] m/s^2, centre
-0.05) and no disturbance at all, a perfect hover drifts by 4.4 mm per axis at 1.1 s on the
-design model and is back within 0.4 mm at 10 s (RotorPy's nominal hover on its Crazyflie: 9.3
-mm at 1.0 s; tests/test_tube_mpc.py, tests/test_rotorpy.py). While the augmented error stays in
+0.05) and no disturbance at all, a perfect hover of the paper's vehicle drifts by 4.4 mm on x
+and y, 4.7 mm on z, at 1.1 s on the design model, and is back within 0.4 mm at 10 s (RotorPy's
+nominal hover on its Crazyflie: 9.3 mm from the hover at 1.0 s, 8.1 mm on the design model;
+tests/test_tube_mpc.py, tests/test_rotorpy.py). While the augmented error stays in
 S (sigma in W), u is in U by the tightening and nothing saturates. Anti-windup: when the law
 asks for more than U (only possible once e_aug has left S: a disturbance outside W, a model
 mismatch, a clipped reset), u is clamped and that axis' integrator holds for the tick

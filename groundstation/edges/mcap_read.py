@@ -62,11 +62,11 @@ from mcap.stream_reader import (
     MAGIC_SIZE,
     CRCValidationError,
     StreamReader,
-    breakup_chunk,
     read_magic,
 )
 from mcap.summary import Summary
 
+from groundstation.edges.mcap_chunk import chunk_records
 from groundstation.errors import LogError
 
 _PARSE_ERRORS = (
@@ -314,16 +314,17 @@ class _Reading:
             self.problems.append(f"{where}: no CRC, cannot be checked")
             return False
         try:
-            records = breakup_chunk(chunk, validate_crc=True)
+            records = chunk_records(chunk)
         except CRCValidationError:
             self.problems.append(f"{where}: CRC mismatch")
             return False
         except _PARSE_ERRORS as exc:
             self.problems.append(f"{where}: unreadable ({type(exc).__name__})")
             return False
+        by_channel = self.by_channel
         for rec in records:
             if type(rec) is Message:
-                topic = self.by_channel.get(rec.channel_id)
+                topic = by_channel.get(rec.channel_id)
                 if topic is None:
                     topic = self.topic_of(rec.channel_id)
                     if topic is None:

@@ -188,6 +188,7 @@ def check_controllers(c: ControllersConfig) -> str | None:
         None if lim.divides_physics_rate(c.cfo_mcc.rate_hz) else "cfo_mcc rate_hz",
         None if c.mpc.horizon_np <= lim.HORIZON_STEPS[1] else "mpc horizon",
         None if c.tube_mpc.mrpi_max_terms <= lim.MRPI_MAX_TERMS[1] else "mrpi_max_terms",
+        _out("residual_average_s", c.tube_mpc_adaptive.residual_average_s, lim.RESIDUAL_AVERAGE_S),
     )
 
 

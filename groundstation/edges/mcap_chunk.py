@@ -1,14 +1,16 @@
-"""The records of one MCAP chunk, parsed by the ``mcap`` library's record readers from memory.
+"""MCAP records parsed by the ``mcap`` library's record readers from bytes in memory: a chunk's
+records, and the message and message index records at the offsets an index gives.
 
 :func:`chunk_records` is ``mcap.stream_reader.breakup_chunk(chunk, validate_crc=True)``: the
 library decompresses the chunk and checks its CRC (``get_chunk_data_stream``), and each record is
-parsed by the library's own reader (``Message.read``, ``Channel.read``, ``Schema.read``). Only
-the stream those readers pull fields from differs: the library's ``ReadDataStream`` reads every
-field through a file object and keeps a running CRC (for the data section's check, which a
-chunk's records do not need once the chunk's CRC matched), which is most of the cost of reading
-a log; :class:`_BufferStream` reads the same fields by offset from the chunk's bytes. It fails as
-``ReadDataStream`` does: a field past the end raises ``struct.error`` (numbers) or
-``EndOfFile`` (bytes), a short byte string is returned short.
+parsed by the library's own reader (``Message.read``, ``Channel.read``, ``Schema.read``;
+``MessageIndex.read`` for :func:`message_index_at`). Only the stream those readers pull fields
+from differs: the library's ``ReadDataStream`` reads every field through a file object and keeps
+a running CRC (for the data section's check, which is done once over the file's bytes instead),
+which is most of the cost of reading a log; :class:`_BufferStream` reads the same fields by
+offset from the bytes. It fails as ``ReadDataStream`` does: a number past the end raises
+``EndOfFile`` (nothing left) or ``struct.error`` (a short number), bytes past the end
+``EndOfFile``, a short byte string is returned short.
 """
 
 from __future__ import annotations
@@ -18,16 +20,29 @@ import sys
 from collections.abc import Callable
 
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, McapError
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, McapRecord, Message, Schema
+from mcap.records import Channel, Chunk, McapRecord, Message, MessageIndex, Schema
 from mcap.stream_reader import get_chunk_data_stream
+
+PARSE_ERRORS = (
+    McapError,
+    struct.error,
+    ValueError,
+    UnicodeDecodeError,
+    IndexError,
+    KeyError,
+    OverflowError,
+)
+"""What the mcap library raises on bytes that are not a valid record (OverflowError: a length
+field beyond what Python can index)."""
 
 _Unpack = Callable[[bytes, int], tuple[int]]
 _U16: _Unpack = struct.Struct("<H").unpack_from
 _U32: _Unpack = struct.Struct("<I").unpack_from
 _U64: _Unpack = struct.Struct("<Q").unpack_from
 _MESSAGE, _CHANNEL, _SCHEMA = int(Opcode.MESSAGE), int(Opcode.CHANNEL), int(Opcode.SCHEMA)
+_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)
 
 
 class _BufferStream(ReadDataStream):
@@ -102,8 +117,13 @@ def chunk_records(chunk: Chunk) -> list[McapRecord]:
     """The chunk's channels, schemas and messages in file order (other records skipped), as
     ``breakup_chunk(chunk, validate_crc=True)`` gives them; raises ``CRCValidationError`` if
     the chunk's CRC does not match, the library's parse errors if a record does not parse."""
-    checked, size = get_chunk_data_stream(chunk, validate_crc=True)
-    stream = _BufferStream(checked.read(size))
+    return records_of(chunk_data(chunk))
+
+
+def records_of(data: bytes) -> list[McapRecord]:
+    """The channels, schemas and messages of a chunk's records (its CRC-checked bytes)."""
+    size = len(data)
+    stream = _BufferStream(data)
     records: list[McapRecord] = []
     append = records.append
     read_message = Message.read
@@ -119,3 +139,41 @@ def chunk_records(chunk: Chunk) -> list[McapRecord]:
         else:
             stream.read(length)
     return records
+
+
+def chunk_data(chunk: Chunk) -> bytes:
+    """The chunk's records, decompressed and CRC-checked by the library (``CRCValidationError``
+    if the CRC does not match)."""
+    checked, size = get_chunk_data_stream(chunk, validate_crc=True)
+    return checked.read(size)
+
+
+def message_index_at(buf: bytes, offset: int) -> MessageIndex | None:
+    """The message index record at byte ``offset`` of ``buf`` (parsed by the library's
+    ``MessageIndex.read``); None if another record is there, or one that does not parse or does
+    not fill its length."""
+    stream = _BufferStream(buf)
+    stream.count = offset
+    try:
+        if stream.read1() != _MESSAGE_INDEX:
+            return None
+        end = stream.read8()
+        end += stream.count
+        index = MessageIndex.read(stream)
+    except PARSE_ERRORS:
+        return None
+    return index if stream.count == end else None
+
+
+def messages_at(records: bytes, offsets: list[int]) -> list[Message]:
+    """The message records at these offsets of a chunk's records (parsed by the library's
+    ``Message.read``); ValueError where another record is, the library's parse errors where one
+    does not parse."""
+    stream = _BufferStream(records)
+    out: list[Message] = []
+    for at in offsets:
+        stream.count = at
+        if stream.read1() != _MESSAGE:
+            raise ValueError(f"no message record at byte {at} of the chunk's records")
+        out.append(Message.read(stream, stream.read8()))
+    return out

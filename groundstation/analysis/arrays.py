@@ -83,9 +83,10 @@ def _field_names(
 ) -> None:
     """Dotted names of the leaf fields -> their key path (keys: union over the messages;
     inside nested objects, over a sample of them, as our layouts are fixed)."""
-    keys: dict[str, None] = {}
-    for m in msgs:
-        keys.update(dict.fromkeys(m))
+    keys: dict[str, None] = dict.fromkeys(msgs[0]) if msgs else {}
+    if set().union(*msgs) != keys.keys():  # a message with a key the first lacks: rare
+        for m in msgs:
+            keys.update(dict.fromkeys(m))
     step = max(1, len(msgs) // 200)
     for k in keys:
         first = next((v for m in msgs if (v := m.get(k)) is not None), None)

@@ -1,9 +1,11 @@
 """How fast a log is read: ``load_log`` of a 60 s circle (LQR) written by the fast sim.
 
-Three figures, each the median and p99 over ``reads`` reads: ``load_log`` alone (the file read,
-every CRC checked, the messages parsed by the ``mcap`` library; JSON not yet decoded), the same
-with every topic's JSON decoded and every field built, and ``analyze_log`` (what
-``groundstation analyze`` does per log).
+Four figures, each the median and p99 over ``reads`` reads: ``load_log`` alone (the file read,
+every CRC checked, each topic's log times from the message indexes; message records are parsed
+and their JSON decoded when a topic is first read), the same with every topic's JSON decoded
+and every field built, ``analyze_log`` (what ``groundstation analyze`` does per log), and
+``load_log`` of the same log cut short (its summary gone, as a killed writer leaves it: read
+record by record, every message parsed).
 """
 
 from __future__ import annotations
@@ -64,6 +66,12 @@ def bench_log_read(reads: int, calibration: str | None) -> dict[str, Any]:
         out["load_log"] = _timed(load_log, path, reads)
         out["load_log_all_fields"] = _timed(_decode_all, path, reads)
         out["analyze_log"] = _timed(analyze_log, path, reads)
+        cut = Path(tmp) / "cut.mcap"
+        data = path.read_bytes()
+        cut.write_bytes(data[: data.rindex(b"/mocap/")])  # inside the summary's channels
+        if load_log(cut).complete:
+            raise RuntimeError(f"{cut}: reads complete although cut short")
+        out["load_log_cut"] = _timed(load_log, cut, reads)
     return out
 
 
@@ -74,6 +82,7 @@ def format_log_read(r: dict[str, Any]) -> str:
         ("load_log", "load_log"),
         ("load_log_all_fields", "load_log + every field"),
         ("analyze_log", "analyze_log"),
+        ("load_log_cut", "load_log, cut short"),
     ):
         f = r[key]
         lines.append(

@@ -38,6 +38,7 @@ import io
 import zlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -74,9 +75,8 @@ from groundstation.errors import LogError
 _Entries = dict[int, list[tuple[int, int]]]
 """A chunk's message index entries: channel id -> (log time ns, offset in the chunk's records)."""
 
-
-def _offset(entry: tuple[int, int]) -> int:
-    return entry[1]
+_offset = itemgetter(1)
+"""The offset of a message index entry."""
 
 
 _CRC_SIZE = 4

@@ -12,6 +12,7 @@ messages' bytes are kept as read.
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
@@ -38,19 +39,20 @@ class TopicRecords:
     def add_indexed(self, channel_id: int, records: bytes, index: list[tuple[int, int]]) -> None:
         """One chunk's messages of this topic by their index (file order), parsed when first
         read: ``records`` is the chunk's records, ``index`` each message's log time and offset."""
-        self.log_time_ns.extend(t for t, _ in index)
+        self.log_time_ns.extend(map(itemgetter(0), index))
         self._indexed.append((channel_id, records, index))
 
     def _read_indexed(self) -> None:
         for channel_id, records, index in self._indexed:
             try:
-                msgs = messages_at(records, [at for _, at in index])
+                msgs = messages_at(records, list(map(itemgetter(1), index)))
             except PARSE_ERRORS as exc:
                 raise self._index_error(f"unreadable ({type(exc).__name__})") from None
-            for m, (t, _) in zip(msgs, index, strict=True):
-                if m.channel_id != channel_id or m.log_time != t:
-                    raise self._index_error("another message")
-            self.data.extend(m.data for m in msgs)
+            if [m.log_time for m in msgs] != list(map(itemgetter(0), index)) or any(
+                m.channel_id != channel_id for m in msgs
+            ):
+                raise self._index_error("another message")
+            self.data.extend([m.data for m in msgs])
         self._indexed = []
 
     def _index_error(self, what: str) -> LogError:

@@ -108,7 +108,11 @@ def test_an_index_pointing_elsewhere_is_refused_when_its_topic_is_read(tmp_path:
         return rec.messages
 
     assert [m["k"] for m in read(ids["/a"], a)] == [t // 10 for t, _ in a]
-    with pytest.raises(LogError, match="where its index points: another message"):
+    with pytest.raises(LogError, match="as its index gives it: another message at byte"):
         read(ids["/a"], [a[0], (a[1][0], b[1][1])])  # /b's message under /a's index
-    with pytest.raises(LogError, match="where its index points: unreadable"):
+    with pytest.raises(LogError, match="as its index gives it: another message at byte"):
+        read(ids["/a"], [(a[0][0] + 1, a[0][1])])  # another log time
+    with pytest.raises(LogError, match="as its index gives it: no message record at byte"):
         read(ids["/a"], [(a[0][0], a[0][1] + 1)])  # inside a record, not at one
+    with pytest.raises(LogError, match=r"as its index gives it: unreadable \(EndOfFile\)"):
+        read(ids["/a"], [(a[0][0], len(records))])  # past the chunk's records

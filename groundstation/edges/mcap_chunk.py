@@ -165,15 +165,24 @@ def message_index_at(buf: bytes, offset: int) -> MessageIndex | None:
     return index if stream.count == end else None
 
 
-def messages_at(records: bytes, offsets: list[int]) -> list[Message]:
-    """The message records at these offsets of a chunk's records (parsed by the library's
-    ``Message.read``); ValueError where another record is, the library's parse errors where one
+class IndexMismatch(ValueError):
+    """A message index entry that does not point at its message."""
+
+
+def message_data_at(records: bytes, channel_id: int, index: list[tuple[int, int]]) -> list[bytes]:
+    """The data of the messages a chunk's message index gives (log time ns, offset in the
+    chunk's records), each record parsed by the library's ``Message.read``; IndexMismatch where
+    no message record of that channel and log time is, the library's parse errors where one
     does not parse."""
     stream = _BufferStream(records)
-    out: list[Message] = []
-    for at in offsets:
+    read_message = Message.read
+    out: list[bytes] = []
+    for log_time, at in index:
         stream.count = at
         if stream.read1() != _MESSAGE:
-            raise ValueError(f"no message record at byte {at} of the chunk's records")
-        out.append(Message.read(stream, stream.read8()))
+            raise IndexMismatch(f"no message record at byte {at} of its chunk's records")
+        m = read_message(stream, stream.read8())
+        if m.channel_id != channel_id or m.log_time != log_time:
+            raise IndexMismatch(f"another message at byte {at} of its chunk's records")
+        out.append(m.data)
     return out

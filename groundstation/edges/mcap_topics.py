@@ -18,7 +18,7 @@ from typing import Any
 
 import orjson
 
-from groundstation.edges.mcap_chunk import PARSE_ERRORS, messages_at
+from groundstation.edges.mcap_chunk import PARSE_ERRORS, IndexMismatch, message_data_at
 from groundstation.errors import LogError
 
 
@@ -45,19 +45,16 @@ class TopicRecords:
     def _read_indexed(self) -> None:
         for channel_id, records, index in self._indexed:
             try:
-                msgs = messages_at(records, list(map(itemgetter(1), index)))
+                self.data.extend(message_data_at(records, channel_id, index))
+            except IndexMismatch as exc:
+                raise self._index_error(str(exc)) from None
             except PARSE_ERRORS as exc:
                 raise self._index_error(f"unreadable ({type(exc).__name__})") from None
-            if [m.log_time for m in msgs] != list(map(itemgetter(0), index)) or any(
-                m.channel_id != channel_id for m in msgs
-            ):
-                raise self._index_error("another message")
-            self.data.extend([m.data for m in msgs])
         self._indexed = []
 
     def _index_error(self, what: str) -> LogError:
         return LogError(
-            f"{self.path}: a message of {self.topic} where its index points: {what}, although "
+            f"{self.path}: a message of {self.topic} as its index gives it: {what}, although "
             "every CRC matches: not written by groundstation"
         )
 

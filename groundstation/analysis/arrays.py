@@ -17,9 +17,9 @@ arrays, strings as str arrays. ``t_s`` is the message's own time field (the driv
 mocap poses the exposure stamp), ``log_t_s`` the MCAP log time (when it was recorded).
 
 The log is read by :func:`groundstation.edges.mcap_log.read_log` (the ``mcap`` library, every
-CRC checked); a topic's messages are parsed and their JSON decoded in one call when first read,
-and each field is built when first read. ``log.complete`` is true only for a closed, intact
-file; ``log.damage`` says what a damaged one lost. No pandas: numpy arrays per field are what the analysis needs, and
+CRC checked); a topic's JSON is decoded in one call when first read, and each field is built
+when first read. ``log.complete`` is true only for a closed, intact file; ``log.damage`` says
+what a damaged one lost. No pandas: numpy arrays per field are what the analysis needs, and
 ``pandas.DataFrame(dict(log[topic].fields))`` is one line away for those who want it.
 
 A fleet log (one MCAP for N vehicles, each vehicle's channels under ``/<name>``)::

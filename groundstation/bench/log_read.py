@@ -1,11 +1,10 @@
 """How fast a log is read: ``load_log`` of a 60 s circle (LQR) written by the fast sim.
 
 Four figures, each the median and p99 over ``reads`` reads: ``load_log`` alone (the file read,
-every CRC checked, each topic's log times from the message indexes; message records are parsed
-and their JSON decoded when a topic is first read), the same with every topic's JSON decoded
-and every field built, ``analyze_log`` (what ``groundstation analyze`` does per log), and
-``load_log`` of the same log cut short (its summary gone, as a killed writer leaves it: read
-record by record, every message parsed).
+every CRC checked, the messages parsed by the ``mcap`` library; JSON not yet decoded), the same
+with every topic's JSON decoded and every field built, ``analyze_log`` (what
+``groundstation analyze`` does per log), and ``load_log`` of the same log cut short (its summary
+gone, as a killed writer leaves it).
 """
 
 from __future__ import annotations

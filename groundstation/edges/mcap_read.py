@@ -7,12 +7,10 @@ other check of metadata, so a file cut short (no data section end) could not tel
 metadata from the original: the groundstation writer puts a digest of its metadata records
 (:func:`metadata_digest`, in a CRC-checked attachment) before them, and every metadata record is
 checked against it; a log without it (written before the digest existed) reads with
-``metadata_checked`` false when it is cut short. A closed
-file is read through its summary, chunk by chunk at the offsets the chunk index gives: where
-the data section's CRC matches and the message indexes count every message, through them (each
-topic's messages parsed when first read: :mod:`groundstation.edges.mcap_topics`), otherwise
-record by record. A file without a usable summary (a writer killed, a copy cut short, a damaged
-footer) is read record by record from the start and is never complete.
+``metadata_checked`` false when it is cut short. A closed,
+intact file is read through its summary (chunk by chunk at the offsets the chunk index gives,
+without parsing the message indexes); a file without a usable summary (a writer killed, a copy
+cut short, a damaged footer) is read record by record from the start and is never complete.
 
 Three outcomes, never a fourth:
 
@@ -35,16 +33,16 @@ vehicle's own single-vehicle log would hold them.
 from __future__ import annotations
 
 import io
+import struct
 import zlib
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
-from operator import itemgetter
 from pathlib import Path
 from typing import Any
 
 import orjson
 from mcap.data_stream import ReadDataStream, RecordBuilder
-from mcap.exceptions import InvalidMagic, RecordLengthLimitExceeded
+from mcap.exceptions import InvalidMagic, McapError, RecordLengthLimitExceeded
 from mcap.opcode import Opcode
 from mcap.reader import SeekingReader
 from mcap.records import (
@@ -64,20 +62,24 @@ from mcap.stream_reader import (
     MAGIC_SIZE,
     CRCValidationError,
     StreamReader,
+    breakup_chunk,
     read_magic,
 )
 from mcap.summary import Summary
 
-from groundstation.edges.mcap_chunk import PARSE_ERRORS, chunk_data, message_index_at, records_of
-from groundstation.edges.mcap_topics import TopicMessages, TopicRecords
 from groundstation.errors import LogError
 
-_Entries = dict[int, list[tuple[int, int]]]
-"""A chunk's message index entries: channel id -> (log time ns, offset in the chunk's records)."""
-
-_offset = itemgetter(1)
-"""The offset of a message index entry."""
-
+_PARSE_ERRORS = (
+    McapError,
+    struct.error,
+    ValueError,
+    UnicodeDecodeError,
+    IndexError,
+    KeyError,
+    OverflowError,
+)
+"""What the mcap library raises on bytes that are not a valid record (OverflowError: a length
+field beyond what Python can index)."""
 
 _CRC_SIZE = 4
 """Bytes of a CRC field (the footer's summary CRC, the last field of an attachment)."""
@@ -143,6 +145,67 @@ class LogDamage:
         return {"problems": list(self.problems), "messages_lost": self.messages_lost}
 
 
+class TopicRecords:
+    """One topic's messages in file order: their log times, and their JSON decoded on first use."""
+
+    def __init__(self, topic: str, path: Path) -> None:
+        self.topic = topic
+        self.path = path
+        self.log_time_ns: list[int] = []
+        """MCAP log time of each message, ns."""
+        self.data: list[bytes] = []
+        self._messages: list[dict[str, Any]] | None = None
+
+    @property
+    def messages(self) -> list[dict[str, Any]]:
+        """Decoded JSON of each message; a message that is not JSON raises LogError."""
+        if self._messages is None:
+            self._messages = _decode_all(self.data, self.topic, self.path)
+            self.data = []
+        return self._messages
+
+    def __len__(self) -> int:
+        return len(self.log_time_ns)
+
+
+def _decode_all(datas: list[bytes], topic: str, path: Path) -> list[dict[str, Any]]:
+    """JSON of many messages in one orjson call (one per message only to name a failure)."""
+    try:
+        out = orjson.loads(b"[" + b",".join(datas) + b"]")
+        if isinstance(out, list) and len(out) == len(datas):
+            return out
+    except orjson.JSONDecodeError:
+        pass
+    decoded, bad = [], 0
+    for d in datas:
+        try:
+            decoded.append(orjson.loads(d))
+        except orjson.JSONDecodeError:
+            bad += 1
+    if bad == 0:
+        return decoded
+    raise LogError(
+        f"{path}: {bad} of {len(datas)} messages on {topic} are not JSON although their chunk's "
+        "CRC matches: not written by groundstation"
+    )
+
+
+class _Messages(Mapping[str, list[dict[str, Any]]]):
+    """Decoded messages per topic, each topic decoded when first read."""
+
+    def __init__(self, topics: Mapping[str, TopicRecords]) -> None:
+        self._topics = topics
+
+    def __getitem__(self, topic: str) -> list[dict[str, Any]]:
+        return self._topics[topic].messages
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._topics)
+
+    def __len__(self) -> int:
+        return len(self._topics)
+
+
 @dataclass(frozen=True)
 class LogData:
     """A log read back: messages per topic (in file order), metadata, and whether it is whole."""
@@ -172,7 +235,7 @@ class LogData:
     @property
     def messages(self) -> Mapping[str, list[dict[str, Any]]]:
         """Decoded messages per topic."""
-        return TopicMessages(self.topics)
+        return _Messages(self.topics)
 
     def topic(self, name: str) -> list[dict[str, Any]]:
         """Messages of one topic (empty if absent)."""
@@ -193,7 +256,7 @@ class LogData:
 def _has_magic(buf: bytes, offset: int) -> bool:
     try:
         return read_magic(ReadDataStream(io.BytesIO(buf[offset : offset + MAGIC_SIZE])))
-    except (InvalidMagic, *PARSE_ERRORS):
+    except (InvalidMagic, *_PARSE_ERRORS):
         return False
 
 
@@ -242,36 +305,25 @@ class _Reading:
             return None
         try:
             return next(self.records_from(offset))
-        except (StopIteration, *PARSE_ERRORS):
+        except (StopIteration, *_PARSE_ERRORS):
             return None
-
-    def checked(self, chunk: Chunk, where: str) -> bytes | None:
-        """The chunk's records, CRC-checked; None (and a problem) if it is damaged."""
-        if chunk.uncompressed_crc == 0:
-            self.problems.append(f"{where}: no CRC, cannot be checked")
-            return None
-        try:
-            return chunk_data(chunk)
-        except CRCValidationError:
-            self.problems.append(f"{where}: CRC mismatch")
-        except PARSE_ERRORS as exc:
-            self.problems.append(f"{where}: unreadable ({type(exc).__name__})")
-        return None
 
     def chunk(self, chunk: Chunk, where: str) -> bool:
         """The messages of one chunk into their topics; False (and a problem) if it is damaged."""
-        data = self.checked(chunk, where)
-        if data is None:
+        if chunk.uncompressed_crc == 0:
+            self.problems.append(f"{where}: no CRC, cannot be checked")
             return False
         try:
-            records = records_of(data)
-        except PARSE_ERRORS as exc:
+            records = breakup_chunk(chunk, validate_crc=True)
+        except CRCValidationError:
+            self.problems.append(f"{where}: CRC mismatch")
+            return False
+        except _PARSE_ERRORS as exc:
             self.problems.append(f"{where}: unreadable ({type(exc).__name__})")
             return False
-        by_channel = self.by_channel
         for rec in records:
             if type(rec) is Message:
-                topic = by_channel.get(rec.channel_id)
+                topic = self.by_channel.get(rec.channel_id)
                 if topic is None:
                     topic = self.topic_of(rec.channel_id)
                     if topic is None:
@@ -289,12 +341,11 @@ class _Reading:
 
     def topic_of(self, channel_id: int) -> TopicRecords | None:
         ch = self.channels.get(channel_id)
-        return None if ch is None else self.topic_named(channel_id, ch.topic)
-
-    def topic_named(self, channel_id: int, name: str) -> TopicRecords:
-        rec = self.topics.get(name)
+        if ch is None:
+            return None
+        rec = self.topics.get(ch.topic)
         if rec is None:
-            rec = self.topics[name] = TopicRecords(name, self.path)
+            rec = self.topics[ch.topic] = TopicRecords(ch.topic, self.path)
         self.by_channel[channel_id] = rec
         return rec
 
@@ -322,7 +373,7 @@ class _Reading:
         self.stream.seek(0)  # the reader checks the magic where the stream stands
         try:
             summary = SeekingReader(self.stream, record_size_limit=len(buf)).get_summary()
-        except PARSE_ERRORS as exc:
+        except _PARSE_ERRORS as exc:
             self.problems.append(f"summary section: unreadable ({type(exc).__name__})")
             return False
         if summary is None:
@@ -330,10 +381,8 @@ class _Reading:
         self.check_data_section(footer.summary_start - _DATA_END_SIZE)
         self.channels.update(summary.channels)
         self.schemas.update(summary.schemas)
-        indexes = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-        by_index = self.message_indexes(indexes, summary) if self.data_section_checked else None
-        for k, index in enumerate(indexes):
-            self.indexed_chunk(index, None if by_index is None else by_index[k])
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            self.indexed_chunk(index)
         self.past_metadata = True
         for ai in summary.attachment_indexes:
             rec = self.record_at(ai.offset)
@@ -408,51 +457,14 @@ class _Reading:
                 self.problems.append(f"metadata {name!r} (in the digest): not found")
         return matches
 
-    def message_indexes(self, indexes: list[ChunkIndex], summary: Summary) -> list[_Entries] | None:
-        """Each chunk's message index entries by channel, in file order; None where the chunks
-        are to be read record by record: an index that does not parse or names a channel the
-        summary does not have, two channels of one topic, or indexes that do not count the
-        messages the statistics count (a writer without message indexes)."""
-        out: list[_Entries] = []
-        total = 0
-        for index in indexes:
-            entries: _Entries = {}
-            for channel_id, at in index.message_index_offsets.items():
-                mi = message_index_at(self.buf, at)
-                if mi is None or mi.channel_id != channel_id or channel_id not in self.channels:
-                    return None
-                entries[channel_id] = sorted(mi.records, key=_offset)  # the spec orders by time
-                total += len(mi.records)
-            out.append(entries)
-        used = {channel_id for entries in out for channel_id in entries}
-        if (
-            summary.statistics is None
-            or summary.statistics.message_count != total
-            or len({self.channels[c].topic for c in used}) != len(used)
-        ):
-            return None
-        return out
-
-    def indexed_chunk(self, index: ChunkIndex, entries: _Entries | None) -> None:
-        """One chunk of the summary's index: read record by record (``entries`` None) or
-        through its message index entries, each topic's messages parsed when first read."""
+    def indexed_chunk(self, index: ChunkIndex) -> None:
         at = index.chunk_start_offset
         where = f"chunk at byte {at} ({_span(index.message_start_time, index.message_end_time)})"
         rec = self.record_at(at)
         if not isinstance(rec, Chunk):
             self.problems.append(f"{where}: unreadable")
-        elif entries is None:
+        else:
             self.chunk(rec, where)
-        elif (data := self.checked(rec, where)) is not None:
-            firsts = sorted((e[0][1], channel_id) for channel_id, e in entries.items() if e)
-            for _, channel_id in firsts:  # topics in order of first message, as read in order
-                topic = self.by_channel.get(channel_id)
-                if topic is None:
-                    topic = self.topic_named(channel_id, self.channels[channel_id].topic)
-                topic.add_indexed(channel_id, data, entries[channel_id])
-                self.messages_read += len(entries[channel_id])
-            if firsts:
-                self.last_ns = max((entries[c][-1] for _, c in firsts), key=_offset)[0]
 
     def check_counts(self, summary: Summary) -> None:
         stats = summary.statistics
@@ -494,7 +506,7 @@ class _Reading:
             except CRCValidationError:
                 self.problems.append(f"data section (bytes 0-{start}): CRC mismatch")
                 break
-            except PARSE_ERRORS as exc:
+            except _PARSE_ERRORS as exc:
                 if stream.tell() < len(self.buf) or not self.cut_at(start):
                     self.problems.append(
                         f"unreadable from byte {start} of {len(self.buf)} ({type(exc).__name__})"

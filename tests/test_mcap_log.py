@@ -22,6 +22,7 @@ from mcap.writer import CompressionType, Writer
 from groundstation.analysis.trial import analyze_log
 from groundstation.cli.main import main
 from groundstation.edges.mcap_log import (
+    HAND_OVER_BYTES,
     LOG_FORMAT_VERSION,
     PROFILE,
     SCHEMAS,
@@ -266,6 +267,31 @@ def test_log_writer_flushes_as_it_goes(tmp_path: Path) -> None:
     finally:
         log.close()
     assert read_log(path).complete
+
+
+def test_a_live_rate_log_has_a_chunk_per_flush_and_small_hand_overs(tmp_path: Path) -> None:
+    """The SDK keeps one index entry per chunk until close: at a live flight's rate (~270 kB/s
+    here) chunks are finished by the 0.5 s flush, not by filling up; messages still reach the
+    SDK in bursts of at most HAND_OVER_BYTES (what a control tick may meet)."""
+    path = tmp_path / "rate.mcap"
+    pose = pose_message(0.0, 0.0)
+    size = len(json.dumps(pose))
+    per_tick = 270_000 // (120 * size)  # poses per 120 Hz tick for ~270 kB/s
+    log_s, most_waiting = 10.0, 0
+    with LogWriter(path, META) as log:
+        for k in range(int(log_s * 120)):
+            t = k / 120.0
+            for _ in range(per_tick):
+                log.write("/mocap/quad/pose", t, pose_message(t, 0.0))
+            most_waiting = max(most_waiting, log._pending_bytes)
+    assert most_waiting < HAND_OVER_BYTES
+    with path.open("rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    data_bytes = sum(c.chunk_length for c in summary.chunk_indexes)
+    assert data_bytes / log_s > 200_000
+    # One chunk per 0.5 s flush (and the last one at close): 64 kB chunks would be ~4 per second.
+    assert len(summary.chunk_indexes) <= 2 * log_s + 2
 
 
 # A writer in its own process that logs poses at 100 Hz of log time and then waits to be killed.

@@ -10,8 +10,13 @@ the fast sim to log every channel (``groundstation bench --only sim`` has the fi
 :class:`LogWriter` has its own ``foxglove.Context``, never the SDK's global one, so two writers
 in one process (a campaign, the tests) cannot see each other's channels. A message is encoded
 when it is written (so the caller may reuse or change it afterwards) and handed to the SDK in
-bursts, at every flush and whenever ``chunk_size`` bytes are waiting, because one SDK call per
-message between the simulator's steps runs on cold caches.
+bursts, at every flush and whenever :data:`HAND_OVER_BYTES` (or ``chunk_size``, if smaller) are
+waiting, because one SDK call per message between the simulator's steps runs on cold caches.
+
+Chunk size: the SDK keeps each finished chunk's index entry (a few hundred bytes) in memory until the file is
+closed, so a log's writer grows by one entry per chunk. Chunks of :data:`CHUNK_BYTES` outlast the
+0.5 s flush interval at a live flight's data rate (~270 kB/s at 120 Hz mocap), so a chunk is
+finished by the flush, twice a second, not by filling up four times a second.
 
 Live view: given a :class:`~groundstation.edges.foxglove_live.LiveViewConfig`, the writer also
 serves its channels to Foxglove over the SDK's WebSocket server, a second sink on the same
@@ -61,6 +66,12 @@ LOG_FORMAT_VERSION = "1"
 """Version of our channel layout; recorded in the ``run`` metadata and checked on read."""
 
 PROFILE = "groundstation"
+
+CHUNK_BYTES = 256 * 1024
+"""Default chunk size, bytes: more than a flush interval of a live flight's messages."""
+HAND_OVER_BYTES = 64 * 1024
+"""Encoded messages waiting, bytes, at which they are handed to the SDK between flushes (a
+burst this size is what a control tick may meet)."""
 
 _LogFn = Callable[[bytes, int], None]
 """A channel's log function: the encoded message and its log time, ns."""
@@ -310,7 +321,7 @@ class LogWriter:
         path: str | Path,
         metadata: Mapping[str, Mapping[str, str]],
         *,
-        chunk_size: int = 64 * 1024,
+        chunk_size: int = CHUNK_BYTES,
         flush_interval_s: float = 0.5,
         live: LiveViewConfig | None = None,
         on_error: Callable[[LogError], None] | None = None,
@@ -339,7 +350,7 @@ class LogWriter:
         # Encoded messages not yet handed to the SDK: (channel's log function, JSON, log time ns).
         self._pending: list[tuple[_LogFn, bytes, int]] = []
         self._pending_bytes = 0
-        self._chunk_size = chunk_size
+        self._hand_over_bytes = min(chunk_size, HAND_OVER_BYTES)
         self._flush_interval_s = flush_interval_s
         # Log time at which the next message flushes; -inf until the first message sets the
         # interval's start (a float compare per message, not a None check and a subtraction).
@@ -401,7 +412,7 @@ class LogWriter:
         self._pending_bytes += len(data)
         if t_s >= self._next_flush_t:
             self.maybe_flush(t_s)
-        elif self._pending_bytes >= self._chunk_size:
+        elif self._pending_bytes >= self._hand_over_bytes:
             self._hand_over()
         elif t_s >= self._next_live_t:
             self._next_live_t = t_s + self._live_interval_s

@@ -1,5 +1,6 @@
 """TOML mutants of the repository's mission and calibration files, for the fuzz bench: values
-replaced by extreme numbers, wrong types, strings; extra, missing and renamed keys; deep nesting."""
+replaced by extreme numbers, wrong types, strings; extra, missing and renamed keys; deep nesting;
+tables repeated (a formation's vehicles, walls) beyond their counts."""
 
 from __future__ import annotations
 
@@ -77,6 +78,11 @@ _EXTRA_KEYS = (
     "rate_hz",
     "start_m",
     "zz_unknown",
+    "min_separation_m",
+    "hold_timeout_s",
+    "on_failsafe",
+    "offset_m",
+    "name",
     '"a\\nb"',
 )
 _STRINGS = (
@@ -96,6 +102,12 @@ _STRINGS = (
     '"zero"',
     '"stage"',
     '"proportional"',
+    '"land"',
+    '"hold"',
+    '"quad1"',
+    '"mocap"',
+    '"a.b-c_9"',
+    '"' + "q" * 33 + '"',
     '"' + "x" * 10_000 + '"',
     '"\\u0000\\t\\r"',
 )
@@ -150,10 +162,51 @@ def _value(rng: random.Random, original: str) -> str:
     return "9" * rng.choice((20, 309, 400, 4301, 10_000))
 
 
+def _is_header(line: str) -> bool:
+    return line.lstrip().startswith("[")
+
+
+def _table_copies(lines: list[str], rng: random.Random) -> list[str]:
+    """One table (header to the next header) repeated 1 to 12 more times: arrays of tables
+    (``[[formation.vehicle]]``, ``[[wall]]``) past their counts; in most copies the names get a
+    suffix and the vectors' first component a shift, so that the copies reach the checks beyond
+    "names are unique" and "too close"."""
+    starts = [i for i, ln in enumerate(lines) if _is_header(ln)]
+    i = rng.choice(starts)
+    end = next((j for j in starts if j > i), len(lines))
+    block = lines[i:end]
+    step = rng.choice((0.0, 0.5, 1.5, 1e3))
+    copies = [
+        _renamed(ln, k, step) if rng.random() < 0.8 else ln
+        for k in range(1, rng.choice((1, 2, 8, 9, 12)) + 1)
+        for ln in block
+    ]
+    return lines[:end] + copies + lines[end:]
+
+
+def _renamed(line: str, k: int, step: float) -> str:
+    """Copy ``k`` of a table's line: a string ``name`` suffixed, a vector's first number shifted
+    by ``k * step``, anything else as it is."""
+    m = _KEY_LINE.match(line)
+    if m is None:
+        return line
+    value = m.group(4).split("#", 1)[0].strip()
+    head = f"{m.group(1)}{m.group(2)}{m.group(3)}"
+    if m.group(2) == "name" and value.startswith('"'):
+        return f'{head}"{value.strip(chr(34))}c{k}"'
+    if value.startswith("[") and "," in value:
+        first, rest = value[1:].split(",", 1)
+        try:
+            return f"{head}[{float(first) + k * step!r},{rest}"
+        except ValueError:
+            return line
+    return line
+
+
 def mutate_toml(text: str, rng: random.Random) -> str:
     """1 to 3 mutations of a TOML file's lines: values replaced (extreme numbers, wrong types,
     deep nesting, huge integers, nan/inf), lines deleted or duplicated, keys renamed or added,
-    tables added, characters inserted."""
+    tables added or repeated, characters inserted."""
     lines = text.splitlines()
     for _ in range(rng.randint(1, 3)):
         if not lines:
@@ -183,9 +236,12 @@ def mutate_toml(text: str, rng: random.Random) -> str:
         elif op < 0.87:
             i = rng.randrange(len(lines))
             lines.insert(i, lines[i])
-        elif op < 0.92:
+        elif op < 0.91:
             i = rng.randrange(len(lines) + 1)
-            lines.insert(i, rng.choice(("[bogus]", "[circle]", "[fan]", "[[x]]", "[mission]", "[")))
+            headers = ("[bogus]", "[circle]", "[fan]", "[[x]]", "[mission]", "[", "[formation]")
+            lines.insert(i, rng.choice((*headers, "[[formation.vehicle]]", "[[wall]]")))
+        elif op < 0.95 and any(_is_header(ln) for ln in lines):
+            lines = _table_copies(lines, rng)
         else:
             i = rng.randrange(len(lines))
             ln = lines[i]

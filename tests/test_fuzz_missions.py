@@ -30,7 +30,7 @@ from groundstation.bench.fuzz import (
     fuzz_missions,
 )
 from groundstation.bench.fuzz_checks import check_mission
-from groundstation.bench.fuzz_mutants import mutate_toml
+from groundstation.bench.fuzz_mutants import formation_layout, mutate_toml
 from groundstation.config.mission_loader import parse_mission
 from groundstation.core.missions import CircleTrial
 from groundstation.errors import MissionError
@@ -116,6 +116,35 @@ def test_mutants_of_the_repository_missions(name: str, rnd: random.Random) -> No
     assert_no_failure(outcome, detail)
     if outcome == "refused":
         assert detail.startswith(f"{name}.toml: ")
+
+
+@settings(max_examples=200)
+@given(st.randoms(use_true_random=False))
+def test_other_formation_layouts(rnd: random.Random) -> None:
+    text = formation_layout(TEXTS["formation_circle"], rnd)
+    if rnd.random() < 0.5:
+        text = mutate_toml(text, rnd)
+    outcome, detail = classify_load(parse_mission, check_mission, text, "f.toml")
+    assert_no_failure(outcome, detail)
+
+
+def test_formation_layouts_reach_other_sizes_accepted_and_refused() -> None:
+    """The generator is not all refusals: formations of other sizes than the file's 3 load (and
+    pass the independent check), others are refused (too close, too many, a repeated name)."""
+    rng = random.Random(5)
+    accepted, refused = set(), set()
+    for _ in range(300):
+        text = formation_layout(TEXTS["formation_circle"], rng)
+        outcome, detail = classify_load(parse_mission, check_mission, text, "f.toml")
+        assert_no_failure(outcome, detail)
+        if outcome == "ok":
+            formation = parse_mission(text, "f.toml").formation
+            assert formation is not None
+            accepted.add(len(formation.vehicles))
+        else:
+            refused.add(detail.split(" ", 2)[1])
+    assert {2, 4, 10} <= accepted and accepted <= set(range(2, 11))
+    assert {"formation.vehicle", "formation.min_separation_m"} <= {r.rstrip(":") for r in refused}
 
 
 @settings(max_examples=300)

@@ -43,7 +43,7 @@ from groundstation.bench.fuzz_checks import (
     check_mocap_config,
     check_vehicle,
 )
-from groundstation.bench.fuzz_mutants import mutate_toml
+from groundstation.bench.fuzz_mutants import formation_layout, mutate_toml
 from groundstation.config.calibration_loader import parse_vehicle
 from groundstation.config.controller_config import parse_disturbance
 from groundstation.config.controllers_loader import parse_controllers
@@ -68,6 +68,8 @@ HANG_S = 5.0
 
 REPO = Path(__file__).resolve().parents[2]
 MISSION_FILES = ("takeoff", "point_to_point", "circle", "fan", "wall_circle", "formation_circle")
+FORMATION_FILE = "formation_circle"
+"""The mission file whose vehicles :func:`fuzz_missions` also lays out anew."""
 CALIBRATION_FILES = ("vehicle", "controllers", "disturbance", "mocap")
 
 
@@ -191,14 +193,21 @@ def _repo_texts(folder: str, names: tuple[str, ...]) -> dict[str, str]:
 def fuzz_missions(
     n: int, seed: int = 0, progress: Callable[[str], None] | None = None
 ) -> FuzzCounts:
-    """``n`` mutants of missions/*.toml through ``parse_mission``."""
+    """``n`` mutants of missions/*.toml through ``parse_mission``; half the formation mutants
+    start from another layout of vehicles (:func:`formation_layout`), half of those unmutated."""
     texts = _repo_texts("missions", MISSION_FILES)
     rng = random.Random(seed)
     counts = FuzzCounts("missions")
     t0 = time.perf_counter()
     for i in range(n):
         name = MISSION_FILES[i % len(MISSION_FILES)]
-        text = mutate_toml(texts[name], rng)
+        text = texts[name]
+        if name == FORMATION_FILE and rng.random() < 0.5:
+            text = formation_layout(text, rng)
+            if rng.random() < 0.5:
+                text = mutate_toml(text, rng)
+        else:
+            text = mutate_toml(text, rng)
         outcome, detail = classify_load(parse_mission, _mission_check, text, f"{name}.toml")
         counts.add(outcome, f"{detail}\n---\n{text}")
         _tick(progress, counts, n, t0)

@@ -250,3 +250,37 @@ def mutate_toml(text: str, rng: random.Random) -> str:
                 ln[:j] + rng.choice(("=", "[", "]", '"', "\\", "\u2028", "\x00", "#", "{")) + ln[j:]
             )
     return "\n".join(lines) + "\n"
+
+
+_FENCE_LINE = re.compile(r"^(min_m|max_m)\s*=\s*\[[^\]]*\]", re.M)
+
+
+def formation_layout(text: str, rng: random.Random) -> str:
+    """A formation mission (``text`` has ``[[formation.vehicle]]`` tables last) with its vehicles
+    replaced by 1 to 12 on a grid of random spacing (0.5 to 1.2 m, around the 0.8 m minimum),
+    sometimes a name repeated or a height offset, and half the time a geofence wide enough for
+    the grid: formations of other sizes than the file's, accepted and refused."""
+    head = text[: text.index("[[formation.vehicle]]")]
+    n = rng.choice((1, 2, 2, 3, 4, 5, 6, 8, 9, 10, 10, 11, 12))
+    spacing = rng.choice((0.5, 0.79, 0.8, 0.81, 1.0, 1.2))
+    cols = rng.randint(1, n)
+    rows = -(-n // cols)
+    names = [f"v{i}" for i in range(n)]
+    if n > 1 and rng.random() < 0.05:
+        names[-1] = names[0]
+    vehicles = []
+    for i, name in enumerate(names):
+        x = (i % cols - (cols - 1) / 2) * spacing
+        y = (i // cols - (rows - 1) / 2) * spacing
+        z = rng.choice((0.0, 0.0, 0.0, 0.3, -0.5))
+        vehicles.append(
+            f'[[formation.vehicle]]\nname = "{name}"\noffset_m = [{x!r}, {y!r}, {z!r}]\n'
+        )
+    if rng.random() < 0.5:
+        half = (cols * spacing / 2 + 1.0, rows * spacing / 2 + 1.0)
+        fence = {
+            "min_m": f"[{-half[0]!r}, {-half[1]!r}, 0.0]",
+            "max_m": f"[{half[0]!r}, {half[1]!r}, 2.5]",
+        }
+        head = _FENCE_LINE.sub(lambda m: f"{m.group(1)} = {fence[m.group(1)]}", head)
+    return head + "\n".join(vehicles)

@@ -29,9 +29,14 @@ lint: $(STAMP)
 WIDE_SIMD := X86_V3 X86_V4 AVX512_ICL AVX512_SPR
 
 # Socket-free tests (unit, property, CLI, fast-sim runs) on every core, a test file to a worker
-# (module-scoped runs are flown once); the end-to-end flights (real time, real sockets, SCHED_FIFO)
-# one at a time, so none waits for a CPU behind another's physics.
+# (module-scoped runs are flown once).
 PARALLEL := -n auto --dist loadfile
+# The end-to-end flights (real time, real sockets, SCHED_FIFO) two at a time: they wait on the
+# wall clock (start-up, arming, trials, landings) far more than they compute (the serial pass
+# used a third of two cores). The tests flying several labs at once share one worker, one after
+# another (tests/e2e/conftest.py, SEVERAL_LABS), so beside one of them runs at most a one-lab
+# test, never a second several-lab one; each worker takes its ports from its own range.
+E2E_PARALLEL := -n 2 --dist loadgroup
 DURATIONS := --durations=15
 
 # The browser tests run in their own pytest process: Playwright's sync API keeps an event loop
@@ -39,7 +44,7 @@ DURATIONS := --durations=15
 # The third pass runs the socket-free tests again with numpy's wide SIMD kernels off.
 test: lint browser
 	$(VENV)/bin/python -m pytest -q $(PARALLEL) $(DURATIONS) --ignore=tests/browser --ignore=tests/e2e
-	$(VENV)/bin/python -m pytest -q $(DURATIONS) tests/e2e
+	$(VENV)/bin/python -m pytest -q $(E2E_PARALLEL) $(DURATIONS) tests/e2e
 	NPY_DISABLE_CPU_FEATURES="$(WIDE_SIMD)" $(VENV)/bin/python -m pytest -q -p no:cacheprovider \
 		$(PARALLEL) --ignore=tests/browser --ignore=tests/e2e
 	$(VENV)/bin/python -m pytest -q $(DURATIONS) tests/browser

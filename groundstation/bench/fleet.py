@@ -91,11 +91,14 @@ hold_timeout_s = 10.0
 {vehicles}"""
 
 
-def free_port_block(count: int, *, kind: int = socket.SOCK_DGRAM) -> int:
-    """A base port whose ``count`` consecutive ports on 127.0.0.1 are all free now."""
+def free_port_block(
+    count: int, *, kind: int = socket.SOCK_DGRAM, within: range = range(20000, 60000)
+) -> int:
+    """A base port whose ``count`` consecutive ports on 127.0.0.1 are all free now, the block
+    inside ``within`` (callers running side by side pass disjoint ranges)."""
     rng = random.Random()
     for _ in range(200):
-        base = rng.randrange(20000, 60000 - count)
+        base = rng.randrange(within.start, within.stop - count + 1)
         socks: list[socket.socket] = []
         try:
             for p in range(base, base + count):

@@ -5,6 +5,15 @@ own calibration directory (a copy of ./calibration whose mocap.toml listens on a
 and its own free MAVLink and control ports, so tests never meet PX4 SITL or each other. Every
 wait is bounded; every process is killed at teardown.
 
+Side by side (``pytest -n 2 --dist loadgroup``, as ``make test`` runs this directory; the tests
+flying several labs at once on one worker, :data:`SEVERAL_LABS`): each xdist worker draws its
+labs' ports from its own share of 20000 up to the kernel's ephemeral ports (``worker_ports``),
+so two workers never pick the same port between a probe and the bind, and no socket the kernel
+numbers itself (a connect, an unbound sendto) takes one. Nothing else is shared: zenoh sessions
+connect only to named endpoints with multicast scouting off (mocap.toml; gossip travels only
+over sessions already made), files live in each test's tmp_path, and the namespace test names
+its namespaces by the worker's pid.
+
 Scheduling: on a busy host a normal-priority process can wait 100+ ms for a CPU (measured here:
 sleep overshoot up to 216 ms on a saturated 2-core machine), which stales the mocap and turns a
 flight into a failsafe test. A lab runs the ground station under SCHED_FIFO (``fly
@@ -40,7 +49,6 @@ from groundstation.bench.fleet import free_port_block
 from groundstation.config.calibration_copy import make_calibration_dir
 from groundstation.config.mission_loader import load_mission
 from groundstation.edges.mcap_log import LogData, read_log
-from groundstation.edges.ports import free_port
 from groundstation.edges.realtime import (
     DEFAULT_PRIORITY,
     realtime_permitted,
@@ -70,6 +78,21 @@ def _to_fifo(pid: int) -> None:
     """Every thread of process ``pid`` to SCHED_FIFO (after its set-up: numba compiling the
     physics on a fresh machine is seconds of CPU that must not run at RT priority)."""
     set_policy_all_threads(os.SCHED_FIFO, RT_PRIORITY, pid)
+
+
+SEVERAL_LABS = "several_labs"
+"""xdist group of the tests that fly several labs (or a fleet) at once."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """A test that makes its labs itself (``new_lab`` without ``lab``) flies several at once:
+    such tests share one xdist worker (``--dist loadgroup``), one after another. Three labs are
+    about a core of SCHED_FIFO processes; two such tests together on a 2-core machine would
+    starve every normal-priority process, a mock starting up among them."""
+    for item in items:
+        names = getattr(item, "fixturenames", ())
+        if "new_lab" in names and "lab" not in names:
+            item.add_marker(pytest.mark.xdist_group(SEVERAL_LABS))
 
 
 # ------------------------------------------------------------------------------ missions
@@ -425,10 +448,29 @@ class Lab:
             p.kill()
 
 
+EPHEMERAL_PORTS = Path("/proc/sys/net/ipv4/ip_local_port_range")
+RIG_FIRST_PORT = 20000
+
+
+@pytest.fixture(scope="session")
+def worker_ports() -> range:
+    """This xdist worker's share (``PYTEST_XDIST_WORKER`` gwI of ``_COUNT``) of the ports from
+    :data:`RIG_FIRST_PORT` up to the first the kernel numbers sockets from; all of it alone."""
+    try:
+        stop = int(EPHEMERAL_PORTS.read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        stop = 32768  # Linux's default first ephemeral port
+    count = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    index = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw"))
+    share = (stop - RIG_FIRST_PORT) // count
+    return range(RIG_FIRST_PORT + index * share, RIG_FIRST_PORT + (index + 1) * share)
+
+
 @pytest.fixture
-def new_lab(tmp_path: Path) -> Iterator[Callable[..., Lab]]:
-    """Makes labs (own calibration copy and free ports each; ``vehicles=N``: N consecutive
-    ports each) in ``tmp_path``/<name>; every process of every lab is killed at teardown."""
+def new_lab(tmp_path: Path, worker_ports: range) -> Iterator[Callable[..., Lab]]:
+    """Makes labs (own calibration copy and free ports each, from ``worker_ports``;
+    ``vehicles=N``: N consecutive ports each) in ``tmp_path``/<name>; every process of every
+    lab is killed at teardown."""
     import socket
 
     labs: list[Lab] = []
@@ -438,15 +480,15 @@ def new_lab(tmp_path: Path) -> Iterator[Callable[..., Lab]]:
         work.mkdir()
         cal = make_calibration_dir(
             work / "calibration",
-            zenoh_port=free_port(socket.SOCK_STREAM),
+            zenoh_port=free_port_block(1, kind=socket.SOCK_STREAM, within=worker_ports),
             source=REPO / "calibration",
         )
         lab = Lab(
             work=work,
             cal_dir=cal,
-            gs_port=free_port_block(vehicles),
-            mock_port=free_port_block(vehicles),
-            control_port=free_port_block(vehicles),
+            gs_port=free_port_block(vehicles, within=worker_ports),
+            mock_port=free_port_block(vehicles, within=worker_ports),
+            control_port=free_port_block(vehicles, within=worker_ports),
             vehicles=vehicles,
         )
         labs.append(lab)

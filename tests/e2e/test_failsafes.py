@@ -196,11 +196,12 @@ def test_sigint_and_sigterm_mid_flight_land_and_close_the_log(
 ) -> None:
     """Three flights at once: SIGINT, SIGTERM, and SIGINT twice (the second stops at once)."""
     cases = {"sigint": [signal.SIGINT], "sigterm": [signal.SIGTERM], "twice": [signal.SIGINT] * 2}
-    runs: dict[str, tuple[Lab, Flight]] = {}
-    for name in cases:
-        lab = new_lab(name)
+    labs = {name: new_lab(name) for name in cases}
+    for lab in labs.values():
         lab.start_mock()
-        runs[name] = (lab, lab.fly(lab.mission("hover"), "lqr"))
+    # Every mock up before any fly: the trials start together, not a mock's start-up apart (on a
+    # busy host that stagger reached the 12 s trial, which then ended before its signal).
+    runs = {name: (lab, lab.fly(lab.mission("hover"), "lqr")) for name, lab in labs.items()}
     for _lab, flight in runs.values():
         flight.wait_for(r"trial_start: ", 60.0)
     time.sleep(0.5)

@@ -202,11 +202,16 @@ def start_rows(
     fly_args: Callable[[str], tuple[str, ...]] = lambda _name: (),
     before_fly: Callable[[Lab, str], None] = lambda _lab, _name: None,
 ) -> dict[str, Row]:
-    """A lab per name, its mock and recorder started, then ``fly`` (lqr) on the hover."""
-    rows = {}
+    """A lab per name with its mock; once every mock is up, in each the truth recorder and
+    ``fly`` (lqr) on the hover: the trials start together (a mock's start-up before each fly
+    staggered them by 10-23 s on a busy host, and a row's 12 s trial could end before the last
+    began)."""
+    labs = {}
     for name in names:
-        lab = new_lab(name)
+        labs[name] = lab = new_lab(name)
         lab.start_mock()
+    rows = {}
+    for name, lab in labs.items():
         mission = mission_for(lab, name) if mission_for else lab.mission("hover")
         rec = truth(lab)
         before_fly(lab, name)

@@ -13,10 +13,11 @@ when it is written (so the caller may reuse or change it afterwards) and handed 
 bursts, at every flush and whenever :data:`HAND_OVER_BYTES` (or ``chunk_size``, if smaller) are
 waiting, because one SDK call per message between the simulator's steps runs on cold caches.
 
-Chunk size: the SDK keeps each finished chunk's index entry (a few hundred bytes) in memory until the file is
-closed, so a log's writer grows by one entry per chunk. Chunks of :data:`CHUNK_BYTES` outlast the
-0.5 s flush interval at a live flight's data rate (~270 kB/s at 120 Hz mocap), so a chunk is
-finished by the flush, twice a second, not by filling up four times a second.
+Chunk size: the SDK keeps each finished chunk's index entry (a few hundred bytes) in memory
+until the file is closed, so a log's writer grows by one entry per chunk. Chunks of
+:data:`CHUNK_BYTES` outlast the 0.5 s flush interval at a live flight's data rate (~270 kB/s at
+120 Hz mocap), so a chunk is finished by the flush, twice a second, not by filling up four times
+a second.
 
 Live view: given a :class:`~groundstation.edges.foxglove_live.LiveViewConfig`, the writer also
 serves its channels to Foxglove over the SDK's WebSocket server, a second sink on the same

@@ -26,6 +26,7 @@ from hypothesis import strategies as st
 
 from groundstation.bench.fuzz import (
     MISSION_FILES,
+    bench_fuzz,
     classify_load,
     fuzz_missions,
 )
@@ -253,6 +254,28 @@ def test_a_bench_batch_has_no_failure() -> None:
     c = fuzz_missions(400, seed=3)
     assert c.inputs == 400 and c.failures == 0, c.examples
     assert c.ok > 0 and c.refused > 0
+
+
+def test_the_bench_fuzzes_the_surfaces_and_seed_it_is_given() -> None:
+    a = bench_fuzz(60, seed=5, surfaces=("mocap", "missions"))
+    assert a["surfaces"] == ["mocap", "missions"] and a["seed"] == 5
+    assert "logs" not in a and a["mocap"]["inputs"] == 60 and a["missions"]["inputs"] == 60
+    assert a["failures"] == 0
+    direct = fuzz_missions(60, seed=5)  # the seed reaches the generator
+    assert (a["missions"]["ok"], a["missions"]["refused"]) == (direct.ok, direct.refused)
+
+
+def test_an_unknown_fuzz_surface_is_one_line_and_exit_2() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "groundstation", "bench", "--only", "fuzz", "--fuzz-surfaces", "x"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "--fuzz-surfaces 'x'" in r.stderr
+    assert "mocap" in r.stderr and "Traceback" not in r.stderr
 
 
 CLI_CASES = {

@@ -454,16 +454,25 @@ def _tick(progress: Callable[[str], None] | None, c: FuzzCounts, n: int, t0: flo
 
 
 def bench_fuzz(
-    n_per_surface: int, seed: int = 0, progress: Callable[[str], None] | None = None
+    n_per_surface: int,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+    surfaces: tuple[str, ...] = tuple(FUZZERS),
 ) -> dict[str, Any]:
-    """Every surface with ``n_per_surface`` inputs: the counts per surface and in total."""
-    out: dict[str, Any] = {"inputs_per_surface": n_per_surface, "seed": seed, "hang_s": HANG_S}
+    """Each of ``surfaces`` (names in :data:`FUZZERS`) with ``n_per_surface`` inputs: the counts
+    per surface and in total."""
+    out: dict[str, Any] = {
+        "inputs_per_surface": n_per_surface,
+        "seed": seed,
+        "hang_s": HANG_S,
+        "surfaces": list(surfaces),
+    }
     t0 = time.perf_counter()
-    for name, fuzz in FUZZERS.items():
-        out[name] = fuzz(n_per_surface, seed, progress).as_json()
+    for name in surfaces:
+        out[name] = FUZZERS[name](n_per_surface, seed, progress).as_json()
     out["wall_s"] = time.perf_counter() - t0
     out["failures"] = sum(
-        out[s]["tracebacks"] + out[s]["hangs"] + out[s]["silently_wrong"] for s in FUZZERS
+        out[s]["tracebacks"] + out[s]["hangs"] + out[s]["silently_wrong"] for s in surfaces
     )
     return out
 
@@ -476,7 +485,7 @@ def format_fuzz(f: dict[str, Any]) -> str:
         f"  {'surface':14s} {'inputs':>8s} {'ok':>8s} {'refused':>8s} {'tracebacks':>10s} "
         f"{'hangs':>6s} {'wrong':>6s} {'rate/s':>8s}",
     ]
-    for s in FUZZERS:
+    for s in f["surfaces"]:
         c = f[s]
         rows.append(
             f"  {s:14s} {c['inputs']:8d} {c['ok']:8d} {c['refused']:8d} {c['tracebacks']:10d} "

@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import Any
 
 from groundstation.cli.calibration_options import add_airframe_option
+from groundstation.cli.names import comma_names
 from groundstation.config.calibration_dir import load_calibration
 from groundstation.config.mission_loader import load_mission
 from groundstation.errors import UsageError
@@ -73,6 +74,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--inputs", type=int, default=100_000, help="fuzz: inputs per surface (default 100000)"
+    )
+    p.add_argument(
+        "--fuzz-seed",
+        type=int,
+        default=0,
+        help="fuzz: the generators' seed (default 0; the same seed gives the same inputs)",
+    )
+    p.add_argument(
+        "--fuzz-surfaces",
+        default=None,
+        metavar="S,S,...",
+        help="fuzz: comma list of the surfaces fuzzed (default every one: missions, "
+        "calibration, mocap, mavlink_ground, mavlink_mock, logs)",
     )
     p.add_argument(
         "--load-s",
@@ -177,6 +191,14 @@ def run(args: argparse.Namespace) -> int:
     for s in sections:
         if s not in SECTIONS:
             raise UsageError(f"--only {s!r}: unknown section (allowed: {', '.join(SECTIONS)})")
+    if "fuzz" in sections:
+        from groundstation.bench.fuzz import FUZZERS
+
+        fuzz_surfaces = tuple(
+            comma_names(args.fuzz_surfaces, "--fuzz-surfaces", tuple(FUZZERS))
+            if args.fuzz_surfaces is not None
+            else FUZZERS
+        )
     figures: dict[str, Any] = {}
     if "sim" in sections:
         with tempfile.TemporaryDirectory() as tmp:
@@ -211,7 +233,9 @@ def run(args: argparse.Namespace) -> int:
     if "fuzz" in sections:
         from groundstation.bench.fuzz import bench_fuzz
 
-        figures["fuzz"] = bench_fuzz(args.inputs, progress=_progress)
+        figures["fuzz"] = bench_fuzz(
+            args.inputs, args.fuzz_seed, progress=_progress, surfaces=fuzz_surfaces
+        )
     if "soak" in sections:
         from groundstation.bench.soak import bench_load_and_soak
 

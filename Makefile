@@ -35,7 +35,10 @@ PARALLEL := -n auto --dist loadfile
 # wall clock (start-up, arming, trials, landings) far more than they compute (the serial pass
 # used a third of two cores). The tests flying several labs at once share one worker, one after
 # another (tests/e2e/conftest.py, SEVERAL_LABS), so beside one of them runs at most a one-lab
-# test, never a second several-lab one; each worker takes its ports from its own range.
+# test, never a second several-lab one; each worker takes its ports from its own range. A test
+# that asserts a latency figure (marked `alone`) runs after them, by itself: beside another
+# worker's SCHED_FIFO flights its process can wait tens of ms for a CPU (a p99 of 47 ms through
+# the router against 1.3 ms alone, seen once in a parallel run).
 E2E_PARALLEL := -n 2 --dist loadgroup
 DURATIONS := --durations=15
 
@@ -44,7 +47,8 @@ DURATIONS := --durations=15
 # The third pass runs the socket-free tests again with numpy's wide SIMD kernels off.
 test: lint browser
 	$(VENV)/bin/python -m pytest -q $(PARALLEL) $(DURATIONS) --ignore=tests/browser --ignore=tests/e2e
-	$(VENV)/bin/python -m pytest -q $(E2E_PARALLEL) $(DURATIONS) tests/e2e
+	$(VENV)/bin/python -m pytest -q $(E2E_PARALLEL) $(DURATIONS) -m "not alone" tests/e2e
+	$(VENV)/bin/python -m pytest -q $(DURATIONS) -m alone tests/e2e
 	NPY_DISABLE_CPU_FEATURES="$(WIDE_SIMD)" $(VENV)/bin/python -m pytest -q -p no:cacheprovider \
 		$(PARALLEL) --ignore=tests/browser --ignore=tests/e2e
 	$(VENV)/bin/python -m pytest -q $(DURATIONS) tests/browser

@@ -534,14 +534,11 @@ def test_the_ground_station_killed_or_restarted_mid_flight(
     assert first.damage is None and not first.complete
 
 
-def test_disk_full_while_logging(
-    new_lab: Callable[[str], Lab], truth: Callable[[Lab], TruthRecorder]
-) -> None:
+def test_disk_full_while_logging(lab: Lab, truth: Callable[[Lab], TruthRecorder]) -> None:
     """The log's file reaches RLIMIT_FSIZE mid-flight (writes fail with EFBIG, as on a full
     disk): the flight goes on without its log, lands, fly exits 6 (log failed), and the log
     reads up to the fault (incomplete, not damaged). The failure is no tick error: the tick's
     setpoint was sent before its messages met the full disk, and no hover setpoint follows."""
-    lab = new_lab("disk_full")
     lab.start_mock()
     rec = truth(lab)
     mission = lab.mission("hover")

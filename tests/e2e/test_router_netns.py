@@ -147,6 +147,7 @@ def _stop(p: subprocess.Popen[bytes], timeout_s: float = 10.0) -> int:
     return p.wait(timeout=timeout_s)
 
 
+@pytest.mark.alone  # asserts the latency through the router (p50, p99): no other flight beside it
 def test_a_take_off_across_namespaces_joined_only_by_the_zenoh_router(
     hosts: Hosts, lab: Lab
 ) -> None:

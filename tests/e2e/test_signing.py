@@ -17,7 +17,6 @@ from __future__ import annotations
 import os
 import socket
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -120,8 +119,7 @@ def test_signed_flight_flies_the_circle_and_unsigned_commands_are_ignored(lab: L
     assert f"signing on (key id {key_id})" in mock.stderr()
 
 
-def test_mismatched_keys_never_arm_and_fly_says_why(new_lab: Callable[[str], Lab]) -> None:
-    lab = new_lab("mismatch")
+def test_mismatched_keys_never_arm_and_fly_says_why(lab: Lab) -> None:
     vehicle_key, vehicle_secret = _key_file(lab.work, "vehicle.key")
     ground_key, ground_secret = _key_file(lab.work, "ground.key")
     mock = lab.start_mock("--signing-key", str(vehicle_key))
